@@ -1,0 +1,137 @@
+"""The FCL collision scene of the hard obstacles in an ObstacleMap.
+
+Bac 2015 §2.3.1 models wires, stem segments and fruit as cylinders; so does this scene: every segment of
+a stem or wire CylinderChain becomes an ``fcl.Cylinder`` along the segment, every fruit a vertical
+``fcl.Cylinder`` of its width and height. All objects sit in one broad-phase
+``DynamicAABBTreeCollisionManager`` and each remembers which obstacle it is (class and instance), so a
+collision report can say "collides with STEM 3".
+
+The OctoMap body of the map (``octree_bt``) is not added yet: it also holds the soft obstacles and the
+target fruit, and the primitives cover the hard obstacles.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from mapping.types import CylinderChain, ObstacleMap
+from perception.types import Label
+
+__all__ = ["CollisionSceneConfig", "ObstacleId", "CollisionScene", "cylinder_pose_along"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class CollisionSceneConfig:
+    """How the scene is built from the map.
+
+    ``inflation`` (m) grows every cylinder's radius and half length: a safety zone against mapping
+    error (Bac 2015's sphere octrees gave up to 4 mm); larger values reject more harvest poses.
+    """
+
+    inflation: float = 0.0
+
+    def __post_init__(self):
+        if not np.isfinite(self.inflation) or self.inflation < 0:
+            raise ValueError(f"CollisionSceneConfig.inflation: must be >= 0 m, got {self.inflation}")
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleId:
+    """Which obstacle an FCL object stands for: class, instance, and segment index within its chain."""
+
+    label: Label
+    instance: int
+    segment: int = 0
+
+    def __str__(self) -> str:
+        return f"{self.label.name} {self.instance}"
+
+
+def cylinder_pose_along(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float]:
+    """(world_T_cylinder (4, 4), length) of an FCL cylinder (axis = local z, centred) spanning p0→p1."""
+    v = np.asarray(p1, float) - np.asarray(p0, float)
+    length = float(np.linalg.norm(v))
+    t = np.eye(4)
+    t[:3, 3] = 0.5 * (np.asarray(p0, float) + np.asarray(p1, float))
+    if length > 1e-12:
+        z = v / length
+        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(helper, z)
+        x /= np.linalg.norm(x)
+        t[:3, :3] = np.column_stack((x, np.cross(z, x), z))
+    return t, length
+
+
+def _fcl_object(geom: fcl.CollisionGeometry, world_T: np.ndarray) -> fcl.CollisionObject:
+    return fcl.CollisionObject(geom, fcl.Transform(world_T[:3, :3], world_T[:3, 3]))
+
+
+class CollisionScene:
+    """The hard obstacles of an ObstacleMap as FCL objects in one broad-phase manager.
+
+    ``exclude_fruit`` leaves one fruit instance out (the harvest target, which the end effector must
+    touch). The scene is read-only after construction; share it between checkers of one thread.
+    """
+
+    def __init__(self, obstacle_map: ObstacleMap, config: CollisionSceneConfig | None = None,
+                 exclude_fruit: int | None = None):
+        self.config = config if config is not None else CollisionSceneConfig()
+        self.obstacle_map = obstacle_map
+        self.excluded_fruit = exclude_fruit
+        m = self.config.inflation
+        self._objects: list[fcl.CollisionObject] = []
+        self._geoms: list[fcl.CollisionGeometry] = []   # keep python geometries alive
+        self._ids: dict[int, ObstacleId] = {}            # id(python geometry) -> obstacle
+        for chain in (*obstacle_map.stems, *obstacle_map.wires):
+            self._add_chain(chain, m)
+        for fruit in obstacle_map.fruit:
+            if exclude_fruit is not None and fruit.instance == exclude_fruit:
+                continue
+            t = np.eye(4)
+            t[:3, 3] = fruit.centre
+            self._add(fcl.Cylinder(fruit.radius + m, fruit.height + 2 * m), t, ObstacleId(Label.FRUIT, fruit.instance))
+        if exclude_fruit is not None and not any(f.instance == exclude_fruit for f in obstacle_map.fruit):
+            log.warning("CollisionScene: excluded fruit %d is not in the map", exclude_fruit)
+        self.manager = fcl.DynamicAABBTreeCollisionManager()
+        self.manager.registerObjects(self._objects)
+        self.manager.setup()
+        log.debug("collision scene: %d objects (inflation %.3f m)", len(self._objects), m)
+
+    def _add_chain(self, chain: CylinderChain, m: float) -> None:
+        starts, ends = chain.segments
+        for k, (p0, p1) in enumerate(zip(starts, ends)):
+            t, length = cylinder_pose_along(p0, p1)
+            if length <= 1e-9:
+                continue
+            self._add(fcl.Cylinder(chain.radius + m, length + 2 * m), t, ObstacleId(chain.label, chain.instance, k))
+
+    def _add(self, geom: fcl.CollisionGeometry, world_T: np.ndarray, oid: ObstacleId) -> None:
+        self._geoms.append(geom)
+        self._objects.append(_fcl_object(geom, world_T))
+        self._ids[id(geom)] = oid
+
+    def __len__(self) -> int:
+        return len(self._objects)
+
+    @property
+    def objects(self) -> tuple[fcl.CollisionObject, ...]:
+        return tuple(self._objects)
+
+    def owns(self, geom: fcl.CollisionGeometry) -> bool:
+        """Whether an FCL geometry (as returned in an ``fcl.Contact``) belongs to this scene."""
+        return id(geom) in self._ids
+
+    def identify(self, geom: fcl.CollisionGeometry) -> ObstacleId:
+        """The obstacle an FCL geometry (as returned in an ``fcl.Contact``) stands for; KeyError if not ours."""
+        try:
+            return self._ids[id(geom)]
+        except KeyError:
+            raise KeyError(f"geometry {geom!r} is not part of this collision scene") from None
+
+    def obstacle_ids(self) -> tuple[ObstacleId, ...]:
+        return tuple(self._ids[id(g)] for g in self._geoms)

@@ -1,0 +1,140 @@
+"""Messages at the perception boundary: camera models and frames in, labelled clouds out.
+
+All poses are 4×4 float64 homogeneous transforms named ``a_T_b`` (maps points in frame b to frame a);
+lengths in metres, stamps in integer nanoseconds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from perception.header import (
+    Header,
+    InvalidMessage,
+    check_array,
+    check_finite_scalar,
+    check_pose,
+    check_same_length,
+    check_type,
+)
+
+__all__ = [
+    "Header", "InvalidMessage", "Label", "CameraModel", "RgbdFrame", "StereoFrame", "LabelledCloud",
+]
+
+
+class Label(IntEnum):
+    """Per-point class. Hard obstacles (Bac 2015 §2.2.1): FRUIT, STEM, WIRE; soft: LEAF; OTHER: the rest."""
+
+    OTHER = 0
+    FRUIT = 1
+    STEM = 2
+    WIRE = 3
+    LEAF = 4
+
+
+@dataclass(frozen=True, slots=True)
+class CameraModel:
+    """Pinhole intrinsics (pixels) and the camera pose ``world_T_camera`` (optical frame: z forward, x right, y down)."""
+
+    header: Header
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    world_T_camera: np.ndarray  # (4, 4) float64
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        for f in ("width", "height"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise InvalidMessage("CameraModel", f, f"must be a positive integer, got {v!r}")
+            object.__setattr__(self, f, int(v))
+        for f in ("fx", "fy"):
+            check_finite_scalar(self, f, positive=True)
+        for f in ("cx", "cy"):
+            check_finite_scalar(self, f)
+        check_pose(self, "world_T_camera")
+
+    @property
+    def intrinsic_matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True, slots=True)
+class RgbdFrame:
+    """One registered colour + depth image. ``depth`` in metres, 0 where the sensor gave no return."""
+
+    header: Header
+    camera: CameraModel
+    colour: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray   # (H, W) float32 m, 0 = no return
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        check_type(self, "camera", CameraModel)
+        h, w = self.camera.height, self.camera.width
+        check_array(self, "colour", np.uint8, (h, w, 3))
+        depth = check_array(self, "depth", np.float32, (h, w))
+        if np.any(depth < 0):
+            raise InvalidMessage("RgbdFrame", "depth", f"{int(np.count_nonzero(depth < 0))} negative depths")
+
+
+@dataclass(frozen=True, slots=True)
+class StereoFrame:
+    """A synchronised stereo pair; ``right_T_left`` is the extrinsic from the left to the right camera."""
+
+    header: Header
+    left_camera: CameraModel
+    right_camera: CameraModel
+    left: np.ndarray   # (H, W, 3) uint8 RGB
+    right: np.ndarray  # (H, W, 3) uint8 RGB
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        check_type(self, "left_camera", CameraModel)
+        check_type(self, "right_camera", CameraModel)
+        lc, rc = self.left_camera, self.right_camera
+        if (lc.width, lc.height) != (rc.width, rc.height):
+            raise InvalidMessage("StereoFrame", "right_camera",
+                                 f"size {rc.width}×{rc.height} differs from left {lc.width}×{lc.height}")
+        check_array(self, "left", np.uint8, (lc.height, lc.width, 3))
+        check_array(self, "right", np.uint8, (rc.height, rc.width, 3))
+
+
+@dataclass(frozen=True, slots=True)
+class LabelledCloud:
+    """Segmented points in ``header.frame_id`` with the sensor origin they were seen from (for ray insertion)."""
+
+    header: Header
+    points: np.ndarray         # (N, 3) float32 m
+    colours: np.ndarray        # (N, 3) uint8 RGB
+    labels: np.ndarray         # (N,) uint8, values of Label
+    instances: np.ndarray      # (N,) int32, -1 = no instance
+    sensor_origin: np.ndarray  # (3,) float64 m, in header.frame_id
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        check_array(self, "points", np.float32, (None, 3))
+        check_array(self, "colours", np.uint8, (None, 3))
+        labels = check_array(self, "labels", np.uint8, (None,))
+        instances = check_array(self, "instances", np.int32, (None,))
+        check_array(self, "sensor_origin", np.float64, (3,))
+        check_same_length(self, "points", "colours", "labels", "instances")
+        if labels.size and labels.max() > max(Label):
+            raise InvalidMessage("LabelledCloud", "labels", f"value {int(labels.max())} is not a Label")
+        if instances.size and instances.min() < -1:
+            raise InvalidMessage("LabelledCloud", "instances", f"value {int(instances.min())} < -1")
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def select(self, mask: np.ndarray) -> "LabelledCloud":
+        """The sub-cloud where ``mask`` holds."""
+        return LabelledCloud(self.header, self.points[mask], self.colours[mask], self.labels[mask],
+                             self.instances[mask], self.sensor_origin)

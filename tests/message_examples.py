@@ -1,0 +1,132 @@
+"""Small valid examples of every registered message type, for codec, recorder and transport tests.
+
+Each builder takes an ``np.random.Generator`` (randomness passed in) and returns a message whose arrays
+have non-trivial values, so a round trip that scrambled bytes or dropped a dtype would be caught.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from control.types import (ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus, JointState,
+                           JointTrajectory)
+from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+from perception.header import Header
+from perception.types import CameraModel, Label, LabelledCloud, RgbdFrame, StereoFrame
+from planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
+
+ARM_JOINTS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "j8", "j9")
+
+
+def header(stamp_ns: int = 1_700_000_000_123_456_789, frame_id: str = "world") -> Header:
+    return Header(stamp_ns, frame_id)
+
+
+def pose(rng: np.random.Generator) -> np.ndarray:
+    """A random proper rigid transform (4×4 float64)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    out = np.eye(4)
+    out[:3, :3] = q
+    out[:3, 3] = rng.normal(size=3)
+    return out
+
+
+def camera_model(rng: np.random.Generator, width: int = 8, height: int = 6) -> CameraModel:
+    return CameraModel(header(frame_id="camera"), width, height, 525.0, 524.5, width / 2 - 0.5, height / 2 - 0.5,
+                       pose(rng))
+
+
+def rgbd_frame(rng: np.random.Generator, width: int = 8, height: int = 6) -> RgbdFrame:
+    cam = camera_model(rng, width, height)
+    colour = rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8)
+    depth = rng.uniform(0.2, 2.0, size=(height, width)).astype(np.float32)
+    depth[0, 0] = 0.0  # a no-return pixel
+    return RgbdFrame(header(frame_id="camera"), cam, colour, depth)
+
+
+def stereo_frame(rng: np.random.Generator, width: int = 8, height: int = 6) -> StereoFrame:
+    left, right = camera_model(rng, width, height), camera_model(rng, width, height)
+    return StereoFrame(header(frame_id="camera_left"), left, right,
+                       rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8),
+                       rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8))
+
+
+def labelled_cloud(rng: np.random.Generator, n: int = 50) -> LabelledCloud:
+    return LabelledCloud(header(), rng.normal(size=(n, 3)).astype(np.float32),
+                         rng.integers(0, 256, size=(n, 3), dtype=np.uint8),
+                         rng.integers(0, max(Label) + 1, size=n, dtype=np.uint8),
+                         rng.integers(-1, 5, size=n, dtype=np.int32), np.array([0.1, -0.2, 1.3]))
+
+
+def fruit(rng: np.random.Generator, instance: int = 7) -> FruitPrimitive:
+    return FruitPrimitive(instance, rng.normal(size=3), 0.08, 0.1, 0.4, FruitSide.RIGHT, 3)
+
+
+def obstacle_map(rng: np.random.Generator) -> ObstacleMap:
+    stem = CylinderChain(Label.STEM, 3, rng.normal(size=(4, 3)), 0.006)
+    wire = CylinderChain(Label.WIRE, 9, rng.normal(size=(2, 3)), 0.002)
+    return ObstacleMap(header(), b"# Octomap OcTree binary file\nid OcTree\ndata\n\x00\x01\xff\x80", 0.01,
+                       (stem,), (wire,), (fruit(rng), fruit(rng, 8)))
+
+
+def harvest_target(rng: np.random.Generator) -> HarvestTarget:
+    return HarvestTarget(header(), fruit(rng))
+
+
+def goal_configuration(rng: np.random.Generator) -> GoalConfiguration:
+    return GoalConfiguration(header(), 7, GoalStatus.FOUND, rng.normal(size=len(ARM_JOINTS)), 0.3, 0.1, 1.25,
+                             "")
+
+
+def plan_result(rng: np.random.Generator) -> PlanResult:
+    return PlanResult(header(), PlanStatus.SUCCESS, ARM_JOINTS, rng.normal(size=(5, len(ARM_JOINTS))), 1.25,
+                      0.42, 3.1, 0.8, "")
+
+
+def joint_trajectory(rng: np.random.Generator, names: tuple[str, ...] = ARM_JOINTS) -> JointTrajectory:
+    k, n = 6, len(names)
+    return JointTrajectory(header(frame_id="base"), names, np.linspace(0.0, 2.5, k), rng.normal(size=(k, n)),
+                           rng.normal(size=(k, n)), rng.normal(size=(k, n)))
+
+
+def joint_state(rng: np.random.Generator, names: tuple[str, ...] = ARM_JOINTS) -> JointState:
+    return JointState(header(frame_id="base"), names, rng.normal(size=len(names)), rng.normal(size=len(names)))
+
+
+def controller_goal(rng: np.random.Generator, goal_id: str = "goal-1") -> ControllerGoal:
+    return ControllerGoal(header(), goal_id, joint_trajectory(rng))
+
+
+def controller_feedback(rng: np.random.Generator) -> ControllerFeedback:
+    return ControllerFeedback(header(), "goal-1", joint_state(rng), 0.5)
+
+
+def controller_result(rng: np.random.Generator, goal_id: str = "goal-1",
+                      status: ControllerStatus = ControllerStatus.SUCCEEDED) -> ControllerResult:
+    return ControllerResult(header(), goal_id, status, joint_state(rng), "reached the goal")
+
+
+BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
+    CameraModel: camera_model,
+    RgbdFrame: rgbd_frame,
+    StereoFrame: stereo_frame,
+    LabelledCloud: labelled_cloud,
+    ObstacleMap: obstacle_map,
+    HarvestTarget: harvest_target,
+    GoalConfiguration: goal_configuration,
+    PlanResult: plan_result,
+    JointTrajectory: joint_trajectory,
+    JointState: joint_state,
+    ControllerGoal: controller_goal,
+    ControllerFeedback: controller_feedback,
+    ControllerResult: controller_result,
+}
+
+
+def example(cls: type, seed: int = 0) -> object:
+    """A small valid example of message type ``cls``."""
+    return BUILDERS[cls](np.random.default_rng(seed))

@@ -1,0 +1,31 @@
+"""Small synthetic crop rows built directly from mapping.types (no dependency on ``sim``)."""
+from __future__ import annotations
+
+import numpy as np
+
+from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+from perception.header import Header
+from perception.types import Label
+
+STEM_Y = 0.65       # m, world y of the stem row
+STEM_RADIUS = 0.008
+FRUIT_WIDTH = 0.08
+FRUIT_HEIGHT = 0.10
+
+
+def make_row(stem_xs=(0.0, 0.25, 0.5), fruit_z=0.9, fruit_on=(1,), stem_y=STEM_Y) -> ObstacleMap:
+    """Vertical stems at ``stem_xs`` with a support wire beside each, and one front fruit per listed stem.
+
+    Fruit instance k hangs in front of stem k (towards the aisle, smaller y) at height ``fruit_z``.
+    """
+    stems, wires, fruit = [], [], []
+    for k, x in enumerate(stem_xs):
+        zs = np.linspace(0.0, 2.0, 5)
+        pts = np.column_stack((np.full_like(zs, x), np.full_like(zs, stem_y), zs))
+        stems.append(CylinderChain(Label.STEM, k, pts, STEM_RADIUS))
+        wires.append(CylinderChain(Label.WIRE, 100 + k, pts + np.array([0.0, 0.012, 0.0]), 0.0015))
+    for k in fruit_on:
+        x = stem_xs[k]
+        centre = np.array([x, stem_y - STEM_RADIUS - 0.5 * FRUIT_WIDTH - 0.005, fruit_z])
+        fruit.append(FruitPrimitive(k, centre, FRUIT_WIDTH, FRUIT_HEIGHT, 0.0, FruitSide.FRONT, k))
+    return ObstacleMap(Header(0, "world"), b"", 0.01, tuple(stems), tuple(wires), tuple(fruit))
