@@ -22,7 +22,6 @@ import binascii
 import dataclasses
 import enum
 import json
-import logging
 import math
 import sys
 import types
@@ -43,7 +42,6 @@ __all__ = [
     "register", "codec_for", "encode", "decode", "registered_types", "schema_name_for", "message_diff",
 ]
 
-log = logging.getLogger(__name__)
 
 MESSAGE_ENCODING = "json"          # MCAP channel message_encoding
 SCHEMA_ENCODING = "jsonschema"     # MCAP schema encoding
@@ -155,7 +153,7 @@ def _array_converter() -> _Converter:
         little = value.dtype.newbyteorder("<")
         # No copy when the array is already C-contiguous and little-endian (the usual case).
         contiguous = np.ascontiguousarray(value, dtype=little)
-        data = binascii.b2a_base64(memoryview(contiguous).cast("B"), newline=False)
+        data = binascii.b2a_base64(contiguous.reshape(-1).view(np.uint8), newline=False)
         return {"dtype": value.dtype.name, "shape": list(value.shape), "data": _Blob(data)}
 
     def from_json(obj: Any, path: str) -> np.ndarray:
@@ -537,6 +535,7 @@ MESSAGE_TYPES: tuple[type, ...] = (
     control_types.JointTrajectory,
     control_types.JointState,
     control_types.ControllerGoal,
+    control_types.ControllerCancel,
     control_types.ControllerFeedback,
     control_types.ControllerResult,
 )

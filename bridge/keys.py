@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 from typing import NamedTuple
 
-from control.types import ControllerFeedback, ControllerGoal, ControllerResult, JointState, JointTrajectory
+from control.types import ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, JointState, JointTrajectory
 from mapping.types import ObstacleMap
 from perception.types import CameraModel, LabelledCloud, RgbdFrame, StereoFrame
 from planning.types import GoalConfiguration, HarvestTarget, PlanResult
@@ -47,8 +47,6 @@ RESULT = "result"
 STATE = "state"
 CANCEL = "cancel"
 
-# A cancel request carries the ControllerGoal it cancels (its goal_id identifies it): control/types.py
-# has no dedicated cancel message yet.
 _CONTROLLER_TYPES: dict[str, type] = {
     TRAJECTORY: JointTrajectory,
     CONTROLLER_GOAL: ControllerGoal,
@@ -56,7 +54,7 @@ _CONTROLLER_TYPES: dict[str, type] = {
     FEEDBACK: ControllerFeedback,
     RESULT: ControllerResult,
     STATE: JointState,
-    CANCEL: ControllerGoal,
+    CANCEL: ControllerCancel,
 }
 
 TOPIC_TYPES: dict[str, type] = {

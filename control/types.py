@@ -9,7 +9,7 @@ import numpy as np
 from perception.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
 
 __all__ = ["JointTrajectory", "JointState", "ControllerGoal", "ControllerFeedback", "ControllerResult",
-           "ControllerStatus"]
+           "ControllerStatus", "ControllerCancel"]
 
 
 def _check_names(owner, field="joint_names") -> tuple[str, ...]:
@@ -118,3 +118,16 @@ class ControllerResult:
         check_type(self, "status", ControllerStatus)
         check_type(self, "final_state", JointState)
         check_type(self, "reason", str)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerCancel:
+    """Request to stop the goal ``goal_id`` where it is."""
+
+    header: Header
+    goal_id: str
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        if not isinstance(self.goal_id, str) or not self.goal_id:
+            raise InvalidMessage("ControllerCancel", "goal_id", "must be a non-empty string")

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import fcl
 import numpy as np
+import pinocchio as pin
 
 from mapping.collision_scene import CollisionScene, ObstacleId
-from planning.crops_arm import ArmModel, link_poses, make_workspace, world_T_base
+from planning.crops_arm import ArmModel, world_T_base
 
 __all__ = ["EnvironmentContact", "SelfContact", "CollisionReport", "CollisionChecker", "FclChecker",
            "interpolate_segment"]
@@ -79,8 +80,28 @@ def interpolate_segment(q_a: np.ndarray, q_b: np.ndarray, resolution: float) -> 
     return q_a + t * (q_b - q_a)
 
 
+def _bisection_order(n: int) -> list[int]:
+    """Indices 0..n-1, endpoints first, then midpoints of ever finer halvings."""
+    order = [0, n - 1] if n > 1 else [0]
+    seen = set(order)
+    queue = [(0, n - 1)]
+    while queue:
+        lo, hi = queue.pop(0)
+        if hi - lo < 2:
+            continue
+        mid = (lo + hi) // 2
+        if mid not in seen:
+            seen.add(mid)
+            order.append(mid)
+        queue.append((lo, mid))
+        queue.append((mid, hi))
+    return order
+
+
 class CollisionChecker(abc.ABC):
     """What planners need from a collision checker: per configuration, batched, and per segment."""
+
+    rail_position: float
 
     @abc.abstractmethod
     def is_free(self, q: np.ndarray) -> bool:
@@ -100,8 +121,7 @@ class CollisionChecker(abc.ABC):
         moves more than ``resolution`` (rad or m) between samples, is free. Endpoints included."""
         qs = interpolate_segment(q_a, q_b, resolution)
         # Midpoint-first order finds a blocked segment sooner than a sweep from one end.
-        order = _bisection_order(len(qs))
-        return all(self.is_free(qs[i]) for i in order)
+        return all(self.is_free(qs[i]) for i in _bisection_order(len(qs)))
 
     def path_free(self, path: np.ndarray, resolution: float = 0.01) -> bool:
         """``segment_free`` over consecutive waypoints of ``path`` (K, n)."""
@@ -109,28 +129,10 @@ class CollisionChecker(abc.ABC):
         return all(self.segment_free(path[i], path[i + 1], resolution) for i in range(len(path) - 1))
 
 
-def _bisection_order(n: int) -> list[int]:
-    """Indices 0..n-1, endpoints first, then midpoints of ever finer halvings."""
-    order = [0, n - 1] if n > 1 else [0]
-    seen = set(order)
-    queue = [(0, n - 1)]
-    while queue:
-        lo, hi = queue.pop(0)
-        if hi - lo < 2:
-            continue
-        mid = (lo + hi) // 2
-        if mid not in seen:
-            seen.add(mid)
-            order.append(mid)
-        queue.append((lo, mid))
-        queue.append((mid, hi))
-    return order
-
-
 class FclChecker(CollisionChecker):
     """FCL reference checker: the arm's link boxes at a rail position against a CollisionScene.
 
-    Not thread-safe (it owns a pinocchio workspace and FCL objects that it moves); one per thread.
+    Not thread-safe (it owns a pinocchio Data and FCL objects that it moves); make one per thread.
     """
 
     def __init__(self, arm: ArmModel, scene: CollisionScene, rail_position: float, self_collision: bool = True):
@@ -139,22 +141,48 @@ class FclChecker(CollisionChecker):
         self.rail_position = float(rail_position)
         self.self_collision = self_collision
         self.world_T_base = world_T_base(self.rail_position)
-        self._ws = make_workspace(arm)
+        # A private copy of the model, mounted at the rail position and with one frame per link box, so
+        # that pinocchio returns world_T_box directly (no per-box numpy products on the hot path).
+        model = pin.Model(arm.model)
+        model.jointPlacements[1] = pin.SE3(self.world_T_base) * model.jointPlacements[1]
+        self._box_frames = [
+            model.addFrame(pin.Frame(f"{b.name}_box", b.joint_id, model.getFrameId(f"link{b.link}"),
+                                     pin.SE3(b.joint_T_box), pin.FrameType.OP_FRAME))
+            for b in arm.link_boxes
+        ]
+        self._model = model
+        self._data = model.createData()
         self._geoms = [fcl.Box(*b.size) for b in arm.link_boxes]
         self._objs = [fcl.CollisionObject(g, fcl.Transform()) for g in self._geoms]
-        self._link_of_geom = {id(g): b.name for g, b in zip(self._geoms, arm.link_boxes)}
         self._pairs = arm.self_collision_pairs
+        pairs = np.array(self._pairs, dtype=int).reshape(-1, 2)
+        self._pair_i, self._pair_j = pairs[:, 0], pairs[:, 1]
+        radii = np.array([0.5 * np.linalg.norm(b.size) for b in arm.link_boxes])
+        self._pair_reach = radii[self._pair_i] + radii[self._pair_j]   # bounding-sphere pre-filter
+        self._request = fcl.CollisionRequest(num_max_contacts=1)
         self.n_checks = 0
 
-    def _pose_links(self, q: np.ndarray) -> None:
-        world_T_box = self.world_T_base @ link_poses(self.arm, self._ws, q)
-        for obj, t in zip(self._objs, world_T_box):
-            obj.setTransform(fcl.Transform(t[:3, :3], t[:3, 3]))
+    def _pose_links(self, q: np.ndarray) -> np.ndarray:
+        """Move the FCL boxes to configuration q; return the box centres (L, 3) in the world."""
+        pin.framesForwardKinematics(self._model, self._data, np.asarray(q, dtype=float))
+        omf = self._data.oMf
+        centres = np.empty((len(self._objs), 3))
+        for k, (fid, obj) in enumerate(zip(self._box_frames, self._objs)):
+            m = omf[fid]
+            t = m.translation
+            centres[k] = t
+            obj.setTransform(fcl.Transform(m.rotation, t))
+        return centres
+
+    def _near_pairs(self, centres: np.ndarray) -> np.ndarray:
+        """Indices into the self-collision pairs whose bounding spheres overlap."""
+        d = np.linalg.norm(centres[self._pair_i] - centres[self._pair_j], axis=1)
+        return np.flatnonzero(d <= self._pair_reach)
 
     def is_free(self, q: np.ndarray) -> bool:
         self.n_checks += 1
-        self._pose_links(q)
-        request = fcl.CollisionRequest(num_max_contacts=1)
+        centres = self._pose_links(q)
+        request = self._request
         data = fcl.CollisionData(request, fcl.CollisionResult())
         manager = self.scene.manager
         for obj in self._objs:
@@ -162,34 +190,32 @@ class FclChecker(CollisionChecker):
             if data.result.is_collision:
                 return False
         if self.self_collision:
-            objs = self._objs
-            for i, j in self._pairs:
-                result = fcl.CollisionResult()
-                if fcl.collide(objs[i], objs[j], request, result):
+            objs, pi, pj = self._objs, self._pair_i, self._pair_j
+            for k in self._near_pairs(centres):
+                if fcl.collide(objs[pi[k]], objs[pj[k]], request, fcl.CollisionResult()):
                     return False
         return True
 
     def check(self, q: np.ndarray) -> CollisionReport:
         q = np.array(q, dtype=float)
         self.n_checks += 1
-        self._pose_links(q)
+        centres = self._pose_links(q)
         env: list[EnvironmentContact] = []
-        request = fcl.CollisionRequest(num_max_contacts=1)
         for obj, box in zip(self._objs, self.arm.link_boxes):
             data = fcl.CollisionData(fcl.CollisionRequest(num_max_contacts=100000), fcl.CollisionResult())
             self.scene.manager.collide(obj, data, _collect_all)
             seen: set[ObstacleId] = set()
             for c in data.result.contacts:
-                geom = c.o1 if self.scene.owns(c.o1) else c.o2
-                oid = self.scene.identify(geom)
+                oid = self.scene.identify(c.o1 if self.scene.owns(c.o1) else c.o2)
                 if oid not in seen:
                     seen.add(oid)
                     env.append(EnvironmentContact(box.name, oid))
         selfc: list[SelfContact] = []
         if self.self_collision:
             boxes = self.arm.link_boxes
-            for i, j in self._pairs:
-                if fcl.collide(self._objs[i], self._objs[j], request, fcl.CollisionResult()):
+            for k in self._near_pairs(centres):
+                i, j = self._pairs[k]
+                if fcl.collide(self._objs[i], self._objs[j], self._request, fcl.CollisionResult()):
                     selfc.append(SelfContact(boxes[i].name, boxes[j].name))
         q.flags.writeable = False
         return CollisionReport(q, tuple(env), tuple(selfc))

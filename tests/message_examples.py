@@ -9,8 +9,8 @@ from typing import Callable
 
 import numpy as np
 
-from control.types import (ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus, JointState,
-                           JointTrajectory)
+from control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
+                           JointState, JointTrajectory)
 from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
 from perception.header import Header
 from perception.types import CameraModel, Label, LabelledCloud, RgbdFrame, StereoFrame
@@ -101,6 +101,10 @@ def controller_goal(rng: np.random.Generator, goal_id: str = "goal-1") -> Contro
     return ControllerGoal(header(), goal_id, joint_trajectory(rng))
 
 
+def controller_cancel(rng: np.random.Generator) -> ControllerCancel:
+    return ControllerCancel(header(), "goal-1")
+
+
 def controller_feedback(rng: np.random.Generator) -> ControllerFeedback:
     return ControllerFeedback(header(), "goal-1", joint_state(rng), 0.5)
 
@@ -122,6 +126,7 @@ BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
     JointTrajectory: joint_trajectory,
     JointState: joint_state,
     ControllerGoal: controller_goal,
+    ControllerCancel: controller_cancel,
     ControllerFeedback: controller_feedback,
     ControllerResult: controller_result,
 }

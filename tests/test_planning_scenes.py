@@ -1,4 +1,6 @@
-"""Small synthetic crop rows built directly from mapping.types (no dependency on ``sim``)."""
+"""Small synthetic crop rows built directly from mapping.types (no dependency on ``sim``).
+
+Imported by the other planning tests (the root conftest puts tests/ on sys.path)."""
 from __future__ import annotations
 
 import numpy as np
@@ -29,3 +31,15 @@ def make_row(stem_xs=(0.0, 0.25, 0.5), fruit_z=0.9, fruit_on=(1,), stem_y=STEM_Y
         centre = np.array([x, stem_y - STEM_RADIUS - 0.5 * FRUIT_WIDTH - 0.005, fruit_z])
         fruit.append(FruitPrimitive(k, centre, FRUIT_WIDTH, FRUIT_HEIGHT, 0.0, FruitSide.FRONT, k))
     return ObstacleMap(Header(0, "world"), b"", 0.01, tuple(stems), tuple(wires), tuple(fruit))
+
+
+def empty_map() -> ObstacleMap:
+    return ObstacleMap(Header(0, "world"), b"", 0.01, (), (), ())
+
+
+def test_make_row_geometry():
+    m = make_row(stem_xs=(0.0, 0.3), fruit_on=(0, 1))
+    assert [s.instance for s in m.stems] == [0, 1]
+    assert len(m.wires) == 2 and len(m.fruit) == 2
+    for f in m.fruit:
+        assert f.centre[1] + f.radius < STEM_Y - STEM_RADIUS   # in front of its stem, not touching it

@@ -1,0 +1,503 @@
+"""Stage messages over Zenoh: session configuration, a typed pub/sub + request/reply ``Bus``, recording hook.
+
+Every payload is the codec's bytes (:mod:`bridge.codec`) and carries its schema name in the Zenoh encoding
+(``application/json;harvest.perception.LabelledCloud``), so a receiver decodes without guessing. Each
+message also carries an attachment with a unique message id (``<bus id>/<sequence>``); a Bus with a
+recorder writes every message it publishes, receives, requests or answers through one call site
+(:meth:`Bus._record`), and the id keeps a message seen by two Buses on one recorder from being written twice.
+
+Embedded default (DESIGN.md): peer mode on loopback, multicast scouting off, explicit endpoints. Discovery
+is waited for with Zenoh matching listeners (events with time-outs), never a fixed sleep.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+from typing import Any, Callable, Iterable, Sequence
+
+import zenoh
+
+from bridge import codec as codec_mod
+from bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type
+from bridge.recorder import McapRecorder, RecorderClosed
+
+__all__ = [
+    "TransportError", "TransportTimeout", "RemoteError", "free_loopback_endpoint", "zenoh_config",
+    "add_zenoh_arguments", "zenoh_config_from_args", "encoding_for", "schema_from_encoding", "reply_key", "Bus",
+    "Subscription", "Service",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MODE = "peer"
+_RETRY_WAIT_S = (0.01, 0.02, 0.05, 0.1, 0.2)  # between request attempts that found no queryable
+
+
+class TransportError(RuntimeError):
+    """A Zenoh transport operation failed."""
+
+
+class TransportTimeout(TransportError, TimeoutError):
+    """No subscriber/queryable matched, or no reply came, within the time-out; names the key."""
+
+    def __init__(self, key: str, what: str, timeout_s: float):
+        self.key = key
+        self.timeout_s = timeout_s
+        super().__init__(f"{key}: {what} within {timeout_s:g} s")
+
+
+class RemoteError(TransportError):
+    """The queryable answered with an error (bad request, handler raised); the text is the server's."""
+
+    def __init__(self, key: str, problem: str):
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{key}: server replied with an error: {problem}")
+
+
+# --------------------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------------------
+
+
+def free_loopback_endpoint() -> str:
+    """``tcp/127.0.0.1:<port>`` with a port the OS reports free now (another process could take it first)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"tcp/127.0.0.1:{port}"
+
+
+def zenoh_config(mode: str | None = None, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
+                 multicast_scouting: bool | None = None, *, config_file: str | os.PathLike | None = None,
+                 overrides: Iterable[str] = ()) -> zenoh.Config:
+    """Build a ``zenoh.Config``: a JSON5 file (optional), then these arguments, then ``key:value`` overrides.
+
+    Without a file the embedded default applies: ``mode="peer"`` and multicast scouting off, so nodes find
+    each other only through the ``listen``/``connect`` endpoints (e.g. ``tcp/127.0.0.1:7447``). With a
+    file, an argument left at None keeps the file's value. ``overrides`` are zenoh-python's ``--cfg``
+    strings: ``"connect/endpoints:[\\"tcp/10.0.0.2:7447\\"]"`` (the value is JSON5); they win over all else.
+    """
+    if config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(str(config_file))
+        except Exception as exc:
+            raise ValueError(f"zenoh config file {config_file}: {exc}") from exc
+    else:
+        conf = zenoh.Config()
+        mode = DEFAULT_MODE if mode is None else mode
+        multicast_scouting = False if multicast_scouting is None else multicast_scouting
+    settings: list[tuple[str, Any]] = []
+    if mode is not None:
+        if mode not in ("peer", "client", "router"):
+            raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
+        settings.append(("mode", mode))
+    if listen is not None:
+        settings.append(("listen/endpoints", list(listen)))
+    if connect is not None:
+        settings.append(("connect/endpoints", list(connect)))
+    if multicast_scouting is not None:
+        settings.append(("scouting/multicast/enabled", bool(multicast_scouting)))
+    for key, value in settings:
+        _insert(conf, key, json.dumps(value))
+    for override in overrides:
+        key, sep, value = str(override).partition(":")
+        if not sep or not key:
+            raise ValueError(f"zenoh config override {override!r} must be 'key:value' (e.g. mode:\"client\")")
+        _insert(conf, key, value)
+    return conf
+
+
+def _insert(conf: zenoh.Config, key: str, json5_value: str) -> None:
+    try:
+        conf.insert_json5(key, json5_value)
+    except Exception as exc:
+        raise ValueError(f"zenoh config {key}: cannot set {json5_value}: {exc}") from exc
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """The zenoh-python examples' options: --mode, --connect/-e, --listen/-l, --config/-c, --cfg."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--mode", "-m", choices=["peer", "client", "router"], help="zenoh session mode")
+    group.add_argument("--connect", "-e", action="append", metavar="ENDPOINT", help="endpoint to connect to")
+    group.add_argument("--listen", "-l", action="append", metavar="ENDPOINT", help="endpoint to listen on")
+    group.add_argument("--config", "-c", metavar="FILE", help="zenoh JSON5 configuration file")
+    group.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
+                       help="configuration override, e.g. --cfg 'connect/endpoints:[\"tcp/127.0.0.1:7447\"]'")
+    group.add_argument("--multicast-scouting", action="store_true", default=None,
+                       help="discover peers by UDP multicast (off by default)")
+
+
+def zenoh_config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """zenoh_config from options added by :func:`add_zenoh_arguments`."""
+    return zenoh_config(args.mode, args.listen, args.connect, args.multicast_scouting,
+                        config_file=args.config, overrides=args.cfg)
+
+
+# --------------------------------------------------------------------------------------------------
+# Encoding helpers
+# --------------------------------------------------------------------------------------------------
+
+
+def encoding_for(schema_name: str) -> zenoh.Encoding:
+    """``application/json;<schema name>``: the codec's message encoding with the schema as Zenoh's schema."""
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name)
+
+
+def schema_from_encoding(encoding: zenoh.Encoding | None) -> str | None:
+    """The schema name carried by an encoding made by :func:`encoding_for`, else None."""
+    if encoding is None:
+        return None
+    text = str(encoding)
+    base, sep, schema = text.partition(";")
+    if not sep or base != "application/json" or not schema:
+        return None
+    return schema
+
+
+def reply_key(key: str) -> str:
+    """Channel on which the reply of a request to ``key`` is recorded (``.../goal`` -> ``.../goal/reply``)."""
+    return f"{key}/reply"
+
+
+def _zbytes(value: Any) -> bytes | None:
+    if value is None:
+        return None
+    return value.to_bytes()
+
+
+def _attachment_id(value: Any) -> str | None:
+    raw = _zbytes(value)
+    if not raw:
+        return None
+    try:
+        return raw.decode("ascii")
+    except UnicodeDecodeError:
+        return None
+
+
+class _Matching:
+    """An Event that is set while a publisher/querier has matching subscribers/queryables."""
+
+    def __init__(self, entity: Any):
+        self.event = threading.Event()
+        self.changed = threading.Condition()
+        self.listener = entity.declare_matching_listener(self._on_status)
+        if entity.matching_status.matching:
+            self.event.set()
+
+    def _on_status(self, status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            self.event.set()
+        else:
+            self.event.clear()
+        with self.changed:
+            self.changed.notify_all()
+
+
+class Subscription:
+    """A live subscription; ``close()`` undeclares it."""
+
+    def __init__(self, bus: "Bus", key: str, subscriber: zenoh.Subscriber):
+        self.bus = bus
+        self.key = key
+        self._subscriber = subscriber
+        self._closed = False
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            try:
+                self._subscriber.undeclare()
+            except zenoh.ZError as exc:  # session already closed
+                log.debug("undeclare subscriber %s: %s", self.key, exc)
+
+
+class Service:
+    """A live queryable; ``close()`` undeclares it."""
+
+    def __init__(self, bus: "Bus", key: str, queryable: zenoh.Queryable):
+        self.bus = bus
+        self.key = key
+        self._queryable = queryable
+        self._closed = False
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            try:
+                self._queryable.undeclare()
+            except zenoh.ZError as exc:
+                log.debug("undeclare queryable %s: %s", self.key, exc)
+
+
+class Bus:
+    """Typed pub/sub and request/reply over one open Zenoh session, optionally recording everything.
+
+    ``with Bus.open(zenoh_config(listen=[ep]), recorder=rec) as bus: bus.publish(keys.plan(), result)``.
+    Callbacks (``subscribe``, ``serve``) run on Zenoh's threads: keep them short, hand work to a queue.
+    A message that fails to decode, or is of the wrong type for its key, is logged and dropped, never
+    delivered half-valid.
+    """
+
+    def __init__(self, session: zenoh.Session, *, recorder: McapRecorder | None = None,
+                 close_session: bool = False):
+        self.session = session
+        self.recorder = recorder
+        self.id = uuid.uuid4().hex[:16]
+        self._close_session = close_session
+        self._sequence = itertools.count(1)
+        self._lock = threading.Lock()
+        self._publishers: dict[str, tuple[zenoh.Publisher, _Matching]] = {}
+        self._queriers: dict[str, tuple[zenoh.Querier, _Matching]] = {}
+        self._entities: list[Subscription | Service] = []
+        self._closed = False
+
+    @classmethod
+    def open(cls, config: zenoh.Config | None = None, *, recorder: McapRecorder | None = None) -> "Bus":
+        """Open a session (``zenoh_config()`` by default) owned by the Bus: closing the Bus closes it."""
+        session = zenoh.open(config if config is not None else zenoh_config())
+        return cls(session, recorder=recorder, close_session=True)
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------------------------------------
+    # Recording: the one call site
+    # ---------------------------------------------------------------------------------------------
+
+    def _next_id(self) -> str:
+        return f"{self.id}/{next(self._sequence)}"
+
+    def _record(self, key: str, schema_name: str, data: bytes, msg: Any, message_id: str | None) -> None:
+        """Write one sent or received message to the recorder, if any (idempotent per message id)."""
+        recorder = self.recorder
+        if recorder is None:
+            return
+        stamp = getattr(getattr(msg, "header", None), "stamp_ns", None)
+        try:
+            recorder.write_encoded(key, schema_name, data, publish_time_ns=stamp, message_id=message_id)
+        except RecorderClosed:
+            log.warning("recorder closed; %s not recorded", key)
+
+    # ---------------------------------------------------------------------------------------------
+    # Pub/sub
+    # ---------------------------------------------------------------------------------------------
+
+    def _publisher(self, key: str) -> tuple[zenoh.Publisher, _Matching]:
+        with self._lock:
+            self._check_open()
+            entry = self._publishers.get(key)
+            if entry is None:
+                publisher = self.session.declare_publisher(key)
+                entry = self._publishers[key] = (publisher, _Matching(publisher))
+            return entry
+
+    def publish(self, key: str, msg: Any) -> None:
+        """Encode ``msg`` with the codec and put it on ``key`` (recorded first, if recording).
+
+        Raises TopicTypeError if ``key`` is a stack key of another message type, UnknownSchema if ``msg``
+        is not a registered type.
+        """
+        codec = codec_mod.codec_for(type(msg))
+        check_type(key, msg)
+        data = codec.encode(msg)
+        message_id = self._next_id()
+        self._record(key, codec.schema_name, data, msg, message_id)
+        publisher, _ = self._publisher(key)
+        publisher.put(data, encoding=encoding_for(codec.schema_name), attachment=message_id.encode("ascii"))
+
+    def wait_for_subscribers(self, key: str, timeout_s: float) -> None:
+        """Block until some subscriber matches ``key`` (so a publish will be delivered); TransportTimeout otherwise."""
+        _, matching = self._publisher(key)
+        if not matching.event.wait(timeout_s):
+            raise TransportTimeout(key, "no subscriber matched", timeout_s)
+
+    def subscribe(self, key: str, callback: Callable[..., None], *, with_key: bool = False) -> Subscription:
+        """Call ``callback(msg)`` (or ``callback(key, msg)`` with ``with_key``) for each valid message on ``key``.
+
+        ``key`` may be a wildcard (``harvest/r1/**``): each sample is decoded by the schema in its encoding.
+        """
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self._closed:
+                return
+            sample_key = str(sample.key_expr)
+            decoded = self._decode(sample_key, sample.encoding, _zbytes(sample.payload), "sample")
+            if decoded is None:
+                return
+            schema_name, data, msg = decoded
+            self._record(sample_key, schema_name, data, msg, _attachment_id(sample.attachment))
+            try:
+                callback(sample_key, msg) if with_key else callback(msg)
+            except Exception:  # never let a user callback kill Zenoh's thread
+                log.exception("subscriber callback for %s raised", sample_key)
+
+        with self._lock:
+            self._check_open()
+            subscription = Subscription(self, key, self.session.declare_subscriber(key, on_sample))
+            self._entities.append(subscription)
+        return subscription
+
+    def _decode(self, key: str, encoding: zenoh.Encoding | None, data: bytes | None,
+                what: str) -> tuple[str, bytes, Any] | None:
+        """(schema, bytes, message) of a received payload, or None after logging why it was dropped."""
+        try:
+            return self._decode_or_raise(key, encoding, data)
+        except (*codec_mod.DECODE_ERRORS, TopicTypeError, TransportError) as exc:
+            log.error("dropped %s on %s: %s", what, key, exc)
+            return None
+
+    @staticmethod
+    def _decode_or_raise(key: str, encoding: zenoh.Encoding | None, data: bytes | None) -> tuple[str, bytes, Any]:
+        if data is None:
+            raise TransportError(f"{key}: no payload")
+        schema_name = schema_from_encoding(encoding)
+        if schema_name is None:
+            try:  # a foreign publisher without our encoding: fall back on the key's one type
+                schema_name = codec_mod.schema_name_for(channel_type(key))
+            except UnknownKey:
+                raise TransportError(f"{key}: encoding {encoding} names no harvest schema") from None
+        msg = codec_mod.decode(schema_name, data)
+        check_type(key, msg)
+        return schema_name, data, msg
+
+    # ---------------------------------------------------------------------------------------------
+    # Request/reply
+    # ---------------------------------------------------------------------------------------------
+
+    def serve(self, key: str, handler: Callable[[Any], Any]) -> Service:
+        """Answer requests on ``key`` with ``handler(request) -> reply`` (a Zenoh queryable).
+
+        A request that fails to decode, or a handler that raises, is answered with an error reply, which
+        the requester raises as RemoteError.
+        """
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                if self._closed:
+                    return
+                query_key = str(query.key_expr)
+                try:
+                    schema_name, data, request = self._decode_or_raise(query_key, query.encoding,
+                                                                       _zbytes(query.payload))
+                except (*codec_mod.DECODE_ERRORS, TopicTypeError, TransportError) as exc:
+                    log.error("bad request on %s: %s", query_key, exc)
+                    query.reply_err(f"bad request: {exc}")
+                    return
+                self._record(query_key, schema_name, data, request, _attachment_id(query.attachment))
+                try:
+                    reply = handler(request)
+                    reply_codec = codec_mod.codec_for(type(reply))
+                    check_type(reply_key(query_key), reply)
+                    reply_data = reply_codec.encode(reply)
+                except Exception as exc:
+                    log.exception("handler for %s raised", query_key)
+                    query.reply_err(f"{type(exc).__name__}: {exc}")
+                    return
+                reply_id = self._next_id()
+                self._record(reply_key(query_key), reply_codec.schema_name, reply_data, reply, reply_id)
+                query.reply(query.key_expr, reply_data, encoding=encoding_for(reply_codec.schema_name),
+                            attachment=reply_id.encode("ascii"))
+            except Exception:
+                log.exception("queryable %s failed", key)
+            finally:
+                query.drop()  # finalise now, so the requester does not wait for its time-out
+
+        with self._lock:
+            self._check_open()
+            service = Service(self, key, self.session.declare_queryable(key, on_query))
+            self._entities.append(service)
+        return service
+
+    def _querier(self, key: str) -> tuple[zenoh.Querier, _Matching]:
+        with self._lock:
+            self._check_open()
+            entry = self._queriers.get(key)
+            if entry is None:
+                querier = self.session.declare_querier(key)
+                entry = self._queriers[key] = (querier, _Matching(querier))
+            return entry
+
+    def wait_for_queryable(self, key: str, timeout_s: float) -> None:
+        """Block until a queryable matches ``key``; TransportTimeout otherwise."""
+        _, matching = self._querier(key)
+        if not matching.event.wait(timeout_s):
+            raise TransportTimeout(key, "no queryable matched", timeout_s)
+
+    def request(self, key: str, msg: Any, timeout_s: float = 5.0) -> Any:
+        """Send ``msg`` to the queryable on ``key`` and return its decoded reply.
+
+        Waits (on a matching event) for a queryable to appear and retries while none answers, up to
+        ``timeout_s`` in all; then raises TransportTimeout. An error reply raises RemoteError; an
+        undecodable reply raises CodecError/InvalidMessage.
+        """
+        deadline = time.monotonic() + timeout_s
+        codec = codec_mod.codec_for(type(msg))
+        check_type(key, msg)
+        data = codec.encode(msg)
+        message_id = self._next_id()
+        self._record(key, codec.schema_name, data, msg, message_id)
+        encoding = encoding_for(codec.schema_name)
+        _, matching = self._querier(key)
+        for attempt in itertools.count():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not matching.event.wait(remaining):
+                raise TransportTimeout(key, "no queryable answered", timeout_s)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TransportTimeout(key, "no queryable answered", timeout_s)
+            replies = self.session.get(key, payload=data, encoding=encoding, attachment=message_id.encode("ascii"),
+                                       timeout=remaining)
+            for reply in replies:
+                if reply.ok is not None:
+                    sample = reply.ok
+                    sample_key = str(sample.key_expr)
+                    schema_name, reply_data, reply_msg = self._decode_or_raise(
+                        reply_key(sample_key), sample.encoding, _zbytes(sample.payload))
+                    self._record(reply_key(sample_key), schema_name, reply_data, reply_msg,
+                                 _attachment_id(sample.attachment))
+                    return reply_msg
+                err = reply.err
+                problem = _zbytes(err.payload).decode("utf-8", "replace") if err is not None else "unknown error"
+                raise RemoteError(key, problem)
+            # Matched, yet no reply: the route to the queryable is still being set up, or it just left.
+            wait = _RETRY_WAIT_S[min(attempt, len(_RETRY_WAIT_S) - 1)]
+            log.debug("request %s: no reply on attempt %d, retrying", key, attempt + 1)
+            with matching.changed:
+                matching.changed.wait(min(wait, max(0.0, deadline - time.monotonic())))
+        raise AssertionError("unreachable")
+
+    # ---------------------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise TransportError("bus is closed")
+
+    def close(self) -> None:
+        """Undeclare everything this Bus declared and, if it opened the session, close it. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            entities, self._entities = self._entities, []
+            publishers, self._publishers = self._publishers, {}
+            queriers, self._queriers = self._queriers, {}
+        for entity in entities:
+            entity.close()
+        for declared, matching in (*publishers.values(), *queriers.values()):
+            for thing in (matching.listener, declared):
+                try:
+                    thing.undeclare()
+                except zenoh.ZError as exc:
+                    log.debug("undeclare: %s", exc)
+        if self._close_session:
+            self.session.close()

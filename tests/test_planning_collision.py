@@ -1,0 +1,82 @@
+"""FclChecker: link boxes against the scene and against each other."""
+import numpy as np
+import pytest
+
+from mapping.collision_scene import CollisionScene
+from mapping.types import CylinderChain, ObstacleMap
+from perception.header import Header
+from perception.types import Label
+from planning.collision import FclChecker, interpolate_segment
+from planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
+from planning.goal_configuration import home_configuration
+from test_planning_scenes import empty_map, make_row
+
+RAIL = 0.0
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return build_crops_arm()
+
+
+def _stem_through(point, instance=7) -> ObstacleMap:
+    pts = np.array([[point[0], point[1], 0.0], [point[0], point[1], 2.0]])
+    return ObstacleMap(Header(0, "world"), b"", 0.01, (CylinderChain(Label.STEM, instance, pts, 0.01),), (), ())
+
+
+def test_cylinder_on_a_link_collides(arm):
+    q = np.zeros(9)
+    q[1] = np.deg2rad(60.0)                                  # swing the arm towards the row
+    world_T_box = world_T_base(RAIL) @ link_poses(arm, make_workspace(arm), q)
+    centre = world_T_box[3, :3, 3]                           # link 4's box centre
+    checker = FclChecker(arm, CollisionScene(_stem_through(centre)), RAIL)
+    assert not checker.is_free(q)
+    report = checker.check(q)
+    assert not report.free
+    assert any(c.link == "link4" and str(c.obstacle) == "STEM 7" for c in report.environment)
+    assert "link4 collides with STEM 7" in report.reason
+    assert checker.is_free(home_configuration(arm))          # folded home stays clear of that stem
+
+
+def test_zero_and_home_are_free(arm):
+    checker = FclChecker(arm, CollisionScene(empty_map()), RAIL)
+    for q in (np.zeros(9), home_configuration(arm)):
+        report = checker.check(q)
+        assert report.free, report.reason
+
+
+def test_folded_configuration_self_collides(arm):
+    q = np.zeros(9)
+    q[4] = np.deg2rad(150.0)          # joint 5 folded: link 5 doubles back, the wrist (link 6) into link 4
+    checker = FclChecker(arm, CollisionScene(empty_map()), RAIL)
+    assert not checker.is_free(q)
+    report = checker.check(q)
+    assert report.self_contacts and not report.environment
+    assert ("link4", "link6") in {(c.link_a, c.link_b) for c in report.self_contacts}
+    assert "self-collision" in report.reason
+    assert FclChecker(arm, CollisionScene(empty_map()), RAIL, self_collision=False).is_free(q)
+
+
+def test_batch_agrees_with_single(arm, rng):
+    checker = FclChecker(arm, CollisionScene(make_row()), RAIL)
+    qs = rng.uniform(arm.lower, arm.upper, size=(40, 9))
+    batch = checker.check_batch(qs)
+    assert batch.dtype == bool and batch.shape == (40,)
+    assert batch.tolist() == [checker.is_free(q) for q in qs]
+    assert batch.tolist() == [checker.check(q).free for q in qs]
+    assert 0 < batch.sum() < 40
+
+
+def test_segment_free(arm):
+    q_a = np.zeros(9)
+    q_b = np.zeros(9)
+    q_b[4] = np.deg2rad(150.0)
+    checker = FclChecker(arm, CollisionScene(empty_map()), RAIL)
+    assert not checker.segment_free(q_a, q_b, 0.01)
+    q_c = np.zeros(9)
+    q_c[1] = 0.3
+    assert checker.segment_free(q_a, q_c, 0.01)
+    qs = interpolate_segment(q_a, q_c, 0.01)
+    assert len(qs) == 31 and np.all(np.abs(np.diff(qs, axis=0)) <= 0.01 + 1e-12)
+    np.testing.assert_array_equal(qs[0], q_a)
+    np.testing.assert_array_equal(qs[-1], q_c)
