@@ -187,9 +187,11 @@ def _array_converter() -> _Converter:
         if len(raw) != count * dtype.itemsize:
             raise _Bad(_join(path, "data"), f"{len(raw)} bytes do not fill shape {tuple(shape)} of {dtype} "
                                            f"({count * dtype.itemsize} bytes)")
-        array = np.frombuffer(raw, dtype=dtype.newbyteorder("<")).reshape(shape)
-        if not _LITTLE_ENDIAN:
-            array = array.astype(dtype)  # native order, so dtype equality checks in __post_init__ hold
+        if _LITTLE_ENDIAN:
+            # The native dtype, not an explicit '<' one: some consumers (Open3D) refuse the '<d' buffer format.
+            array = np.frombuffer(raw, dtype=dtype).reshape(shape)
+        else:
+            array = np.frombuffer(raw, dtype=dtype.newbyteorder("<")).reshape(shape).astype(dtype)
         return array
 
     schema = {

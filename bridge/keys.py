@@ -29,9 +29,9 @@ DEFAULT_ROBOT = "r1"
 CONTROLLERS = ("arm", "rail")
 
 # Robot-relative topics. Camera frames come from ``sim`` by default (the embedded synthetic cameras).
-CAMERA_MODEL_TOPIC = "sim/camera_model"
-RGBD_FRAME_TOPIC = "sim/rgbd_frame"
-STEREO_FRAME_TOPIC = "sim/stereo_frame"
+CAMERA_MODEL_TOPIC = "camera/camera_model"
+RGBD_FRAME_TOPIC = "camera/rgbd_frame"
+STEREO_FRAME_TOPIC = "camera/stereo_frame"
 LABELLED_CLOUD_TOPIC = "perception/labelled_cloud"
 OBSTACLE_MAP_TOPIC = "mapping/obstacle_map"
 TARGET_TOPIC = "planning/target"

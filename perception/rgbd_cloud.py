@@ -14,7 +14,6 @@ from perception.types import Label, LabelledCloud, RgbdFrame
 class RgbdCloudConfig:
     depth_min_m: float = 0.2   # nearer returns are sensor artefacts
     depth_max_m: float = 2.5   # beyond the crop row: the next row, the greenhouse wall
-    stride: int = 1            # pixel stride; 2 quarters the cloud for a coarse map
 
 
 def rgbd_to_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudConfig()) -> LabelledCloud:
@@ -24,18 +23,16 @@ def rgbd_to_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudConfig())
     """
     cam = frame.camera
     depth = np.where((frame.depth >= config.depth_min_m) & (frame.depth <= config.depth_max_m), frame.depth, 0.0)
-    rgbd = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(frame.colour)),
-                                    o3d.t.geometry.Image(np.ascontiguousarray(depth.astype(np.float32))))
-    camera_T_world = np.linalg.inv(cam.world_T_camera)
-    pcd = o3d.t.geometry.PointCloud.create_from_rgbd_image(
-        rgbd, o3d.core.Tensor(cam.intrinsic_matrix), o3d.core.Tensor(camera_T_world),
-        depth_scale=1.0, depth_max=config.depth_max_m, stride=config.stride)
-    if "positions" in pcd.point and len(pcd.point.positions) > 0:
-        points = pcd.point.positions.numpy().astype(np.float32)
-        colours = np.rint(pcd.point.colors.numpy() * 255.0).astype(np.uint8)
-    else:
-        points = np.zeros((0, 3), np.float32)
-        colours = np.zeros((0, 3), np.uint8)
+    # Open3D's legacy back-projection: deterministic and in row-major pixel order (the tensor API's
+    # parallel version returns points in a different order on every call, which would break replay).
+    rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.ascontiguousarray(frame.colour)),
+        o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32)),
+        depth_scale=1.0, depth_trunc=config.depth_max_m, convert_rgb_to_intensity=False)
+    intrinsic = o3d.camera.PinholeCameraIntrinsic(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
+    pcd = o3d.geometry.PointCloud.create_from_rgbd_image(rgbd, intrinsic, np.linalg.inv(cam.world_T_camera))
+    points = np.asarray(pcd.points, dtype=np.float32).reshape(-1, 3)
+    colours = np.rint(np.asarray(pcd.colors).reshape(-1, 3) * 255.0).astype(np.uint8)
     n = len(points)
     return LabelledCloud(Header(frame.header.stamp_ns, "world"), points, colours,
                          np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),

@@ -30,6 +30,11 @@ def test_back_projection_matches_noise_free_depth(scene):
     u = np.rint(k[0, 0] * pc[:, 0] / pc[:, 2] + k[0, 2]).astype(int)
     v = np.rint(k[1, 1] * pc[:, 1] / pc[:, 2] + k[1, 2]).astype(int)
     np.testing.assert_allclose(pc[:, 2], render.true_depth[v, u], atol=1e-5)
+    # Row-major pixel order, deterministic: the same frame gives the same cloud, point for point.
+    assert np.all(np.diff(v * render.frame.camera.width + u) > 0)
+    again = rgbd_to_cloud(render.frame)
+    assert np.array_equal(again.points, cloud.points) and np.array_equal(again.colours, cloud.colours)
+    np.testing.assert_array_equal(cloud.colours, render.frame.colour[v, u])
     np.testing.assert_allclose(cloud.sensor_origin, platform_camera_pose(0.2)[:3, 3])
 
 

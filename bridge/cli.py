@@ -1,0 +1,130 @@
+"""The `harvest` command line. Human text by default, one JSON object with --json."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+
+
+def _add_json(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from bridge.demo import DemoConfig, run_demo
+
+    if args.fruit < 1:
+        print("harvest demo: --fruit must be >= 1", file=sys.stderr)
+        return 2
+    say = (lambda line: None) if args.json else (lambda line: print(line, flush=True))
+    config = DemoConfig(seed=args.seed, fruit=args.fruit, record=args.record or "", controllers=args.controllers)
+    if not args.json:
+        print(f"harvest demo: seed {args.seed}, {args.fruit} fruit, controllers in a {args.controllers}",
+              flush=True)
+    report = run_demo(config, progress=say)
+    summary = report.summary
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{summary['executed']}/{summary['fruit_total']} fruit executed "
+              f"(goal {summary['goal_found']}, path {summary['path_found']}) in {summary['wall_s']:.1f} s")
+        print(f"recorded: {summary['record']}")
+    return 0
+
+
+def cmd_controllers(args: argparse.Namespace) -> int:
+    """Run the simulated robot's controller nodes until SIGINT/SIGTERM."""
+    from bridge.controller_node import ControllerNode
+    from bridge.zenoh_transport import Bus, zenoh_config_from_args
+    from sim.robot import SimRobot
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    robot = SimRobot.create()
+    with Bus.open(zenoh_config_from_args(args)) as bus:
+        nodes = [ControllerNode(bus, robot.arm_controller, args.robot),
+                 ControllerNode(bus, robot.rail_controller, args.robot)]
+        logging.getLogger("harvest").info("controllers up for robot %s", args.robot)
+        stop.wait()
+        for node in nodes:
+            node.close()
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from bridge.session_replay import replay_session
+
+    report = replay_session(args.file)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{args.file}: {report['messages']} messages on {len(report['channels'])} channels, all decoded")
+        for topic, info in sorted(report["channels"].items()):
+            print(f"  {info['count']:6d}  {topic}  [{info['schema']}]")
+        p = report["perception"]
+        print(f"perception re-run on {p['frames']} recorded frames: "
+              f"{p['identical']} identical to the recorded labelled clouds, {p['different']} different")
+    return 0 if report["perception"]["different"] == 0 else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from bridge.zenoh_transport import add_zenoh_arguments
+
+    parser = argparse.ArgumentParser(
+        prog="harvest",
+        description="Perception-to-motion stack for greenhouse harvesting robots: camera frames to executed "
+                    "arm motion, every stage recorded to MCAP.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="harvest fruit on the simulated robot and record the session",
+                       description="Generate a seeded sweet-pepper row, scan it with the simulated RGB-D camera, "
+                                   "map it, plan and execute a harvest motion per fruit through the simulated "
+                                   "arm and rail controllers over Zenoh, recording every stage to MCAP.")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--fruit", type=int, default=3, help="number of fruit in the row to harvest (default 3)")
+    p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/demo-<time>-seed<S>.mcap)")
+    p.add_argument("--controllers", choices=("thread", "process"), default="thread",
+                   help="run the simulated controllers in this process (own Zenoh session) or in a child process")
+    _add_json(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("controllers", help="run the simulated arm and rail controllers as Zenoh nodes",
+                       description="Serve the simulated arm and rail-lift controllers on Zenoh until interrupted.")
+    p.add_argument("--robot", default="r1", help="robot name in the key expressions (default r1)")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_controllers)
+
+    p = sub.add_parser("replay", help="decode a recorded session and re-run perception on its frames",
+                       description="Read an MCAP session (checking CRCs), decode every message, re-run perception "
+                                   "on every recorded RGB-D frame and compare with the recorded labelled clouds. "
+                                   "Exit status 1 if any differs.")
+    p.add_argument("file", help="the .mcap session")
+    _add_json(p)
+    p.set_defaults(func=cmd_replay)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from bridge.codec import CodecError
+    from bridge.replay import ReplayError
+    from bridge.zenoh_transport import TransportError
+    from perception.header import InvalidMessage
+
+    try:
+        return int(args.func(args) or 0)
+    except (FileNotFoundError, InvalidMessage, CodecError, ReplayError, TransportError) as exc:
+        # Expected failures get one clear line; anything else is a bug and keeps its traceback.
+        print(f"harvest {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+"""`harvest demo`: the whole job on the simulated robot, controllers reached over Zenoh, recorded to MCAP."""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from bridge import keys
+from bridge.controller_node import ControllerNode
+from bridge.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from bridge.recorder import McapRecorder
+from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
+from sim.crop_row import CropRowConfig
+from sim.robot import SimRobot, SimRobotConfig
+from sim.world import SimWorld, SimWorldConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class DemoConfig:
+    seed: int = 0
+    fruit: int = 3
+    record: str = ""                       # MCAP path; "" = sessions/demo-<time>-seed<S>.mcap
+    controllers: str = "thread"            # "thread": in this process, own Zenoh session; "process": a child
+    robot: SimRobotConfig = field(default_factory=SimRobotConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class DemoReport:
+    seed: int
+    record: str
+    scan: ScanOutcome
+    fruit: tuple[FruitOutcome, ...]
+    world: SimWorld
+    wall_s: float
+
+    @property
+    def summary(self) -> dict:
+        """The public JSON of `harvest demo --json` (keys are a stable interface)."""
+        return {
+            "fruit_total": len(self.fruit),
+            "goal_found": sum(f.goal_found for f in self.fruit),
+            "path_found": sum(f.path_found for f in self.fruit),
+            "executed": sum(f.executed for f in self.fruit),
+            "record": self.record,
+            "seed": self.seed,
+            "scan": {"frames": self.scan.frames, "points": self.scan.points,
+                     "perception_ms_median": round(self.scan.perception_ms, 1),
+                     "mapping_ms": round(self.scan.mapping_ms, 1),
+                     "fruit_mapped": len(self.scan.obstacle_map.fruit),
+                     "stems_mapped": len(self.scan.obstacle_map.stems)},
+            "fruit": [{"instance": f.instance, "side": f.side, "centre": list(f.centre),
+                       "goal_found": f.goal_found, "path_found": f.path_found, "executed": f.executed,
+                       "goal_ms": round(f.goal_ms, 1), "plan_ms": round(f.plan_ms, 1),
+                       "execute_s": round(f.execute_s, 2), "rail_position": round(f.rail_position, 3),
+                       "final_error": None if np.isnan(f.final_error) else f.final_error,
+                       "reason": f.reason} for f in self.fruit],
+            "wall_s": round(self.wall_s, 2),
+        }
+
+
+def default_record_path(seed: int) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return str(Path("sessions") / f"demo-{stamp}-seed{seed}.mcap")
+
+
+@contextlib.contextmanager
+def controllers_in_thread(endpoint: str, robot_config: SimRobotConfig, robot: str) -> Iterator[SimRobot]:
+    """The simulated robot's controller nodes on their own Zenoh session, connecting to ``endpoint``."""
+    sim_robot = SimRobot.create(robot_config)
+    with Bus.open(zenoh_config(listen=[], connect=[endpoint])) as bus:
+        nodes = [ControllerNode(bus, sim_robot.arm_controller, robot),
+                 ControllerNode(bus, sim_robot.rail_controller, robot)]
+        try:
+            yield sim_robot
+        finally:
+            for node in nodes:
+                node.close()
+
+
+@contextlib.contextmanager
+def controllers_in_process(endpoint: str, robot: str) -> Iterator[subprocess.Popen]:
+    """`harvest controllers` in a child process, connecting to ``endpoint``; stopped on exit."""
+    cmd = [sys.executable, "-m", "bridge.cli", "controllers", "--connect", endpoint, "--robot", robot]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=dict(os.environ))
+    try:
+        yield proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: None) -> DemoReport:
+    """Generate the row, scan it, harvest up to ``config.fruit`` mapped fruit; everything recorded."""
+    t_start = time.perf_counter()
+    rng = np.random.default_rng(config.seed)
+    world = SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=config.fruit)), rng)
+    record = config.record or default_record_path(config.seed)
+    Path(record).parent.mkdir(parents=True, exist_ok=True)
+    endpoint = free_loopback_endpoint()
+    robot = config.pipeline.robot
+    with McapRecorder(record, robot=robot, seed=config.seed) as recorder, \
+            Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus:
+        runner = controllers_in_thread(endpoint, config.robot, robot) if config.controllers == "thread" \
+            else controllers_in_process(endpoint, robot)
+        with runner:
+            pipeline = HarvestPipeline(bus, world.capture, rng, config.pipeline)
+            progress(f"scanning the row ({world.row.x_range[0]:.2f}..{world.row.x_range[1]:.2f} m)")
+            scan = pipeline.scan(world.row.x_range)
+            progress(f"scan: {scan.frames} frames, {scan.points} points, perception {scan.perception_ms:.0f} ms/frame, "
+                     f"mapping {scan.mapping_ms:.0f} ms: {len(scan.obstacle_map.fruit)} fruit, "
+                     f"{len(scan.obstacle_map.stems)} stems mapped")
+            targets = sorted(scan.obstacle_map.fruit, key=lambda f: f.centre[0])[:config.fruit]
+            outcomes = []
+            for i, fruit in enumerate(targets):
+                out = pipeline.harvest(scan.obstacle_map, fruit)
+                outcomes.append(out)
+                progress(describe(i, len(targets), out))
+    return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start)
+
+
+def describe(i: int, n: int, f: FruitOutcome) -> str:
+    head = f"fruit {i + 1}/{n} ({f.side}, x={f.centre[0]:.2f} z={f.centre[2]:.2f} m):"
+    parts = [f"goal {'found' if f.goal_found else 'NOT found'} ({f.goal_ms:.0f} ms)"]
+    if f.goal_found:
+        parts.append(f"path {'found' if f.path_found else 'NOT found'} ({f.plan_ms:.0f} ms)")
+    if f.path_found:
+        parts.append(f"{'executed' if f.executed else 'NOT executed'} ({f.execute_s:.1f} s motion, "
+                     f"final error {1e3 * f.final_error:.2f} mm|mrad)")
+    text = f"{head} " + ", ".join(parts)
+    return text + (f" — {f.reason}" if f.reason else "")

@@ -1,0 +1,226 @@
+"""The harvest job, stage by stage, with every boundary message published on Zenoh and recorded.
+
+scan (rail moves, camera frames) → perception (labelled clouds) → mapping (ObstacleMap) → per fruit:
+target → goal configuration → path (OMPL RRT-Connect) → timed trajectory → rail and arm controllers
+over Zenoh → return to home. Stages are plain library calls; this module only wires them together.
+"""
+from __future__ import annotations
+
+import logging
+import time
+import itertools
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from bridge import keys
+from bridge.controller_node import ControllerClient
+from bridge.zenoh_transport import Bus
+from control.time_parameterisation import TimeParameterisationConfig, time_parameterise
+from control.types import ControllerGoal, ControllerResult, ControllerStatus, JointTrajectory
+from mapping.collision_scene import CollisionScene, CollisionSceneConfig
+from mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
+from mapping.types import FruitPrimitive, ObstacleMap
+from perception.colour_segmenter import ColourSegmenter
+from perception.header import Header
+from perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
+from perception.segmentation import Segmenter
+from perception.types import RgbdFrame
+from planning.collision import FclChecker
+from planning.crops_arm import ArmModel, build_crops_arm
+from planning.goal_configuration import GoalConfig, find_goal, home_configuration
+from planning.rrt_connect import PlannerConfig, plan_rrt_connect
+from planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
+from sim.robot import RAIL_JOINTS, RailConfig
+
+log = logging.getLogger(__name__)
+
+#: Bac 2015 §4 and Fig. 8: eight robot positions P_Robot = 0, 0.1, …, 0.7 m along the rail per fruit.
+ROBOT_POSITIONS_M = tuple(round(0.1 * i, 1) for i in range(8))
+#: Fruit-to-base offset along the rail at P_Robot = 0. Bac 2015 uses 1.5 m to its platform's reference
+#: point, which the paper does not locate; for the DH base frame of Table 1 the arm reaches fruit from
+#: about 0.45 m behind to beyond 0.9 m ahead, so P_Robot = 0 is put at 0.9 m ahead (ASSUMPTION).
+RAIL_OFFSET_AT_P0_M = 0.9
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineConfig:
+    robot: str = keys.DEFAULT_ROBOT
+    scan_step_m: float = 0.35                 # rail step between camera frames during the scan
+    scan_margin_m: float = 0.25               # scan this far beyond the row's ends
+    camera_offset_x_m: float = 0.5            # camera ahead of the arm base along the rail
+    cloud: RgbdCloudConfig = field(default_factory=RgbdCloudConfig)
+    mapping: MapBuilderConfig = field(default_factory=MapBuilderConfig)
+    scene: CollisionSceneConfig = field(default_factory=lambda: CollisionSceneConfig(inflation=0.01))
+    goal: GoalConfig = field(default_factory=GoalConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    timing: TimeParameterisationConfig = field(default_factory=TimeParameterisationConfig)
+    rail: RailConfig = field(default_factory=RailConfig)
+    controller_timeout_s: float = 30.0        # wall-clock allowance beyond a trajectory's duration
+
+
+@dataclass(frozen=True, slots=True)
+class FruitOutcome:
+    """What happened to one target fruit, stage by stage (times in ms unless named _s)."""
+
+    instance: int
+    side: str
+    centre: tuple[float, float, float]
+    goal_found: bool
+    path_found: bool
+    executed: bool
+    goal_ms: float
+    plan_ms: float
+    execute_s: float             # simulated/hardware time of the arm motion to the goal
+    rail_position: float
+    final_error: float           # max |q_final − q_goal| (rad or m); nan when not executed
+    reason: str
+    trajectory: JointTrajectory | None = None    # the executed arm trajectory to the goal
+    arm_goal_id: str = ""                        # the ControllerGoal that carried it
+    goal: GoalConfiguration | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ScanOutcome:
+    frames: int
+    points: int
+    perception_ms: float       # median per frame
+    mapping_ms: float          # insertion of all clouds + primitive fitting
+    obstacle_map: ObstacleMap
+
+
+class HarvestPipeline:
+    """Runs the job on a robot reached through ``bus``; ``capture(camera_x)`` supplies camera frames."""
+
+    def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame], rng: np.random.Generator,
+                 config: PipelineConfig = PipelineConfig(), arm: ArmModel | None = None,
+                 segmenter: Segmenter | None = None):
+        self.bus = bus
+        self.capture = capture
+        self.rng = rng
+        self.config = config
+        self.arm = arm if arm is not None else build_crops_arm()
+        self.segmenter = segmenter if segmenter is not None else ColourSegmenter()
+        self.arm_client = ControllerClient(bus, "arm", config.robot)
+        self.rail_client = ControllerClient(bus, "rail", config.robot)
+        self.home = home_configuration(self.arm)
+        self._goal_numbers = itertools.count(1)   # goal ids are deterministic, so replays compare
+
+    # ------------------------------------------------------------------ motion through the controllers
+    def _execute(self, client: ControllerClient, path: np.ndarray, names: tuple[str, ...],
+                 vmax: np.ndarray, amax: np.ndarray) -> tuple[ControllerResult, JointTrajectory]:
+        """Time-parameterise ``path``, publish the trajectory, run it as a goal; the result and trajectory."""
+        header = Header(time.time_ns(), "base")
+        traj = time_parameterise(path, names, vmax, amax, header, self.config.timing)
+        self.bus.publish(client.keys.trajectory, traj)
+        goal = ControllerGoal(header, f"{client.name}-{next(self._goal_numbers):04d}", traj)
+        result = client.execute(goal, timeout_s=self.config.controller_timeout_s)
+        return result, traj
+
+    def move_rail(self, target_m: float) -> ControllerResult | None:
+        """Drive the platform to ``target_m``; None when already there."""
+        state = self.rail_client.wait_for_state(self.config.controller_timeout_s)
+        now = float(state.position[0])
+        if abs(now - target_m) < 1e-4:
+            return None
+        rc = self.config.rail
+        result, _ = self._execute(self.rail_client, np.array([[now], [target_m]]), RAIL_JOINTS,
+                                  np.array([rc.velocity_m_s]), np.array([rc.acceleration_m_s2]))
+        if result.status is not ControllerStatus.SUCCEEDED:
+            raise RuntimeError(f"rail did not reach {target_m:.3f} m: {result.status.value} {result.reason}")
+        return result
+
+    # ------------------------------------------------------------------ perception and mapping
+    def scan(self, x_range: tuple[float, float]) -> ScanOutcome:
+        """Move along the row taking a frame per step; fuse all into one ObstacleMap."""
+        c = self.config
+        builder = ObstacleMapBuilder(c.mapping)
+        xs = np.arange(x_range[0] - c.scan_margin_m - c.camera_offset_x_m,
+                       x_range[1] + c.scan_margin_m - c.camera_offset_x_m + 1e-9, c.scan_step_m)
+        per_frame, points, map_s = [], 0, 0.0
+        for i, x in enumerate(xs):
+            self.move_rail(float(x))
+            frame = self.capture(float(x) + c.camera_offset_x_m, time.time_ns())
+            self.bus.publish(keys.rgbd_frame(c.robot), frame)
+            t0 = time.perf_counter()
+            cloud = self.segmenter.segment(rgbd_to_cloud(frame, c.cloud))
+            per_frame.append(time.perf_counter() - t0)
+            self.bus.publish(keys.labelled_cloud(c.robot), cloud)
+            points += len(cloud)
+            t0 = time.perf_counter()
+            builder.insert(cloud)
+            map_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        omap = builder.build(time.time_ns())
+        map_s += time.perf_counter() - t0
+        self.bus.publish(keys.obstacle_map(c.robot), omap)
+        return ScanOutcome(len(xs), points, 1e3 * float(np.median(per_frame)) if per_frame else 0.0,
+                           1e3 * map_s, omap)
+
+    # ------------------------------------------------------------------ planning and execution per fruit
+    def goal_for(self, scene: CollisionScene, fruit: FruitPrimitive) -> GoalConfiguration:
+        """Bac 2015 §4: try the eight robot positions, the middle ones first; the first free goal wins.
+
+        (The full rule — most collision-free azimuths, ties to the middle — comes with the azimuth search.)
+        """
+        order = sorted(ROBOT_POSITIONS_M, key=lambda p: (abs(p - 0.35), p))
+        first_reason = ""
+        for p in order:
+            rail = float(fruit.centre[0] - (RAIL_OFFSET_AT_P0_M - p))
+            checker = FclChecker(self.arm, scene, rail)
+            goal = find_goal(self.arm, checker, fruit, rail, self.rng, self.config.goal, start=self.home,
+                             stamp_ns=time.time_ns())
+            if goal.status is GoalStatus.FOUND:
+                return goal
+            first_reason = first_reason or goal.reason
+        return GoalConfiguration(Header(time.time_ns(), "world"), fruit.instance, goal.status, np.zeros(0),
+                                 self.config.goal.phi_ee, abs(fruit.azimuth - self.config.goal.phi_ee),
+                                 float(fruit.centre[0] - RAIL_OFFSET_AT_P0_M),
+                                 f"at all {len(order)} robot positions; at P_Robot={order[0]:.1f} m: {first_reason}")
+
+    def harvest(self, omap: ObstacleMap, fruit: FruitPrimitive) -> FruitOutcome:
+        c = self.config
+        base = dict(instance=fruit.instance, side=fruit.side.name.lower(),
+                    centre=tuple(round(float(v), 4) for v in fruit.centre))
+        self.bus.publish(keys.target(c.robot), HarvestTarget(Header(time.time_ns(), "world"), fruit))
+        scene = CollisionScene(omap, c.scene)
+        t0 = time.perf_counter()
+        goal = self.goal_for(scene, fruit)
+        goal_ms = 1e3 * (time.perf_counter() - t0)
+        self.bus.publish(keys.goal(c.robot), goal)
+        if goal.status is not GoalStatus.FOUND:
+            return FruitOutcome(**base, goal_found=False, path_found=False, executed=False, goal_ms=goal_ms,
+                                plan_ms=0.0, execute_s=0.0, rail_position=goal.rail_position,
+                                final_error=float("nan"), reason=f"no goal: {goal.reason}", goal=goal)
+
+        self.move_rail(goal.rail_position)
+        start = self.arm_client.wait_for_state(c.controller_timeout_s).position
+        checker = FclChecker(self.arm, scene, goal.rail_position)
+        t0 = time.perf_counter()
+        plan = plan_rrt_connect(self.arm, checker, start, goal.q, int(self.rng.integers(1, 2**31)), c.planner,
+                                stamp_ns=time.time_ns())
+        plan_ms = 1e3 * (time.perf_counter() - t0)
+        self.bus.publish(keys.plan(c.robot), plan)
+        if plan.status is not PlanStatus.SUCCESS:
+            return FruitOutcome(**base, goal_found=True, path_found=False, executed=False, goal_ms=goal_ms,
+                                plan_ms=plan_ms, execute_s=0.0, rail_position=goal.rail_position,
+                                final_error=float("nan"), reason=f"no path: {plan.reason}", goal=goal)
+
+        arm = self.arm
+        result, traj = self._execute(self.arm_client, plan.path, arm.joint_names, arm.velocity_limit,
+                                     arm.acceleration_limit)
+        final_error = float(np.max(np.abs(result.final_state.position - goal.q)))
+        executed = result.status is ControllerStatus.SUCCEEDED
+        reason = "" if executed else f"arm {result.status.value}: {result.reason}"
+        # Back to home along the same (checked) path, so the next fruit starts from the fixed start.
+        back = plan.path[::-1].copy()
+        back[0] = result.final_state.position
+        home_result, _ = self._execute(self.arm_client, back, arm.joint_names, arm.velocity_limit,
+                                       arm.acceleration_limit)
+        if home_result.status is not ControllerStatus.SUCCEEDED:
+            raise RuntimeError(f"arm did not return home: {home_result.status.value} {home_result.reason}")
+        return FruitOutcome(**base, goal_found=True, path_found=True, executed=executed, goal_ms=goal_ms,
+                            plan_ms=plan_ms, execute_s=traj.duration_s,
+                            rail_position=goal.rail_position, final_error=final_error, reason=reason,
+                            trajectory=traj, arm_goal_id=result.goal_id, goal=goal)

@@ -1,0 +1,43 @@
+"""Replay a recorded session: decode everything, feed recorded stage inputs back through the stage code."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from bridge import keys
+from bridge.codec import message_diff
+from bridge.replay import read_messages, summarise
+from perception.colour_segmenter import ColourSegmenter
+from perception.rgbd_cloud import rgbd_to_cloud
+
+
+class SessionNotFound(FileNotFoundError):
+    pass
+
+
+def replay_session(path: str) -> dict:
+    """Decode every message of ``path``; re-run perception on each RgbdFrame and diff the LabelledCloud.
+
+    Frames and clouds pair up in recording order (the pipeline publishes a frame, then its cloud).
+    """
+    if not Path(path).is_file():
+        raise SessionNotFound(f"no such session file: {path}")
+    channels = summarise(path)
+    frames, clouds, total = [], [], 0
+    for key, _, msg in read_messages(path):
+        total += 1
+        topic = keys.parse(key)[1]
+        if topic == keys.RGBD_FRAME_TOPIC:
+            frames.append(msg)
+        elif topic == keys.LABELLED_CLOUD_TOPIC:
+            clouds.append(msg)
+    segmenter = ColourSegmenter()
+    identical, diffs = 0, []
+    for frame, recorded in zip(frames, clouds):
+        diff = message_diff(segmenter.segment(rgbd_to_cloud(frame)), recorded)
+        if diff is None:
+            identical += 1
+        else:
+            diffs.append(diff)
+    return {"file": path, "messages": total, "channels": channels,
+            "perception": {"frames": min(len(frames), len(clouds)), "identical": identical,
+                           "different": len(diffs), "first_difference": diffs[0] if diffs else None}}

@@ -1,0 +1,39 @@
+"""The `harvest` console script, run as a user would run it."""
+import json
+import subprocess
+import sys
+
+
+def _harvest(*args, check=True):
+    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True, text=True,
+                          timeout=300, check=check, stdin=subprocess.DEVNULL)
+
+
+def test_demo_json_then_replay(tmp_path):
+    record = tmp_path / "s.mcap"
+    out = _harvest("demo", "--json", "--seed", "0", "--fruit", "2", "--record", str(record))
+    summary = json.loads(out.stdout)
+    for key in ("fruit_total", "goal_found", "path_found", "executed", "record"):
+        assert key in summary
+    assert summary["fruit_total"] == 2 and summary["record"] == str(record) and record.is_file()
+    assert summary["executed"] <= summary["path_found"] <= summary["goal_found"] <= summary["fruit_total"]
+    assert summary["executed"] >= 1
+
+    replay = json.loads(_harvest("replay", "--json", str(record)).stdout)
+    assert replay["perception"]["frames"] >= 1 and replay["perception"]["different"] == 0
+    assert replay["messages"] == sum(c["count"] for c in replay["channels"].values())
+
+
+def test_demo_text_prints_a_line_per_fruit(tmp_path):
+    out = _harvest("demo", "--fruit", "1", "--seed", "3", "--record", str(tmp_path / "t.mcap"))
+    lines = out.stdout.splitlines()
+    assert sum(line.startswith("fruit 1/1") for line in lines) == 1
+    assert any(line.startswith("recorded: ") for line in lines)
+
+
+def test_bad_arguments_are_refused_clearly(tmp_path):
+    out = _harvest("demo", "--fruit", "0", check=False)
+    assert out.returncode == 2 and "--fruit" in out.stderr
+    out = _harvest("replay", str(tmp_path / "missing.mcap"), check=False)
+    assert out.returncode != 0 and "missing.mcap" in out.stderr
+    assert "demo" in _harvest("--help").stdout

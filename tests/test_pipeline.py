@@ -1,0 +1,82 @@
+"""In-process pipeline on a synthetic row: frames → map → goal → path → Zenoh → simulated controllers."""
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from bridge import keys
+from bridge.codec import decode
+from bridge.demo import DemoConfig, run_demo
+from bridge.replay import read_messages
+from mapping.collision_scene import CollisionScene, CollisionSceneConfig
+from planning.collision import FclChecker
+from planning.crops_arm import build_crops_arm
+
+# The boundaries of DESIGN.md, each of which must be a channel of its own in the session file.
+BOUNDARY_KEYS = (keys.rgbd_frame(), keys.labelled_cloud(), keys.obstacle_map(), keys.target(), keys.goal(),
+                 keys.plan(), keys.arm().trajectory, keys.arm().goal, keys.arm().feedback, keys.arm().result,
+                 keys.arm().state, keys.rail().trajectory, keys.rail().goal, keys.rail().result, keys.rail().state)
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    path = tmp_path_factory.mktemp("session") / "demo.mcap"
+    return run_demo(DemoConfig(seed=0, fruit=3, record=str(path)))
+
+
+def test_some_fruit_is_executed_and_every_executed_fruit_reaches_its_goal(demo):
+    executed = [f for f in demo.fruit if f.executed]
+    assert len(executed) >= 1
+    for f in executed:
+        assert f.final_error <= 1e-3, f"fruit {f.instance}: final error {f.final_error}"
+        np.testing.assert_allclose(f.trajectory.q[-1], f.goal.q, atol=1e-9)
+    for f in demo.fruit:
+        assert f.goal_found or f.reason.startswith("no goal")
+
+
+def test_executed_motion_is_collision_free_against_the_true_row_with_fcl(demo):
+    arm = build_crops_arm()
+    truth = CollisionScene(demo.world.row.as_obstacle_map(), CollisionSceneConfig(inflation=0.0))
+    measured = {}
+    for _, _, fb in read_messages(demo.record, topics=[keys.arm().feedback]):
+        measured.setdefault(fb.goal_id, []).append(fb.state.position)
+    for f in (f for f in demo.fruit if f.executed):
+        checker = FclChecker(arm, truth, f.rail_position)
+        # The commanded trajectory interpolated at 5 mrad, then every measured state of that motion.
+        assert checker.path_free(f.trajectory.q, resolution=0.005)
+        states = measured[f.arm_goal_id]
+        assert len(states) >= 5
+        for q in states:
+            assert checker.is_free(q), checker.check(q).reason
+
+
+def test_session_file_has_one_channel_per_boundary_and_every_message_decodes(demo):
+    with open(demo.record, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        for key in BOUNDARY_KEYS:
+            assert key in topics, f"no channel for {key}"
+        assert len(topics) == len(summary.channels), "a topic has more than one channel"
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            assert schema.name and schema.data, f"channel {ch.topic} has no schema"
+            assert keys.channel_type(ch.topic).__name__ == schema.name.rsplit(".", 1)[1]
+        count = 0
+        for schema, channel, message in reader.iter_messages():
+            decode(schema.name, message.data)
+            count += 1
+    assert count == sum(summary.statistics.channel_message_counts.values()) > 50
+
+
+def test_same_seed_same_map_and_goals(demo, tmp_path):
+    again = run_demo(DemoConfig(seed=0, fruit=3, record=str(tmp_path / "again.mcap")))
+    a, b = demo.scan.obstacle_map, again.scan.obstacle_map
+    assert len(a.fruit) == len(b.fruit)
+    for fa, fb in zip(a.fruit, b.fruit):
+        np.testing.assert_array_equal(fa.centre, fb.centre)
+    for fa, fb in zip(demo.fruit, again.fruit):
+        assert (fa.goal_found, fa.path_found, fa.executed) == (fb.goal_found, fb.path_found, fb.executed)
+        if fa.goal_found:
+            np.testing.assert_array_equal(fa.goal.q, fb.goal.q)
+        if fa.path_found:
+            np.testing.assert_array_equal(fa.trajectory.q, fb.trajectory.q)

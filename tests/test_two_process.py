@@ -1,0 +1,68 @@
+"""The controllers in a separate process, goals and trajectories over Zenoh on loopback."""
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bridge import keys
+from bridge.controller_node import ControllerClient
+from bridge.recorder import McapRecorder
+from bridge.replay import summarise
+from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
+from control.time_parameterisation import time_parameterise
+from control.types import ControllerGoal, ControllerStatus
+from perception.header import Header
+from planning.crops_arm import build_crops_arm
+from planning.goal_configuration import home_configuration
+
+WAIT_S = 20.0  # generous: the shared machine may be slow to start a Python process
+
+
+@pytest.fixture
+def controllers_process():
+    endpoint = free_loopback_endpoint()
+    # This side listens; the child connects (peer mode, loopback, multicast scouting off).
+    bus_config = zenoh_config(listen=[endpoint])
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "controllers", "--connect", endpoint],
+                            stdin=subprocess.DEVNULL)
+    try:
+        yield bus_config, proc
+    finally:
+        proc.terminate()
+        proc.wait(timeout=15)
+
+
+def test_trajectories_executed_by_controllers_in_another_process(controllers_process, tmp_path):
+    bus_config, proc = controllers_process
+    arm = build_crops_arm()
+    with McapRecorder(tmp_path / "two.mcap") as rec, Bus.open(bus_config, recorder=rec) as bus:
+        arm_client, rail_client = ControllerClient(bus, "arm"), ControllerClient(bus, "rail")
+        start = arm_client.wait_for_state(WAIT_S)     # event with time-out, no fixed sleep
+        np.testing.assert_allclose(start.position, home_configuration(arm), atol=1e-4)
+        assert proc.poll() is None
+
+        rail_now = rail_client.wait_for_state(WAIT_S).position
+        rail_traj = time_parameterise(np.array([rail_now, rail_now + 0.2]), ("rail",), np.array([0.3]),
+                                      np.array([0.5]), Header(time.time_ns(), "base"))
+        res = rail_client.execute(ControllerGoal(Header(time.time_ns(), "test"), "rail-1", rail_traj), WAIT_S)
+        assert res.status is ControllerStatus.SUCCEEDED, res.reason
+        assert abs(res.final_state.position[0] - (rail_now[0] + 0.2)) <= 1e-3
+
+        goal_q = start.position + np.deg2rad([0, 10, -10, 5, 0, 0, 10, 0, 0]) * np.r_[0, np.ones(8)]
+        traj = time_parameterise(np.stack([start.position, goal_q]), arm.joint_names, arm.velocity_limit,
+                                 arm.acceleration_limit, Header(time.time_ns(), "base"))
+        bus.publish(keys.arm().trajectory, traj)
+        res = arm_client.execute(ControllerGoal(Header(time.time_ns(), "test"), "arm-1", traj), WAIT_S)
+        assert res.status is ControllerStatus.SUCCEEDED, res.reason
+        assert np.max(np.abs(res.final_state.position - goal_q)) <= 1e-3
+        assert arm_client.feedback and arm_client.feedback[-1].goal_id == "arm-1"
+
+        # A goal that breaks the joint limits is refused by the remote controller, with the reason.
+        bad = time_parameterise(np.stack([res.final_state.position, arm.upper + 0.1]), arm.joint_names,
+                                arm.velocity_limit, arm.acceleration_limit, Header(time.time_ns(), "base"))
+        res = arm_client.execute(ControllerGoal(Header(time.time_ns(), "test"), "arm-2", bad), WAIT_S)
+        assert res.status is ControllerStatus.REJECTED and "joint limits" in res.reason
+    channels = summarise(tmp_path / "two.mcap")
+    assert channels[keys.arm().result]["count"] >= 1 and channels[keys.arm().goal]["count"] == 2
