@@ -71,6 +71,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if report["perception"]["different"] == 0 else 1
 
 
+# Modules that add subcommands. Each has ``register(subparsers)`` adding its parser(s) with
+# ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
+COMMAND_MODULES: tuple[str, ...] = ()
+BENCH_MODULES: tuple[str, ...] = ()
+STUDY_MODULES: tuple[str, ...] = ()
+
+
+def _register(modules: tuple[str, ...], subparsers) -> None:
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name).register(subparsers)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from bridge.zenoh_transport import add_zenoh_arguments
 
@@ -106,6 +120,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="the .mcap session")
     _add_json(p)
     p.set_defaults(func=cmd_replay)
+
+    _register(COMMAND_MODULES, sub)
+    if BENCH_MODULES:
+        bench = sub.add_parser("bench", help="speed and accuracy benchmarks (JSON out, medians)",
+                               description="Benchmarks print medians side by side with their baseline.")
+        _register(BENCH_MODULES, bench.add_subparsers(dest="area", required=True))
+    if STUDY_MODULES:
+        study = sub.add_parser("study", help="reproduce the papers' studies on generated rows")
+        _register(STUDY_MODULES, study.add_subparsers(dest="study", required=True))
     return parser
 
 

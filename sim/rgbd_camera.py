@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapping.collision_scene import cylinder_pose_along
 from mapping.types import CylinderChain, FruitPrimitive
 from perception.header import Header
 from perception.open3d_loader import o3d
@@ -50,17 +51,9 @@ def platform_camera_pose(rail_position: float, y: float = -0.25, z: float = 0.9)
 
 
 def _cylinder_between(p0: np.ndarray, p1: np.ndarray, radius: float, resolution: int = 16):
-    axis = p1 - p0
-    length = float(np.linalg.norm(axis))
+    pose, length = cylinder_pose_along(p0, p1)   # the same placement as the collision scene's cylinders
     mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=radius, height=length, resolution=resolution, split=1)
-    z = axis / length
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    rot = np.stack([x, np.cross(z, x), z], axis=1)
-    mesh.rotate(rot, center=np.zeros(3))
-    mesh.translate(0.5 * (p0 + p1))
-    return mesh
+    return mesh.transform(pose)
 
 
 def _chain_mesh(chain: CylinderChain):
