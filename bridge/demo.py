@@ -16,6 +16,7 @@ import numpy as np
 from bridge import keys
 from bridge.controller_node import ControllerNode
 from bridge.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from bridge.foxglove_views import FoxgloveViews
 from bridge.recorder import McapRecorder
 from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
 from sim.crop_row import CropRowConfig
@@ -112,7 +113,7 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     endpoint = free_loopback_endpoint()
     robot = config.pipeline.robot
-    with McapRecorder(record, robot=robot, seed=config.seed) as recorder, \
+    with McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
             Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus:
         runner = controllers_in_thread(endpoint, config.robot, robot) if config.controllers == "thread" \
             else controllers_in_process(endpoint, robot)

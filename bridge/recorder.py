@@ -14,9 +14,10 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from bridge import codec as codec_mod
 from bridge.keys import TopicTypeError, UnknownKey, channel_type
@@ -47,8 +48,12 @@ class McapRecorder:
 
     def __init__(self, path: str | os.PathLike, *, robot: str = "r1", seed: int | None = None,
                  command_line: Sequence[str] | None = None, extra: Mapping[str, str] | None = None,
-                 chunk_size: int = 1 << 20):
+                 chunk_size: int = 1 << 20,
+                 views: Callable[[str, Any], Iterable[tuple[str, Any]]] | None = None):
         self.path = Path(path)
+        # views(key, msg) -> [(topic, protobuf message)]: derived channels for viewers (bridge.foxglove_views).
+        self._views = views
+        self._view_channels: dict[str, int] = {}
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}               # schema name -> MCAP schema id
         self._channels: dict[str, tuple[int, str]] = {}  # key -> (channel id, schema name)
@@ -104,10 +109,11 @@ class McapRecorder:
         header = getattr(msg, "header", None)
         publish_time_ns = getattr(header, "stamp_ns", None)
         self.write_encoded(key, codec.schema_name, data, log_time_ns=log_time_ns,
-                           publish_time_ns=publish_time_ns)
+                           publish_time_ns=publish_time_ns, msg=msg)
 
     def write_encoded(self, key: str, schema_name: str, data: bytes, *, log_time_ns: int | None = None,
-                      publish_time_ns: int | None = None, message_id: str | None = None) -> bool:
+                      publish_time_ns: int | None = None, message_id: str | None = None,
+                      msg: Any = None) -> bool:
         """Record bytes already encoded by the codec for ``schema_name`` (what a Bus sent or received).
 
         ``message_id`` (unique per sent message) makes recording idempotent: a message that a Bus sent
@@ -134,7 +140,37 @@ class McapRecorder:
             self._writer.add_message(channel[0], log_time=log_time, data=bytes(data),
                                      publish_time=publish_time, sequence=sequence & 0xFFFFFFFF)
             self._count += 1
+        if self._views is not None and msg is not None:
+            self._write_views(key, msg, log_time, publish_time)
         return True
+
+    def _write_views(self, key: str, msg: Any, log_time: int, publish_time: int) -> None:
+        """Derived viewer channels (protobuf); a failing view is logged, never loses the canonical message."""
+        try:
+            views = list(self._views(key, msg))
+        except Exception:
+            log.exception("view of %s failed; the canonical message is recorded", key)
+            return
+        for topic, proto in views:
+            data = proto.SerializeToString()
+            with self._lock:
+                if self._closed:
+                    return
+                channel_id = self._view_channels.get(topic)
+                if channel_id is None:
+                    channel_id = self._register_view_channel(topic, proto)
+                self._writer.add_message(channel_id, log_time=log_time, data=data, publish_time=publish_time)
+
+    def _register_view_channel(self, topic: str, proto: Any) -> int:
+        name = proto.DESCRIPTOR.full_name
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            fds = build_file_descriptor_set(type(proto))
+            schema_id = self._writer.register_schema(name=name, encoding="protobuf", data=fds.SerializeToString())
+            self._schemas[name] = schema_id
+        channel_id = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
+        self._view_channels[topic] = channel_id
+        return channel_id
 
     def _register_channel(self, key: str, codec: codec_mod.Codec) -> tuple[int, str]:
         try:  # a stack key must carry its one type, even as the channel's first message

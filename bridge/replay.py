@@ -15,6 +15,10 @@ from mcap.records import Schema
 from bridge import codec as codec_mod
 from bridge.recorder import SESSION_METADATA_NAME
 
+# Suffix of derived viewer channels; defined here (not imported from foxglove_views) so reading a session
+# needs no viewer dependencies.
+VIEW_SUFFIX = "/foxglove"
+
 __all__ = ["HarvestDecoderFactory", "ReplayError", "read_messages", "summarise", "session_metadata"]
 
 
@@ -40,12 +44,14 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
                   ) -> Iterator[tuple[str, int, Any]]:
     """Yield (key, log_time_ns, message) in log-time order, decoded and validated by the codec.
 
-    Raises ReplayError for a channel the registry cannot decode, CodecError/InvalidMessage for a bad
+    Viewer channels (``.../foxglove``, protobuf) are skipped. Raises ReplayError for a channel the registry cannot decode, CodecError/InvalidMessage for a bad
     message, and mcap's CRC errors for a damaged file.
     """
     with open(path, "rb") as stream:
         reader = make_reader(stream, validate_crcs=True)
         for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            if channel.topic.endswith(VIEW_SUFFIX) and channel.message_encoding == "protobuf":
+                continue  # a derived viewer channel (bridge.foxglove_views), not a stage message
             if schema is None:
                 raise ReplayError(f"{path}: channel {channel.topic} has no schema")
             if channel.message_encoding != codec_mod.MESSAGE_ENCODING or schema.encoding != codec_mod.SCHEMA_ENCODING:

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from bridge import keys
 from bridge.codec import message_diff
-from bridge.replay import read_messages, summarise
+from bridge.replay import VIEW_SUFFIX, read_messages, summarise
 from perception.colour_segmenter import ColourSegmenter
 from perception.rgbd_cloud import rgbd_to_cloud
 
@@ -38,6 +38,8 @@ def replay_session(path: str) -> dict:
             identical += 1
         else:
             diffs.append(diff)
-    return {"file": path, "messages": total, "channels": channels,
+    stage_channels = {t: c for t, c in channels.items() if not t.endswith(VIEW_SUFFIX)}
+    views = {t: c for t, c in channels.items() if t.endswith(VIEW_SUFFIX)}
+    return {"file": path, "messages": total, "channels": stage_channels, "view_channels": views,
             "perception": {"frames": min(len(frames), len(clouds)), "identical": identical,
                            "different": len(diffs), "first_difference": diffs[0] if diffs else None}}

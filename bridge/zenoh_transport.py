@@ -286,7 +286,7 @@ class Bus:
             return
         stamp = getattr(getattr(msg, "header", None), "stamp_ns", None)
         try:
-            recorder.write_encoded(key, schema_name, data, publish_time_ns=stamp, message_id=message_id)
+            recorder.write_encoded(key, schema_name, data, publish_time_ns=stamp, message_id=message_id, msg=msg)
         except RecorderClosed:
             log.warning("recorder closed; %s not recorded", key)
 

@@ -22,6 +22,7 @@ def test_demo_json_then_replay(tmp_path):
     replay = json.loads(_harvest("replay", "--json", str(record)).stdout)
     assert replay["perception"]["frames"] >= 1 and replay["perception"]["different"] == 0
     assert replay["messages"] == sum(c["count"] for c in replay["channels"].values())
+    assert all(t.endswith("/foxglove") for t in replay["view_channels"]) and replay["view_channels"]
 
 
 def test_demo_text_prints_a_line_per_fruit(tmp_path):

@@ -6,7 +6,8 @@ from mcap.reader import make_reader
 from bridge import keys
 from bridge.codec import decode
 from bridge.demo import DemoConfig, run_demo
-from bridge.replay import read_messages
+from bridge.replay import VIEW_SUFFIX, read_messages
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mapping.collision_scene import CollisionScene, CollisionSceneConfig
 from planning.collision import FclChecker
 from planning.crops_arm import build_crops_arm
@@ -60,12 +61,41 @@ def test_session_file_has_one_channel_per_boundary_and_every_message_decodes(dem
         for ch in summary.channels.values():
             schema = summary.schemas[ch.schema_id]
             assert schema.name and schema.data, f"channel {ch.topic} has no schema"
-            assert keys.channel_type(ch.topic).__name__ == schema.name.rsplit(".", 1)[1]
+            if ch.topic.endswith(VIEW_SUFFIX):
+                assert ch.message_encoding == "protobuf" and schema.name.startswith("foxglove.")
+            else:
+                assert keys.channel_type(ch.topic).__name__ == schema.name.rsplit(".", 1)[1]
         count = 0
         for schema, channel, message in reader.iter_messages():
-            decode(schema.name, message.data)
-            count += 1
-    assert count == sum(summary.statistics.channel_message_counts.values()) > 50
+            if not channel.topic.endswith(VIEW_SUFFIX):
+                decode(schema.name, message.data)
+                count += 1
+    stage_counts = sum(n for cid, n in summary.statistics.channel_message_counts.items()
+                       if not summary.channels[cid].topic.endswith(VIEW_SUFFIX))
+    assert count == stage_counts > 50
+
+
+def test_foxglove_views_decode_with_an_independent_protobuf_reader(demo):
+    """Clouds, obstacles, images, the arm and the rail are drawable in Foxglove: decode them as protobuf."""
+    clouds = dict(((k, m.header.stamp_ns), m) for k, _, m in read_messages(demo.record, topics=[keys.labelled_cloud()]))
+    seen = set()
+    with open(demo.record, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True, decoder_factories=[ProtobufDecoderFactory()])
+        for schema, channel, message, proto in reader.iter_decoded_messages(
+                topics=[t + VIEW_SUFFIX for t in (keys.labelled_cloud(), keys.obstacle_map(), keys.rgbd_frame(),
+                                                  keys.arm().state, keys.rail().state)]):
+            seen.add(schema.name)
+            if schema.name == "foxglove.PointCloud":
+                cloud = clouds[(keys.labelled_cloud(), proto.timestamp.ToNanoseconds())]
+                assert len(proto.data) == proto.point_stride * len(cloud)
+                label = next(f for f in proto.fields if f.name == "label")
+                labels = np.frombuffer(proto.data, np.uint8)[label.offset::proto.point_stride]
+                np.testing.assert_array_equal(labels, cloud.labels)
+            if schema.name == "foxglove.SceneUpdate" and channel.topic.startswith(keys.obstacle_map()):
+                omap = demo.scan.obstacle_map
+                n_cyl = sum(len(c.points) - 1 for c in (*omap.stems, *omap.wires)) + len(omap.fruit)
+                assert len(proto.entities[0].cylinders) == n_cyl
+    assert seen == {"foxglove.PointCloud", "foxglove.SceneUpdate", "foxglove.RawImage", "foxglove.FrameTransform"}
 
 
 def test_same_seed_same_map_and_goals(demo, tmp_path):

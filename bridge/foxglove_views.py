@@ -1,0 +1,164 @@
+"""Foxglove-drawable views of stage messages, recorded beside the canonical channels.
+
+The canonical channel (JSON, our schema) is what replay decodes; for a person opening the session in
+Foxglove, clouds, obstacles, images and the arm also go to ``<key>/foxglove`` channels as Foxglove's
+protobuf schemas (PointCloud, SceneUpdate, RawImage, FrameTransform). Views are derived, never read back.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf.message import Message
+
+from bridge import keys
+from bridge.replay import VIEW_SUFFIX
+from control.types import JointState
+from mapping.collision_scene import cylinder_pose_along
+from mapping.types import ObstacleMap
+from perception.types import LabelledCloud, RgbdFrame
+from planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
+
+ARM_BASE_FRAME = "arm_base"
+
+# Point layout of the cloud view: x y z (float32) r g b a (uint8) label (uint8) instance (int32).
+_CLOUD_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
+                         ("blue", "u1"), ("alpha", "u1"), ("label", "u1"), ("instance", "<i4")], align=False)
+_FIELD_TYPES = {"<f4": PackedElementField.FLOAT32, "|u1": PackedElementField.UINT8, "<i4": PackedElementField.INT32}
+_LABEL_COLOUR = {"STEM": (0.2, 0.7, 0.2, 0.8), "WIRE": (0.6, 0.6, 0.65, 0.9), "FRUIT": (0.9, 0.15, 0.1, 0.8)}
+
+
+def is_view(topic: str) -> bool:
+    return topic.endswith(VIEW_SUFFIX)
+
+
+def _pose(t: np.ndarray) -> Pose:
+    """4×4 → foxglove Pose (quaternion x, y, z, w)."""
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = (float(v) for v in t[:3, 3])
+    q = _quaternion_xyzw(t[:3, :3])
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = q
+    return p
+
+
+def _quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
+    w = np.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = np.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2
+    y = np.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2
+    z = np.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2
+    x = np.copysign(x, r[2, 1] - r[1, 2])
+    y = np.copysign(y, r[0, 2] - r[2, 0])
+    z = np.copysign(z, r[1, 0] - r[0, 1])
+    return float(x), float(y), float(z), float(w)
+
+
+def _colour(rgba) -> Color:
+    c = Color()
+    c.r, c.g, c.b, c.a = rgba
+    return c
+
+
+def cloud_view(cloud: LabelledCloud) -> PointCloud:
+    data = np.zeros(len(cloud), _CLOUD_DTYPE)
+    data["x"], data["y"], data["z"] = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
+    data["red"], data["green"], data["blue"] = cloud.colours[:, 0], cloud.colours[:, 1], cloud.colours[:, 2]
+    data["alpha"] = 255
+    data["label"], data["instance"] = cloud.labels, cloud.instances
+    msg = PointCloud(frame_id=cloud.header.frame_id, point_stride=_CLOUD_DTYPE.itemsize, data=data.tobytes())
+    msg.timestamp.FromNanoseconds(cloud.header.stamp_ns)
+    msg.pose.orientation.w = 1.0
+    for name in _CLOUD_DTYPE.names:
+        dt, offset = _CLOUD_DTYPE.fields[name]
+        msg.fields.add(name=name, offset=offset, type=_FIELD_TYPES[dt.str])
+    return msg
+
+
+def obstacle_view(omap: ObstacleMap) -> SceneUpdate:
+    update = SceneUpdate()
+    entity = update.entities.add(frame_id=omap.header.frame_id, id="obstacles")
+    entity.timestamp.FromNanoseconds(omap.header.stamp_ns)
+    for chain in (*omap.stems, *omap.wires):
+        for p0, p1 in zip(*chain.segments):
+            pose, length = cylinder_pose_along(p0, p1)
+            cyl = entity.cylinders.add(pose=_pose(pose), color=_colour(_LABEL_COLOUR[chain.label.name]))
+            cyl.size.x = cyl.size.y = 2 * chain.radius
+            cyl.size.z = length
+            cyl.bottom_scale = cyl.top_scale = 1.0
+    for fruit in omap.fruit:
+        t = np.eye(4)
+        t[:3, 3] = fruit.centre
+        cyl = entity.cylinders.add(pose=_pose(t), color=_colour(_LABEL_COLOUR["FRUIT"]))
+        cyl.size.x = cyl.size.y = fruit.width
+        cyl.size.z = fruit.height
+        cyl.bottom_scale = cyl.top_scale = 1.0
+    return update
+
+
+def image_view(frame: RgbdFrame) -> RawImage:
+    h, w = frame.colour.shape[:2]
+    msg = RawImage(frame_id=frame.header.frame_id, width=w, height=h, encoding="rgb8", step=3 * w,
+                   data=np.ascontiguousarray(frame.colour).tobytes())
+    msg.timestamp.FromNanoseconds(frame.header.stamp_ns)
+    return msg
+
+
+def camera_transform(frame: RgbdFrame) -> FrameTransform:
+    t = frame.camera.world_T_camera
+    msg = FrameTransform(parent_frame_id="world", child_frame_id=frame.header.frame_id)
+    msg.timestamp.FromNanoseconds(frame.header.stamp_ns)
+    msg.translation.x, msg.translation.y, msg.translation.z = (float(v) for v in t[:3, 3])
+    q = _quaternion_xyzw(t[:3, :3])
+    msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = q
+    return msg
+
+
+class FoxgloveViews:
+    """Callable ``views(key, msg) -> [(view topic, protobuf message)]`` for McapRecorder."""
+
+    def __init__(self):
+        self._arm = build_crops_arm()
+        self._ws = make_workspace(self._arm)
+        self._boxes = self._arm.link_boxes
+
+    def arm_view(self, state: JointState) -> SceneUpdate:
+        """The arm's collision boxes posed by FK, in the arm base frame."""
+        update = SceneUpdate()
+        entity = update.entities.add(frame_id=ARM_BASE_FRAME, id="arm")
+        entity.timestamp.FromNanoseconds(state.header.stamp_ns)
+        poses = link_poses(self._arm, self._ws, state.position)
+        for box, pose in zip(self._boxes, poses):
+            cube = entity.cubes.add(pose=_pose(pose), color=_colour((0.3, 0.4, 0.9, 0.7)))
+            cube.size.x, cube.size.y, cube.size.z = (float(v) for v in box.size)
+        return update
+
+    def rail_view(self, state: JointState) -> FrameTransform:
+        t = world_T_base(float(state.position[0]))
+        msg = FrameTransform(parent_frame_id="world", child_frame_id=ARM_BASE_FRAME)
+        msg.timestamp.FromNanoseconds(state.header.stamp_ns)
+        msg.translation.x, msg.translation.y, msg.translation.z = (float(v) for v in t[:3, 3])
+        msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = _quaternion_xyzw(t[:3, :3])
+        return msg
+
+    def __call__(self, key: str, msg: Any) -> list[tuple[str, Message]]:
+        if isinstance(msg, LabelledCloud):
+            return [(key + VIEW_SUFFIX, cloud_view(msg))]
+        if isinstance(msg, ObstacleMap):
+            return [(key + VIEW_SUFFIX, obstacle_view(msg))]
+        if isinstance(msg, RgbdFrame):
+            return [(key + VIEW_SUFFIX, image_view(msg)), (key + "/tf" + VIEW_SUFFIX, camera_transform(msg))]
+        if isinstance(msg, JointState):
+            if key == keys.arm().state and len(msg.position) == self._arm.nq:
+                return [(key + VIEW_SUFFIX, self.arm_view(msg))]
+            if key == keys.rail().state and len(msg.position) == 1:
+                return [(key + VIEW_SUFFIX, self.rail_view(msg))]
+        return []
