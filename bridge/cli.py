@@ -14,15 +14,21 @@ def _add_json(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from bridge.config_file import load_config_file
     from bridge.demo import DemoConfig, run_demo
 
-    if args.fruit < 1:
+    config = load_config_file(DemoConfig, args.config) if args.config else DemoConfig()
+    overrides = {name: getattr(args, name) for name in ("seed", "fruit", "record", "controllers")
+                 if getattr(args, name) is not None}
+    config = dataclasses.replace(config, **overrides)
+    if config.fruit < 1:
         print("harvest demo: --fruit must be >= 1", file=sys.stderr)
         return 2
     say = (lambda line: None) if args.json else (lambda line: print(line, flush=True))
-    config = DemoConfig(seed=args.seed, fruit=args.fruit, record=args.record or "", controllers=args.controllers)
     if not args.json:
-        print(f"harvest demo: seed {args.seed}, {args.fruit} fruit, controllers in a {args.controllers}",
+        print(f"harvest demo: seed {config.seed}, {config.fruit} fruit, controllers in a {config.controllers}",
               flush=True)
     report = run_demo(config, progress=say)
     summary = report.summary
@@ -99,11 +105,13 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Generate a seeded sweet-pepper row, scan it with the simulated RGB-D camera, "
                                    "map it, plan and execute a harvest motion per fruit through the simulated "
                                    "arm and rail controllers over Zenoh, recording every stage to MCAP.")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
-    p.add_argument("--fruit", type=int, default=3, help="number of fruit in the row to harvest (default 3)")
+    p.add_argument("--config", metavar="FILE", help="YAML or TOML file of DemoConfig fields (flags override it)")
+    p.add_argument("--seed", type=int, help="seed of every random choice (default 0)")
+    p.add_argument("--fruit", type=int, help="number of fruit in the row to harvest (default 3)")
     p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/demo-<time>-seed<S>.mcap)")
-    p.add_argument("--controllers", choices=("thread", "process"), default="thread",
-                   help="run the simulated controllers in this process (own Zenoh session) or in a child process")
+    p.add_argument("--controllers", choices=("thread", "process"),
+                   help="run the simulated controllers in this process (own Zenoh session, the default) "
+                        "or in a child process")
     _add_json(p)
     p.set_defaults(func=cmd_demo)
 
@@ -137,13 +145,14 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     from bridge.codec import CodecError
+    from bridge.config_file import ConfigError
     from bridge.replay import ReplayError
     from bridge.zenoh_transport import TransportError
     from perception.header import InvalidMessage
 
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, InvalidMessage, CodecError, ReplayError, TransportError) as exc:
+    except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, TransportError) as exc:
         # Expected failures get one clear line; anything else is a bug and keeps its traceback.
         print(f"harvest {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

@@ -37,4 +37,8 @@ def test_bad_arguments_are_refused_clearly(tmp_path):
     assert out.returncode == 2 and "--fruit" in out.stderr
     out = _harvest("replay", str(tmp_path / "missing.mcap"), check=False)
     assert out.returncode != 0 and "missing.mcap" in out.stderr
+    bad = tmp_path / "typo.yaml"
+    bad.write_text("pipeline:\n  planer: {}\n")
+    out = _harvest("demo", "--config", str(bad), check=False)
+    assert out.returncode == 1 and "unknown key 'pipeline.planer'" in out.stderr
     assert "demo" in _harvest("--help").stdout
