@@ -62,7 +62,21 @@ def cmd_controllers(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from bridge.session_replay import replay_session
+    from bridge.session_replay import play_session, replay_session
+
+    if args.publish:
+        from bridge.zenoh_transport import Bus, zenoh_config_from_args
+
+        with Bus.open(zenoh_config_from_args(args)) as bus:
+            def progress(n, total):
+                if not args.json and (n % 100 == 0 or n == total):
+                    print(f"\rpublished {n}/{total}", end="", file=sys.stderr, flush=True)
+            sent = play_session(args.file, bus, args.speed, progress=progress)
+        if args.json:
+            print(json.dumps({"file": args.file, "published": sent, "speed": args.speed}))
+        else:
+            print(f"\n{args.file}: published {sent} messages at {args.speed} speed")
+        return 0
 
     report = replay_session(args.file)
     if args.json:
@@ -123,9 +137,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("replay", help="decode a recorded session and re-run perception on its frames",
                        description="Read an MCAP session (checking CRCs), decode every message, re-run perception "
-                                   "on every recorded RGB-D frame and compare with the recorded labelled clouds. "
-                                   "Exit status 1 if any differs.")
+                                   "on every recorded RGB-D frame and compare with the recorded labelled clouds "
+                                   "(exit status 1 if any differs); or, with --publish, play it onto Zenoh.")
     p.add_argument("file", help="the .mcap session")
+    p.add_argument("--publish", action="store_true",
+                   help="instead of re-running perception, play the session onto Zenoh on its recorded keys")
+    p.add_argument("--speed", choices=("recorded", "max"), default="recorded",
+                   help="with --publish: keep the recorded timing (default) or send as fast as possible")
+    add_zenoh_arguments(p)
     _add_json(p)
     p.set_defaults(func=cmd_replay)
 

@@ -43,3 +43,33 @@ def replay_session(path: str) -> dict:
     return {"file": path, "messages": total, "channels": stage_channels, "view_channels": views,
             "perception": {"frames": min(len(frames), len(clouds)), "identical": identical,
                            "different": len(diffs), "first_difference": diffs[0] if diffs else None}}
+
+
+def play_session(path: str, bus, speed: str = "max", wait_for_subscriber_s: float = 10.0,
+                 progress=lambda n, total: None) -> int:
+    """Publish every recorded stage message of ``path`` on its key, in log-time order; returns the count.
+
+    ``speed`` "recorded" keeps the recorded gaps between messages, "max" sends as fast as Zenoh takes them.
+    Waits up to ``wait_for_subscriber_s`` for a subscriber on the first key so nothing is sent into the void.
+    """
+    import time
+
+    if speed not in ("recorded", "max"):
+        raise ValueError(f"speed must be 'recorded' or 'max', got {speed!r}")
+    if not Path(path).is_file():
+        raise SessionNotFound(f"no such session file: {path}")
+    total = sum(c["count"] for t, c in summarise(path).items() if not t.endswith(VIEW_SUFFIX))
+    sent, first_log, wall0 = 0, None, time.monotonic()
+    for key, log_time, msg in read_messages(path):
+        if first_log is None:
+            first_log = log_time
+            if wait_for_subscriber_s > 0:
+                bus.wait_for_subscribers(key, wait_for_subscriber_s)
+        elif speed == "recorded":
+            ahead = (log_time - first_log) * 1e-9 - (time.monotonic() - wall0)
+            if ahead > 0:
+                time.sleep(ahead)
+        bus.publish(key, msg)
+        sent += 1
+        progress(sent, total)
+    return sent

@@ -299,7 +299,10 @@ class Bus:
             self._check_open()
             entry = self._publishers.get(key)
             if entry is None:
-                publisher = self.session.declare_publisher(key)
+                # BLOCK, not Zenoh's default DROP: a stage message (a frame, a trajectory) must not vanish
+                # under load; the bus carries a few messages per second, not a sensor firehose.
+                publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                           reliability=zenoh.Reliability.RELIABLE)
                 entry = self._publishers[key] = (publisher, _Matching(publisher))
             return entry
 

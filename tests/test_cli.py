@@ -42,3 +42,29 @@ def test_bad_arguments_are_refused_clearly(tmp_path):
     out = _harvest("demo", "--config", str(bad), check=False)
     assert out.returncode == 1 and "unknown key 'pipeline.planer'" in out.stderr
     assert "demo" in _harvest("--help").stdout
+
+
+def test_replay_publishes_the_session_onto_zenoh(tmp_path):
+    """`harvest replay --publish` in a child process; this process subscribes to every key and counts."""
+    import threading
+
+    from bridge import keys
+    from bridge.demo import DemoConfig, run_demo
+    from bridge.replay import VIEW_SUFFIX, summarise
+    from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
+
+    record = tmp_path / "p.mcap"
+    run_demo(DemoConfig(seed=1, fruit=1, record=str(record)))
+    expected = sum(c["count"] for t, c in summarise(record).items() if not t.endswith(VIEW_SUFFIX))
+    endpoint = free_loopback_endpoint()
+    got, done = [], threading.Event()
+    with Bus.open(zenoh_config(listen=[endpoint])) as bus:
+        def on_message(key, msg):
+            got.append(key)
+            if len(got) == expected:
+                done.set()
+        bus.subscribe(keys.robot_wildcard(), on_message, with_key=True)
+        out = _harvest("replay", "--publish", "--speed", "max", "--json", "--connect", endpoint, str(record))
+        assert json.loads(out.stdout)["published"] == expected
+        assert done.wait(20.0), f"received {len(got)} of {expected}"
+    assert keys.obstacle_map() in got and keys.arm().trajectory in got
