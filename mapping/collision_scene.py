@@ -20,7 +20,7 @@ import numpy as np
 from mapping.types import CylinderChain, ObstacleMap
 from perception.types import Label
 
-__all__ = ["CollisionSceneConfig", "ObstacleId", "CollisionScene", "cylinder_pose_along"]
+__all__ = ["CollisionSceneConfig", "ObstacleId", "CollisionScene", "SceneCylinders", "cylinder_pose_along"]
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +67,23 @@ def cylinder_pose_along(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, flo
     return t, length
 
 
+@dataclass(frozen=True, slots=True)
+class SceneCylinders:
+    """Every FCL object of a scene as a plain array row, for batched checkers (same geometry as FCL).
+
+    Row k: a solid capped cylinder with centre ``centre[k]`` (3,) m, unit axis ``axis[k]``, half length
+    ``half_length[k]`` and ``radius[k]`` (m, inflation included); ``label[k]`` (Label value), ``instance[k]``.
+    """
+
+    centre: np.ndarray        # (N, 3) float64
+    axis: np.ndarray          # (N, 3) float64
+    half_length: np.ndarray   # (N,) float64
+    radius: np.ndarray        # (N,) float64
+    label: np.ndarray         # (N,) int64
+    instance: np.ndarray      # (N,) int64
+    segment: np.ndarray       # (N,) int64
+
+
 def _fcl_object(geom: fcl.CollisionGeometry, world_T: np.ndarray) -> fcl.CollisionObject:
     return fcl.CollisionObject(geom, fcl.Transform(world_T[:3, :3], world_T[:3, 3]))
 
@@ -87,6 +104,7 @@ class CollisionScene:
         self._objects: list[fcl.CollisionObject] = []
         self._geoms: list[fcl.CollisionGeometry] = []   # keep python geometries alive
         self._ids: dict[int, ObstacleId] = {}            # id(python geometry) -> obstacle
+        self._rows: list[tuple] = []                      # (centre, axis, half length, radius, id) per object
         for chain in (*obstacle_map.stems, *obstacle_map.wires):
             self._add_chain(chain, m)
         for fruit in obstacle_map.fruit:
@@ -94,7 +112,8 @@ class CollisionScene:
                 continue
             t = np.eye(4)
             t[:3, 3] = fruit.centre
-            self._add(fcl.Cylinder(fruit.radius + m, fruit.height + 2 * m), t, ObstacleId(Label.FRUIT, fruit.instance))
+            self._add(fcl.Cylinder(fruit.radius + m, fruit.height + 2 * m), t, ObstacleId(Label.FRUIT, fruit.instance),
+                      fruit.radius + m, 0.5 * fruit.height + m)
         if exclude_fruit is not None and not any(f.instance == exclude_fruit for f in obstacle_map.fruit):
             log.warning("CollisionScene: excluded fruit %d is not in the map", exclude_fruit)
         self.manager = fcl.DynamicAABBTreeCollisionManager()
@@ -108,12 +127,25 @@ class CollisionScene:
             t, length = cylinder_pose_along(p0, p1)
             if length <= 1e-9:
                 continue
-            self._add(fcl.Cylinder(chain.radius + m, length + 2 * m), t, ObstacleId(chain.label, chain.instance, k))
+            self._add(fcl.Cylinder(chain.radius + m, length + 2 * m), t, ObstacleId(chain.label, chain.instance, k),
+                      chain.radius + m, 0.5 * length + m)
 
-    def _add(self, geom: fcl.CollisionGeometry, world_T: np.ndarray, oid: ObstacleId) -> None:
+    def _add(self, geom: fcl.CollisionGeometry, world_T: np.ndarray, oid: ObstacleId, radius: float,
+             half_length: float) -> None:
         self._geoms.append(geom)
         self._objects.append(_fcl_object(geom, world_T))
         self._ids[id(geom)] = oid
+        self._rows.append((world_T[:3, 3].copy(), world_T[:3, 2].copy(), half_length, radius, oid))
+
+    def cylinders(self) -> SceneCylinders:
+        """The scene's objects as arrays (row order = ``objects`` order), for batched checkers."""
+        rows = self._rows
+        n = len(rows)
+        return SceneCylinders(
+            np.array([r[0] for r in rows], float).reshape(n, 3), np.array([r[1] for r in rows], float).reshape(n, 3),
+            np.array([r[2] for r in rows], float), np.array([r[3] for r in rows], float),
+            np.array([int(r[4].label) for r in rows], np.int64), np.array([r[4].instance for r in rows], np.int64),
+            np.array([r[4].segment for r in rows], np.int64))
 
     def __len__(self) -> int:
         return len(self._objects)

@@ -1,0 +1,421 @@
+"""The fast batched collision checker: sphere octrees of the link boxes (Bac 2015 §2.3.1), in numba.
+
+Each link box is covered by its sphere octree (:mod:`planning.sphere_octree`); spheres are tested
+against the scene's cylinders (wires, stem segments, fruit) with an exact sphere–capped-cylinder test,
+and against the spheres of the other links for self-collision (pairs of ``ArmModel.self_collision_pairs``,
+i.e. without Bac's excluded pairs 1–3, 5–9, 6–9, 7–9). A child level is visited only where its parent
+sphere collides (Bac 2015). Since the spheres cover their box and the cylinder test is exact, the
+checker is conservative: whenever the FCL box reference (:class:`~planning.collision.FclChecker`) finds a
+contact, so does this one; it may also report contacts up to the safety zone (≤ 4 mm) away.
+
+Broad phase: the cylinders are grouped (up to ``group_size`` consecutive segments of one chain, one
+fruit each) under bounding spheres sorted along world x; a link's root sphere only visits the groups in
+its x window. The kernels take a rail mount per configuration, so a batch may mix robot positions, and
+a fruit instance to ignore per configuration (the harvest target).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numba
+import numpy as np
+
+from mapping.collision_scene import CollisionScene, ObstacleId, SceneCylinders
+from perception.types import Label
+from planning.chain import Chain, _mul, chain_of, joint_poses
+from planning.collision import CollisionChecker, CollisionReport, EnvironmentContact, SelfContact
+from planning.crops_arm import ArmModel, world_T_base
+from planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
+
+__all__ = ["FastCheckerConfig", "HitKind", "FastScene", "FastArm", "FastChecker", "check_many"]
+
+log = logging.getLogger(__name__)
+
+#: Spheres are grown by this much (m) so that FCL's numerical tolerance on touching contacts can never
+#: make FCL report a contact the spheres miss.
+_EPS = 1e-6
+
+
+class HitKind(IntEnum):
+    """What the first contact found was: nothing, the environment, or another link."""
+
+    FREE = 0
+    ENVIRONMENT = 1
+    SELF = 2
+
+
+@dataclass(frozen=True, slots=True)
+class FastCheckerConfig:
+    """Sphere octree settings (Bac 2015 §2.3.1) and the broad phase's group size (segments per group)."""
+
+    octree: SphereOctreeConfig = field(default_factory=SphereOctreeConfig)
+    group_size: int = 6
+    self_collision: bool = True
+    self_budget: int = 512
+
+
+@dataclass(frozen=True)
+class FastScene:
+    """A CollisionScene's cylinders with a bounding-sphere broad phase, as flat arrays for the kernels."""
+
+    cylinders: SceneCylinders
+    group_x: np.ndarray       # (G,) sorted group centre x
+    group_centre: np.ndarray  # (G, 3)
+    group_radius: np.ndarray  # (G,)
+    group_start: np.ndarray   # (G,) first member row in ``order``
+    group_count: np.ndarray   # (G,)
+    order: np.ndarray         # (N,) cylinder rows grouped
+    max_group_radius: float
+
+    @classmethod
+    def from_scene(cls, scene: CollisionScene, group_size: int = 6) -> "FastScene":
+        cyl = scene.cylinders()
+        n = len(cyl.radius)
+        groups: list[list[int]] = []
+        k = 0
+        while k < n:
+            run = [k]
+            while (len(run) < group_size and k + 1 < n and cyl.label[k + 1] == cyl.label[k]
+                   and cyl.instance[k + 1] == cyl.instance[k] and cyl.label[k] != int(Label.FRUIT)):
+                k += 1
+                run.append(k)
+            groups.append(run)
+            k += 1
+        centres = np.zeros((len(groups), 3))
+        radii = np.zeros(len(groups))
+        for g, run in enumerate(groups):
+            ends = np.concatenate([cyl.centre[run] + cyl.axis[run] * cyl.half_length[run, None],
+                                   cyl.centre[run] - cyl.axis[run] * cyl.half_length[run, None]])
+            c = 0.5 * (ends.min(axis=0) + ends.max(axis=0))
+            # A capped cylinder lies within `radius` of its axis segment, so this sphere bounds the group.
+            radii[g] = float(np.max(np.linalg.norm(ends - c, axis=1) + np.concatenate([cyl.radius[run]] * 2)))
+            centres[g] = c
+        srt = np.argsort(centres[:, 0], kind="stable") if len(groups) else np.zeros(0, np.int64)
+        order, start, count = [], [], []
+        for g in srt:
+            start.append(len(order))
+            count.append(len(groups[g]))
+            order.extend(groups[g])
+        return cls(cyl, np.ascontiguousarray(centres[srt, 0]), np.ascontiguousarray(centres[srt]), radii[srt],
+                   np.array(start, np.int64), np.array(count, np.int64), np.array(order, np.int64),
+                   float(radii.max()) if len(radii) else 0.0)
+
+
+@dataclass(frozen=True)
+class FastArm:
+    """An arm's chain and the concatenated sphere octrees of its link boxes."""
+
+    arm: ArmModel
+    chain: Chain
+    box_root: np.ndarray       # (B,) root node index per box
+    node_centre: np.ndarray    # (N, 3) in the box frame
+    node_radius: np.ndarray    # (N,)
+    node_first: np.ndarray     # (N,) global index of the first child
+    node_count: np.ndarray     # (N,)
+    pair_i: np.ndarray         # (P,) self-collision pairs (box indices)
+    pair_j: np.ndarray
+    safety_zone: float         # m, the largest over all boxes
+    box_half: np.ndarray       # (B, 3) half edges of the link boxes
+
+    @classmethod
+    def build(cls, arm: ArmModel, octree: SphereOctreeConfig | None = None) -> "FastArm":
+        cfg = octree if octree is not None else SphereOctreeConfig()
+        roots, cs, rs, fs, ns = [], [], [], [], []
+        offset = 0
+        zone = 0.0
+        for box in arm.link_boxes:
+            t = build_sphere_octree(box.size, cfg)
+            roots.append(offset)
+            cs.append(t.centre)
+            rs.append(t.radius + _EPS)
+            fs.append(np.where(t.n_children > 0, t.first_child + offset, 0))
+            ns.append(t.n_children)
+            offset += len(t.radius)
+            zone = max(zone, t.safety_zone)
+        pairs = np.array(arm.self_collision_pairs, np.int64).reshape(-1, 2)
+        return cls(arm, chain_of(arm), np.array(roots, np.int64), np.ascontiguousarray(np.concatenate(cs)),
+                   np.concatenate(rs), np.concatenate(fs).astype(np.int64), np.concatenate(ns).astype(np.int64),
+                   np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1]), zone,
+                   np.array([0.5 * b.size for b in arm.link_boxes], float).reshape(-1, 3))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# kernels
+
+
+@numba.njit(cache=True, inline="always")
+def _sphere_cylinder(px, py, pz, r, oc, oa, oh, orad, k):
+    """Exact: does the ball (p, r) touch the solid capped cylinder k?"""
+    dx = px - oc[k, 0]
+    dy = py - oc[k, 1]
+    dz = pz - oc[k, 2]
+    t = dx * oa[k, 0] + dy * oa[k, 1] + dz * oa[k, 2]
+    rx = dx - t * oa[k, 0]
+    ry = dy - t * oa[k, 1]
+    rz = dz - t * oa[k, 2]
+    rho = np.sqrt(rx * rx + ry * ry + rz * rz)
+    da = abs(t) - oh[k]
+    dr = rho - orad[k]
+    da = da if da > 0.0 else 0.0
+    dr = dr if dr > 0.0 else 0.0
+    return da * da + dr * dr <= r * r
+
+
+@numba.njit(cache=True, inline="always")
+def _node_world(pose, nc, n, out):
+    out[0] = pose[0, 0] * nc[n, 0] + pose[0, 1] * nc[n, 1] + pose[0, 2] * nc[n, 2] + pose[0, 3]
+    out[1] = pose[1, 0] * nc[n, 0] + pose[1, 1] * nc[n, 1] + pose[1, 2] * nc[n, 2] + pose[1, 3]
+    out[2] = pose[2, 0] * nc[n, 0] + pose[2, 1] * nc[n, 1] + pose[2, 2] * nc[n, 2] + pose[2, 3]
+
+
+@numba.njit(cache=True)
+def _box_hits_cylinder(pose, root, nc, nr, nf, nn, oc, oa, oh, orad, k, stack, p):
+    """Octree descent of one box against cylinder k; True when a leaf sphere touches it."""
+    top = 0
+    stack[0] = root
+    top = 1
+    while top > 0:
+        top -= 1
+        n = stack[top]
+        _node_world(pose, nc, n, p)
+        if _sphere_cylinder(p[0], p[1], p[2], nr[n], oc, oa, oh, orad, k):
+            if nn[n] == 0:
+                return True
+            for c in range(nf[n], nf[n] + nn[n]):
+                stack[top] = c
+                top += 1
+    return False
+
+
+@numba.njit(cache=True)
+def _obb_separated(pa, ha, pb, hb, grow):
+    """Separating-axis test of two boxes (poses (4,4), half extents (3,)) each grown by ``grow`` (m)."""
+    r = np.empty((3, 3))
+    ar = np.empty((3, 3))
+    t = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            r[i, j] = pa[0, i] * pb[0, j] + pa[1, i] * pb[1, j] + pa[2, i] * pb[2, j]
+            ar[i, j] = abs(r[i, j]) + 1e-9
+    d0 = pb[0, 3] - pa[0, 3]
+    d1 = pb[1, 3] - pa[1, 3]
+    d2 = pb[2, 3] - pa[2, 3]
+    for i in range(3):
+        t[i] = pa[0, i] * d0 + pa[1, i] * d1 + pa[2, i] * d2
+    a0, a1, a2 = ha[0] + grow, ha[1] + grow, ha[2] + grow
+    b0, b1, b2 = hb[0] + grow, hb[1] + grow, hb[2] + grow
+    a = (a0, a1, a2)
+    b = (b0, b1, b2)
+    for i in range(3):
+        if abs(t[i]) > a[i] + b0 * ar[i, 0] + b1 * ar[i, 1] + b2 * ar[i, 2]:
+            return True
+    for j in range(3):
+        if abs(t[0] * r[0, j] + t[1] * r[1, j] + t[2] * r[2, j]) > a0 * ar[0, j] + a1 * ar[1, j] + a2 * ar[2, j] + b[j]:
+            return True
+    for i in range(3):
+        i1 = (i + 1) % 3
+        i2 = (i + 2) % 3
+        for j in range(3):
+            j1 = (j + 1) % 3
+            j2 = (j + 2) % 3
+            ra = a[i1] * ar[i2, j] + a[i2] * ar[i1, j]
+            rb = b[j1] * ar[i, j2] + b[j2] * ar[i, j1]
+            if abs(t[i2] * r[i1, j] - t[i1] * r[i2, j]) > ra + rb:
+                return True
+    return False
+
+
+@numba.njit(cache=True)
+def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, stack_a, stack_b, budget):
+    """Simultaneous octree descent of two boxes; True when two leaf spheres overlap.
+
+    Conservative work cap: after ``budget`` sphere-pair tests the pair is reported as touching.
+    """
+    pa = np.empty(3)
+    pb = np.empty(3)
+    stack_a[0] = root_a
+    stack_b[0] = root_b
+    top = 1
+    tests = 0
+    while top > 0:
+        tests += 1
+        if tests > budget:
+            return True
+        top -= 1
+        a = stack_a[top]
+        b = stack_b[top]
+        _node_world(pose_a, nc, a, pa)
+        _node_world(pose_b, nc, b, pb)
+        d2 = (pa[0] - pb[0]) ** 2 + (pa[1] - pb[1]) ** 2 + (pa[2] - pb[2]) ** 2
+        rr = nr[a] + nr[b]
+        if d2 <= rr * rr:
+            if nn[a] == 0 and nn[b] == 0:
+                return True
+            if nn[b] == 0 or (nn[a] > 0 and nr[a] >= nr[b]):
+                for c in range(nf[a], nf[a] + nn[a]):
+                    stack_a[top] = c
+                    stack_b[top] = b
+                    top += 1
+            else:
+                for c in range(nf[b], nf[b] + nn[b]):
+                    stack_a[top] = a
+                    stack_b[top] = c
+                    top += 1
+    return False
+
+
+@numba.njit(cache=True)
+def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
+                  parent, placement, axis, prismatic, box_joint, joint_T_box, box_root, box_half, zone, self_budget,
+                  nc, nr, nf, nn, pair_i, pair_j,
+                  gx, gcentre, gradius, gstart, gcount, order, max_gr,
+                  oc, oa, oh, orad, olabel, oinst,
+                  kind, hit_a, hit_b):
+    nb = len(box_joint)
+    poses = np.empty((len(parent), 4, 4))
+    boxes = np.empty((nb, 4, 4))
+    stack = np.empty(4096, np.int64)
+    stack2 = np.empty(4096, np.int64)
+    p = np.empty(3)
+    ng = len(gx)
+    for m in range(qs.shape[0]):
+        joint_poses(parent, placement, axis, prismatic, mounts[m], qs[m], poses)
+        for b in range(nb):
+            _mul(poses[box_joint[b]], joint_T_box[b], boxes[b])
+        kind[m] = 0
+        hit_a[m] = -1
+        hit_b[m] = -1
+        found = False
+        # self-collision first: a handful of root-sphere tests, rarely a descent
+        if self_collision:
+            for k in range(len(pair_i)):
+                i = pair_i[k]
+                j = pair_j[k]
+                # Exact box-box prefilter: the spheres lie within their box grown by its safety zone, so boxes
+                # apart by more than both zones cannot have touching spheres; overlapping boxes (FCL's
+                # contact) always do. Only the band in between needs the octree descent.
+                if _obb_separated(boxes[i], box_half[i], boxes[j], box_half[j], zone):
+                    continue
+                if (not _obb_separated(boxes[i], box_half[i], boxes[j], box_half[j], 0.0)
+                        or _boxes_touch(boxes[i], box_root[i], boxes[j], box_root[j], nc, nr, nf, nn, stack, stack2,
+                                        self_budget)):
+                    kind[m] = 2
+                    hit_a[m] = i
+                    hit_b[m] = j
+                    found = True
+                    break
+        if found:
+            continue
+        skip = skip_fruit[m]
+        for bb in range(nb):
+            b = nb - 1 - bb          # end effector first: it is the link nearest the crop
+            root = box_root[b]
+            _node_world(boxes[b], nc, root, p)
+            cx, cy, cz = p[0], p[1], p[2]
+            r = nr[root]
+            lo = np.searchsorted(gx, cx - r - max_gr)
+            hi = np.searchsorted(gx, cx + r + max_gr, side="right")
+            for g in range(lo, min(hi, ng)):
+                dx = gcentre[g, 0] - cx
+                dy = gcentre[g, 1] - cy
+                dz = gcentre[g, 2] - cz
+                rg = gradius[g] + r
+                if dx * dx + dy * dy + dz * dz > rg * rg:
+                    continue
+                for u in range(gstart[g], gstart[g] + gcount[g]):
+                    o = order[u]
+                    if skip >= 0 and olabel[o] == fruit_label and oinst[o] == skip:
+                        continue
+                    if _sphere_cylinder(cx, cy, cz, r, oc, oa, oh, orad, o):
+                        if _box_hits_cylinder(boxes[b], root, nc, nr, nf, nn, oc, oa, oh, orad, o, stack, p):
+                            kind[m] = 1
+                            hit_a[m] = b
+                            hit_b[m] = o
+                            found = True
+                            break
+                        _node_world(boxes[b], nc, root, p)   # p was reused by the descent
+                if found:
+                    break
+            if found:
+                break
+
+
+def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_bases: np.ndarray,
+               skip_fruit: np.ndarray | None = None, self_collision: bool = True, self_budget: int = 512
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First contact of each configuration: (kind (M,) int8 HitKind, box (M,), obstacle row or other box (M,)).
+
+    ``qs`` (M, n); ``world_T_bases`` (M, 4, 4) mounts; ``skip_fruit`` (M,) fruit instance to ignore (−1: none).
+    ``self_budget``: sphere-pair tests allowed per link pair whose boxes are closer than the safety zone
+    but do not overlap; past it the pair counts as colliding (conservative, bounds the time per check).
+    """
+    qs = np.ascontiguousarray(np.atleast_2d(qs), dtype=float)
+    m = len(qs)
+    ch = fast_arm.chain
+    if qs.shape[1] != ch.nq:
+        raise ValueError(f"check_many: configurations need {ch.nq} joints, got {qs.shape[1]}")
+    mounts = np.ascontiguousarray(np.broadcast_to(np.asarray(world_T_bases, float), (m, 4, 4)))
+    skip = (np.full(m, -1, np.int64) if skip_fruit is None
+            else np.ascontiguousarray(np.broadcast_to(np.asarray(skip_fruit, np.int64), (m,))))
+    kind = np.empty(m, np.int8)
+    a = np.empty(m, np.int64)
+    b = np.empty(m, np.int64)
+    c = scene.cylinders
+    _check_kernel(qs, mounts, skip, int(Label.FRUIT), bool(self_collision),
+                  ch.parent, ch.placement, ch.axis, ch.prismatic, ch.box_joint, ch.joint_T_box, fast_arm.box_root,
+                  fast_arm.box_half, fast_arm.safety_zone + _EPS, self_budget,
+                  fast_arm.node_centre, fast_arm.node_radius, fast_arm.node_first, fast_arm.node_count,
+                  fast_arm.pair_i, fast_arm.pair_j,
+                  scene.group_x, scene.group_centre, scene.group_radius, scene.group_start, scene.group_count,
+                  scene.order, scene.max_group_radius,
+                  c.centre, c.axis, c.half_length, c.radius, c.label, c.instance, kind, a, b)
+    return kind, a, b
+
+
+class FastChecker(CollisionChecker):
+    """Sphere-octree checker at one rail position, conservative against :class:`FclChecker`.
+
+    ``check`` reports the first contact found (not every contact, unlike FCL's). Not thread-safe only in
+    the sense that it keeps a counter; the kernels themselves share nothing.
+    """
+
+    def __init__(self, arm: ArmModel, scene: CollisionScene, rail_position: float,
+                 config: FastCheckerConfig | None = None, *, fast_arm: FastArm | None = None,
+                 fast_scene: FastScene | None = None):
+        self.config = config if config is not None else FastCheckerConfig()
+        self.arm = arm
+        self.scene = scene
+        self.rail_position = float(rail_position)
+        self.world_T_base = world_T_base(self.rail_position)
+        self.fast_arm = fast_arm if fast_arm is not None else FastArm.build(arm, self.config.octree)
+        self.fast_scene = fast_scene if fast_scene is not None else FastScene.from_scene(scene, self.config.group_size)
+        self.n_checks = 0
+
+    def _run(self, qs: np.ndarray):
+        qs = np.atleast_2d(np.asarray(qs, float))
+        self.n_checks += len(qs)
+        return check_many(self.fast_arm, self.fast_scene, qs, self.world_T_base, None, self.config.self_collision,
+                          self.config.self_budget)
+
+    def is_free(self, q: np.ndarray) -> bool:
+        return bool(self._run(q)[0][0] == HitKind.FREE)
+
+    def check_batch(self, qs: np.ndarray) -> np.ndarray:
+        return self._run(qs)[0] == HitKind.FREE
+
+    def check(self, q: np.ndarray) -> CollisionReport:
+        q = np.array(q, dtype=float)
+        kind, a, b = (x[0] for x in self._run(q))
+        boxes = self.arm.link_boxes
+        env: tuple[EnvironmentContact, ...] = ()
+        selfc: tuple[SelfContact, ...] = ()
+        if kind == HitKind.ENVIRONMENT:
+            c = self.fast_scene.cylinders
+            env = (EnvironmentContact(boxes[a].name, ObstacleId(Label(int(c.label[b])), int(c.instance[b]),
+                                                                int(c.segment[b]))),)
+        elif kind == HitKind.SELF:
+            selfc = (SelfContact(boxes[a].name, boxes[b].name),)
+        q.flags.writeable = False
+        return CollisionReport(q, env, selfc)
