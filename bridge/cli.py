@@ -54,10 +54,41 @@ def cmd_controllers(args: argparse.Namespace) -> int:
     with Bus.open(zenoh_config_from_args(args)) as bus:
         nodes = [ControllerNode(bus, robot.arm_controller, args.robot),
                  ControllerNode(bus, robot.rail_controller, args.robot)]
+        if args.camera:
+            import numpy as np
+
+            from bridge.camera_node import SimCameraNode
+            from bridge.pipeline import PipelineConfig
+            from sim.crop_row import CropRowConfig
+            from sim.world import SimWorld, SimWorldConfig
+
+            world = SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=args.fruit)), np.random.default_rng(args.seed))
+            nodes.append(SimCameraNode(bus, world, PipelineConfig().camera_offset_x_m, args.robot))
+            print(json.dumps({"row_x_range_m": list(world.row.x_range)}), flush=True)
         logging.getLogger("harvest").info("controllers up for robot %s", args.robot)
         stop.wait()
         for node in nodes:
             node.close()
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from bridge.config_file import load_config_file
+    from bridge.run import RunConfig, run_session
+    from bridge.zenoh_transport import zenoh_config_from_args
+
+    config = load_config_file(RunConfig, args.config) if args.config else RunConfig()
+    if args.record:
+        config = dataclasses.replace(config, record=args.record)
+    say = (lambda line: None) if args.json else (lambda line: print(line, flush=True))
+    report = run_session(config, zenoh_config_from_args(args), progress=say)
+    summary = report.summary
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{summary['executed']}/{summary['fruit_total']} fruit executed; recorded: {summary['record']}")
     return 0
 
 
@@ -132,8 +163,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("controllers", help="run the simulated arm and rail controllers as Zenoh nodes",
                        description="Serve the simulated arm and rail-lift controllers on Zenoh until interrupted.")
     p.add_argument("--robot", default="r1", help="robot name in the key expressions (default r1)")
+    p.add_argument("--camera", action="store_true",
+                   help="also stream the simulated platform camera of a seeded row (prints the row's x range)")
+    p.add_argument("--seed", type=int, default=0, help="with --camera: seed of the simulated row")
+    p.add_argument("--fruit", type=int, default=3, help="with --camera: fruit in the simulated row")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_controllers)
+
+    p = sub.add_parser("run", help="harvest a row segment with a robot on the network (Zenoh camera, controllers)",
+                       description="Deployment: frames come from the camera node on harvest/<robot>/camera/"
+                                   "rgbd_frame, motion goes to the arm and rail controller nodes; the session is "
+                                   "recorded. Configure the row segment, fruit limit and every stage in --config.")
+    p.add_argument("--config", metavar="FILE", help="YAML or TOML file of RunConfig fields")
+    p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/run-<time>.mcap)")
+    add_zenoh_arguments(p)
+    _add_json(p)
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("replay", help="decode a recorded session and re-run perception on its frames",
                        description="Read an MCAP session (checking CRCs), decode every message, re-run perception "

@@ -119,18 +119,26 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
             else controllers_in_process(endpoint, robot)
         with runner:
             pipeline = HarvestPipeline(bus, world.capture, rng, config.pipeline)
-            progress(f"scanning the row ({world.row.x_range[0]:.2f}..{world.row.x_range[1]:.2f} m)")
-            scan = pipeline.scan(world.row.x_range)
-            progress(f"scan: {scan.frames} frames, {scan.points} points, perception {scan.perception_ms:.0f} ms/frame, "
-                     f"mapping {scan.mapping_ms:.0f} ms: {len(scan.obstacle_map.fruit)} fruit, "
-                     f"{len(scan.obstacle_map.stems)} stems mapped")
-            targets = sorted(scan.obstacle_map.fruit, key=lambda f: f.centre[0])[:config.fruit]
-            outcomes = []
-            for i, fruit in enumerate(targets):
-                out = pipeline.harvest(scan.obstacle_map, fruit)
-                outcomes.append(out)
-                progress(describe(i, len(targets), out))
+            scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
     return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start)
+
+
+def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
+                progress: Callable[[str], None]) -> tuple[ScanOutcome, list[FruitOutcome]]:
+    """Scan the row segment, then harvest up to ``fruit_limit`` mapped fruit (0 = all) in rail order."""
+    progress(f"scanning the row ({x_range[0]:.2f}..{x_range[1]:.2f} m)")
+    scan = pipeline.scan(x_range)
+    progress(f"scan: {scan.frames} frames, {scan.points} points, perception {scan.perception_ms:.0f} ms/frame, "
+             f"mapping {scan.mapping_ms:.0f} ms: {len(scan.obstacle_map.fruit)} fruit, "
+             f"{len(scan.obstacle_map.stems)} stems mapped")
+    targets = sorted(scan.obstacle_map.fruit, key=lambda f: f.centre[0])
+    targets = targets[:fruit_limit] if fruit_limit > 0 else targets
+    outcomes = []
+    for i, fruit in enumerate(targets):
+        out = pipeline.harvest(scan.obstacle_map, fruit)
+        outcomes.append(out)
+        progress(describe(i, len(targets), out))
+    return scan, outcomes
 
 
 def describe(i: int, n: int, f: FruitOutcome) -> str:

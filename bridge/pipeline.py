@@ -91,13 +91,19 @@ class ScanOutcome:
 
 
 class HarvestPipeline:
-    """Runs the job on a robot reached through ``bus``; ``capture(camera_x)`` supplies camera frames."""
+    """Runs the job on a robot reached through ``bus``.
+
+    ``capture(camera_x, stamp_ns)`` supplies a camera frame once the platform stands still; with
+    ``publish_frames`` the pipeline puts each frame on the bus (a local camera), otherwise the frame
+    came from the bus already (a camera node) and is recorded as received.
+    """
 
     def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame], rng: np.random.Generator,
                  config: PipelineConfig = PipelineConfig(), arm: ArmModel | None = None,
-                 segmenter: Segmenter | None = None):
+                 segmenter: Segmenter | None = None, publish_frames: bool = True):
         self.bus = bus
         self.capture = capture
+        self.publish_frames = publish_frames
         self.rng = rng
         self.config = config
         self.arm = arm if arm is not None else build_crops_arm()
@@ -142,7 +148,8 @@ class HarvestPipeline:
         for i, x in enumerate(xs):
             self.move_rail(float(x))
             frame = self.capture(float(x) + c.camera_offset_x_m, time.time_ns())
-            self.bus.publish(keys.rgbd_frame(c.robot), frame)
+            if self.publish_frames:
+                self.bus.publish(keys.rgbd_frame(c.robot), frame)
             t0 = time.perf_counter()
             cloud = self.segmenter.segment(rgbd_to_cloud(frame, c.cloud))
             per_frame.append(time.perf_counter() - t0)

@@ -123,12 +123,13 @@ def _insert(conf: zenoh.Config, key: str, json5_value: str) -> None:
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """The zenoh-python examples' options: --mode, --connect/-e, --listen/-l, --config/-c, --cfg."""
+    """The zenoh-python examples' options: --mode, --connect/-e, --listen/-l, --cfg, and the JSON5 file as
+    --zenoh-config (the examples' --config; here --config names the stack's own config file)."""
     group = parser.add_argument_group("zenoh")
     group.add_argument("--mode", "-m", choices=["peer", "client", "router"], help="zenoh session mode")
     group.add_argument("--connect", "-e", action="append", metavar="ENDPOINT", help="endpoint to connect to")
     group.add_argument("--listen", "-l", action="append", metavar="ENDPOINT", help="endpoint to listen on")
-    group.add_argument("--config", "-c", metavar="FILE", help="zenoh JSON5 configuration file")
+    group.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
     group.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
                        help="configuration override, e.g. --cfg 'connect/endpoints:[\"tcp/127.0.0.1:7447\"]'")
     group.add_argument("--multicast-scouting", action="store_true", default=None,
@@ -138,7 +139,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
 def zenoh_config_from_args(args: argparse.Namespace) -> zenoh.Config:
     """zenoh_config from options added by :func:`add_zenoh_arguments`."""
     return zenoh_config(args.mode, args.listen, args.connect, args.multicast_scouting,
-                        config_file=args.config, overrides=args.cfg)
+                        config_file=args.zenoh_config, overrides=args.cfg)
 
 
 # --------------------------------------------------------------------------------------------------

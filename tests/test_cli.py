@@ -46,6 +46,7 @@ def test_bad_arguments_are_refused_clearly(tmp_path):
 
 def test_replay_publishes_the_session_onto_zenoh(tmp_path):
     """`harvest replay --publish` in a child process; this process subscribes to every key and counts."""
+    import collections
     import threading
 
     from bridge import keys
@@ -55,16 +56,17 @@ def test_replay_publishes_the_session_onto_zenoh(tmp_path):
 
     record = tmp_path / "p.mcap"
     run_demo(DemoConfig(seed=1, fruit=1, record=str(record)))
-    expected = sum(c["count"] for t, c in summarise(record).items() if not t.endswith(VIEW_SUFFIX))
+    expected = {t: c["count"] for t, c in summarise(record).items() if not t.endswith(VIEW_SUFFIX)}
+    total = sum(expected.values())
     endpoint = free_loopback_endpoint()
     got, done = [], threading.Event()
     with Bus.open(zenoh_config(listen=[endpoint])) as bus:
         def on_message(key, msg):
             got.append(key)
-            if len(got) == expected:
+            if len(got) >= total:
                 done.set()
         bus.subscribe(keys.robot_wildcard(), on_message, with_key=True)
         out = _harvest("replay", "--publish", "--speed", "max", "--json", "--connect", endpoint, str(record))
-        assert json.loads(out.stdout)["published"] == expected
-        assert done.wait(20.0), f"received {len(got)} of {expected}"
-    assert keys.obstacle_map() in got and keys.arm().trajectory in got
+        assert json.loads(out.stdout)["published"] == total
+        assert done.wait(20.0), f"received {len(got)} of {total}"
+    assert dict(collections.Counter(got)) == expected

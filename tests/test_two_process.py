@@ -66,3 +66,26 @@ def test_trajectories_executed_by_controllers_in_another_process(controllers_pro
         assert res.status is ControllerStatus.REJECTED and "joint limits" in res.reason
     channels = summarise(tmp_path / "two.mcap")
     assert channels[keys.arm().result]["count"] >= 1 and channels[keys.arm().goal]["count"] == 2
+
+
+def test_harvest_run_against_a_simulated_robot_in_another_process(tmp_path):
+    """`harvest run` drives a robot it reaches only over Zenoh: camera node and controllers in a child."""
+    import json
+
+    from bridge.replay import read_messages
+    from bridge.run import RunConfig, run_session
+
+    endpoint = free_loopback_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "controllers", "--camera", "--seed", "0",
+                             "--fruit", "2", "--connect", endpoint],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True)
+    try:
+        row = json.loads(proc.stdout.readline())     # the child announces its row once it is up
+        config = RunConfig(row_x_range_m=tuple(row["row_x_range_m"]), fruit=2, record=str(tmp_path / "run.mcap"))
+        report = run_session(config, zenoh_config(listen=[endpoint]))
+    finally:
+        proc.terminate()
+        proc.wait(timeout=15)
+    assert report.summary["executed"] >= 1
+    frames = [m for _, _, m in read_messages(report.record, topics=[keys.rgbd_frame()])]
+    assert len(frames) >= report.scan.frames   # frames arrived over Zenoh and were recorded as received

@@ -1,0 +1,56 @@
+"""`harvest run`: the harvest job against a robot on the network (camera and controllers as Zenoh nodes)."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from bridge.camera_node import ZenohCamera
+from bridge.demo import harvest_row
+from bridge.foxglove_views import FoxgloveViews
+from bridge.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from bridge.recorder import McapRecorder
+from bridge.zenoh_transport import Bus
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    """A deployment: which row segment to harvest, how many fruit, where to record."""
+
+    row_x_range_m: tuple[float, float] = (0.0, 1.0)   # rail coordinates of the row segment to harvest
+    fruit: int = 0                                     # 0 = every mapped fruit
+    seed: int = 0                                      # seeds the planner's random choices
+    record: str = ""                                   # "" = sessions/run-<time>.mcap
+    camera_timeout_s: float = 10.0
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class RunReport:
+    record: str
+    scan: ScanOutcome
+    fruit: tuple[FruitOutcome, ...]
+    wall_s: float
+
+    @property
+    def summary(self) -> dict:
+        return {"fruit_total": len(self.fruit), "goal_found": sum(f.goal_found for f in self.fruit),
+                "path_found": sum(f.path_found for f in self.fruit), "executed": sum(f.executed for f in self.fruit),
+                "record": self.record, "frames": self.scan.frames, "wall_s": round(self.wall_s, 2),
+                "fruit": [{"instance": f.instance, "side": f.side, "centre": list(f.centre),
+                           "executed": f.executed, "reason": f.reason} for f in self.fruit]}
+
+
+def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] = lambda line: None) -> RunReport:
+    t0 = time.perf_counter()
+    record = config.record or str(Path("sessions") / f"run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    with McapRecorder(record, robot=config.pipeline.robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
+            Bus.open(zenoh_conf, recorder=recorder) as bus:
+        camera = ZenohCamera(bus, config.pipeline.robot, config.camera_timeout_s)
+        pipeline = HarvestPipeline(bus, camera.capture, np.random.default_rng(config.seed), config.pipeline,
+                                   publish_frames=False)
+        scan, outcomes = harvest_row(pipeline, config.row_x_range_m, config.fruit, progress)
+    return RunReport(record, scan, tuple(outcomes), time.perf_counter() - t0)
