@@ -42,7 +42,7 @@ class ControllerNode:
 
     def _on_goal(self, goal: ControllerGoal) -> ControllerResult:
         with self._lock:
-            if self._worker is not None and self._worker.is_alive():
+            if self._active_goal:
                 return self._reply(goal, ControllerStatus.REJECTED, f"busy with goal {self._active_goal}")
             reason = self.controller.validate(goal)
             if reason:
@@ -67,6 +67,9 @@ class ControllerNode:
         except Exception as exc:  # a bug must still end the goal with a result, not leave the client waiting
             log.exception("controller %s crashed on goal %s", self.controller.name, goal.goal_id)
             result = self._reply(goal, ControllerStatus.ABORTED, f"controller error: {exc}")
+        # Free the controller before announcing the result: a client may send its next goal at once.
+        with self._lock:
+            self._active_goal = ""
         self.bus.publish(self.keys.state, result.final_state)
         self.bus.publish(self.keys.result, result)
 
@@ -77,7 +80,7 @@ class ControllerNode:
     def _idle_loop(self) -> None:
         period = 1.0 / self.idle_state_hz
         while not self._stop.wait(period):
-            if self._worker is None or not self._worker.is_alive():
+            if not self._active_goal:
                 try:
                     self.bus.publish(self.keys.state, self.controller.state())
                 except Exception as exc:  # the bus closed under us: stop quietly
