@@ -22,6 +22,7 @@ class PrimitiveFitConfig:
     fruit_band_fraction: float = 0.15   # circle fit on points within ±15 % of the height about the middle
     stem_radius_range_m: tuple[float, float] = (0.004, 0.02)
     stem_min_points: int = 30
+    stem_min_height_m: float = 0.15                   # a stem spans the view; a stray leaf patch does not
     stem_z_extent_m: tuple[float, float] = (0.0, 2.0)  # stems continue beyond the view: extend to these
     wire_radius_m: float = 0.0015
     wire_bin_m: float = 0.03                          # wire polyline: one vertex per height bin
@@ -41,7 +42,7 @@ def fit_circle_xy(xy: np.ndarray) -> tuple[np.ndarray, float]:
 def fit_stem(points: np.ndarray, instance: int, view_origin: np.ndarray, extra_radius: float,
              config: PrimitiveFitConfig) -> CylinderChain | None:
     """A straight stem through the points (PCA axis), set back to the true axis, extended in z."""
-    if len(points) < config.stem_min_points:
+    if len(points) < config.stem_min_points or np.ptp(points[:, 2]) < config.stem_min_height_m:
         return None
     centroid = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)

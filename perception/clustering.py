@@ -6,6 +6,13 @@ import numpy as np
 from perception.open3d_loader import o3d
 
 
+def voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:
+    """One int64 key per point for its voxel of edge ``cell`` (packs the three indices, 21 bits each)."""
+    idx = np.floor(points / cell).astype(np.int64)
+    idx -= idx.min(axis=0)
+    return (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
+
+
 def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """Cluster ids (N,) int32 with -1 for noise, ordered by cluster size (largest = 0).
 
@@ -14,13 +21,14 @@ def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     A voxel cluster survives when it holds at least ``min_points`` raw points.
     """
     n = len(points)
-    if n < min_points:
+    if n < min_points or n == 0:
         return np.full(n, -1, np.int32)
-    keys = np.floor(points / (0.5 * eps)).astype(np.int64)
-    cells, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    cell = 0.5 * eps
+    keys = voxel_keys(points, cell)
+    _, first, inverse, counts = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
-    centres = (cells + 0.5) * (0.5 * eps)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres))
+    centres = (np.floor(points[first] / cell) + 0.5) * cell
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres.astype(np.float64)))
     cell_ids = np.asarray(pcd.cluster_dbscan(eps=eps, min_points=1, print_progress=False), np.int32)
     valid = cell_ids >= 0
     if not valid.any():

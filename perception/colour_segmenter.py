@@ -1,89 +1,241 @@
-"""Colour-and-geometry segmenter: HSV classes per point, then 3-D clustering into instances.
+"""Colour-and-geometry segmenter: per-point colour classes, then shape fits that settle what colour cannot.
 
-Fruit are saturated red/orange/yellow, stems saturated green, support wire unsaturated grey; points in
-none of these classes stay OTHER. Instances: fruit by DBSCAN in 3-D (Open3D); stems by DBSCAN on their
-horizontal position, since stems stand near-vertical and fruit occlusion splits them in the image;
-wire points take the instance of the nearest stem they twist round.
+1. Colour (HSV, OpenCV units): warm saturated → fruit (red/orange/yellow); unsaturated bright → wire
+   candidate; green split by hue into yellow-green (stem candidate) and blue-green (leaf or green fruit);
+   dark → OTHER (unlit background).
+2. Stems: stem-coloured points clustered on horizontal position (stems stand near-vertical and fruit or
+   leaves split them in the image), then a RANSAC near-vertical line per cluster (the stem axis); inliers
+   within ``stem_inlier_m`` of it are STEM with the cluster's instance, the rest become LEAF.
+3. Wires (thin-line detection): wire-coloured points within ``wire_to_stem_max_m`` of a fitted stem axis
+   (the wire twists round its stem, Bac 2015 §2.2.2) are WIRE with that stem's instance; others OTHER.
+4. Fruit: warm points and blue-green points are clustered in 3-D; in each cluster sequential RANSAC
+   sphere fits find fruit (radius in ``fruit_radius_range_m``). Blue-green clusters become FRUIT only
+   where a sphere is convincing (curved: its inliers are far from planar, centre behind the surface),
+   otherwise LEAF: leaves are flat blades, green fruit are round. Fruit pieces split by an occluding
+   leaf or stem are merged when their spheres coincide.
+
+Deterministic: RANSAC draws from ``np.random.default_rng(config.seed)`` made afresh per call, so the same
+cloud gives the same labels (replay compares them). Never reads ground truth.
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from perception.clustering import voxel_dbscan
+from perception.geometry_fits import SphereFit, ransac_line, ransac_sphere
 from perception.types import Label, LabelledCloud
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
 class ColourSegmenterConfig:
-    """HSV thresholds in OpenCV units (H 0..180, S and V 0..255) and clustering radii (m)."""
+    """HSV thresholds in OpenCV units (H 0..180, S and V 0..255), radii and tolerances in metres."""
 
-    fruit_hue_ranges: tuple[tuple[int, int], ...] = ((0, 30), (160, 180))  # red, orange, yellow
+    fruit_hue_ranges: tuple[tuple[int, int], ...] = ((0, 32), (160, 180))  # red, orange, yellow
     fruit_sat_min: int = 110
-    stem_hue_range: tuple[int, int] = (33, 90)
-    stem_sat_min: int = 80
-    wire_sat_max: int = 45
-    wire_val_min: int = 60
+    green_hue_range: tuple[int, int] = (33, 95)
+    green_sat_min: int = 60
+    stem_leaf_hue_split: int = 60      # below: yellow-green stems; above: blue-green leaves / green fruit
+    wire_sat_max: int = 80             # grey wire picks up saturation from white-balance shifts
+    wire_val_min: int = 30
+    dark_val_max: int = 25             # unlit background
     fruit_cluster_eps_m: float = 0.012
     fruit_min_points: int = 30
+    fruit_radius_range_m: tuple[float, float] = (0.015, 0.065)
+    fruit_sphere_tolerance_m: float = 0.007
+    fruit_absorb_margin_m: float = 0.012   # cluster points inside sphere radius + this join the fruit
+    green_fruit_min_inliers: int = 150
+    green_fruit_min_curvature: float = 0.10  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
+    green_fruit_min_plane_rms_m: float = 0.005  # ... and in metres (a flat blade: the depth noise, ~2 mm)
+    green_fruit_max_residual_m: float = 0.003   # RMS off the sphere: a ball fits well, crossed blades not
+    fruit_merge_fraction: float = 0.6      # pieces whose sphere centres are within this × radius merge
     stem_cluster_eps_m: float = 0.02
-    stem_min_points: int = 20
+    stem_min_points: int = 40
+    stem_inlier_m: float = 0.014           # distance of stem surface points from the fitted axis line
+    stem_min_height_m: float = 0.15     # stems span the view; leaf patches do not
     wire_to_stem_max_m: float = 0.03
+    seed: int = 0
 
 
 class ColourSegmenter:
-    """Segmenter after colour thresholds and clustering; never reads ground truth."""
+    """Segmenter after colour classes and shape fits (see the module docstring); never reads ground truth."""
 
     def __init__(self, config: ColourSegmenterConfig = ColourSegmenterConfig()):
         self.config = config
 
     def classify(self, colours: np.ndarray) -> np.ndarray:
-        """Per-point Label from colour alone (N×3 uint8 RGB → N uint8)."""
+        """Per-point Label from colour alone (N×3 uint8 RGB → N uint8); green fruit come out LEAF."""
         c = self.config
         labels = np.full(len(colours), int(Label.OTHER), np.uint8)
         if len(colours) == 0:
             return labels
-        hsv = cv2.cvtColor(colours.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3).astype(np.int32)
-        h, s, v = hsv[:, 0], hsv[:, 1], hsv[:, 2]
+        h, s, v = self._hsv(colours)
         fruit = np.zeros(len(colours), bool)
         for lo, hi in c.fruit_hue_ranges:
             fruit |= (h >= lo) & (h <= hi)
         fruit &= s >= c.fruit_sat_min
-        stem = (h >= c.stem_hue_range[0]) & (h <= c.stem_hue_range[1]) & (s >= c.stem_sat_min)
+        green = (h >= c.green_hue_range[0]) & (h <= c.green_hue_range[1]) & (s >= c.green_sat_min)
         wire = (s <= c.wire_sat_max) & (v >= c.wire_val_min)
         labels[wire] = Label.WIRE
-        labels[stem] = Label.STEM
+        labels[green & (h < c.stem_leaf_hue_split)] = Label.STEM
+        labels[green & (h >= c.stem_leaf_hue_split)] = Label.LEAF
         labels[fruit] = Label.FRUIT
+        labels[v <= c.dark_val_max] = Label.OTHER
         return labels
+
+    @staticmethod
+    def _hsv(colours: np.ndarray):
+        hsv = cv2.cvtColor(np.ascontiguousarray(colours).reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
+        hsv = hsv.astype(np.int32)
+        return hsv[:, 0], hsv[:, 1], hsv[:, 2]
 
     def segment(self, cloud: LabelledCloud) -> LabelledCloud:
         c = self.config
+        rng = np.random.default_rng(c.seed)
         labels = self.classify(cloud.colours)
         instances = np.full(len(cloud), -1, np.int32)
         pts = cloud.points.astype(np.float64)
+        origin = cloud.sensor_origin
 
-        fruit_idx = np.flatnonzero(labels == Label.FRUIT)
-        fruit_ids = voxel_dbscan(pts[fruit_idx], c.fruit_cluster_eps_m, c.fruit_min_points)
-        instances[fruit_idx] = fruit_ids
-        labels[fruit_idx[fruit_ids < 0]] = Label.OTHER   # specks too small to be fruit
-
+        # --- stems: horizontal clusters, RANSAC near-vertical axis each
         stem_idx = np.flatnonzero(labels == Label.STEM)
-        flat = pts[stem_idx].copy()
-        flat[:, 2] = 0.0   # cluster on horizontal position: stems are near-vertical
-        stem_ids = voxel_dbscan(flat, c.stem_cluster_eps_m, c.stem_min_points)
-        instances[stem_idx] = stem_ids
-        labels[stem_idx[stem_ids < 0]] = Label.OTHER
+        axes = []
+        if len(stem_idx):
+            flat = pts[stem_idx].copy()
+            flat[:, 2] = 0.0
+            ids = voxel_dbscan(flat, c.stem_cluster_eps_m, c.stem_min_points)
+            labels[stem_idx[ids < 0]] = Label.LEAF
+            for k in range(int(ids.max()) + 1 if len(ids) else 0):
+                members = stem_idx[ids == k]
+                fit = ransac_line(pts[members], rng, c.stem_inlier_m)
+                if fit is None or np.ptp(pts[members[fit.inliers], 2]) < c.stem_min_height_m:
+                    labels[members] = Label.LEAF
+                    continue
+                labels[members[~fit.inliers]] = Label.LEAF
+                instances[members[fit.inliers]] = len(axes)
+                axes.append(fit)
 
+        # --- wires: thin grey lines hugging a stem axis
         wire_idx = np.flatnonzero(labels == Label.WIRE)
-        kept_stems = stem_idx[stem_ids >= 0]
-        if len(wire_idx) and len(kept_stems):
-            dist, nearest = cKDTree(pts[kept_stems]).query(pts[wire_idx], k=1)
-            near = dist <= c.wire_to_stem_max_m
-            instances[wire_idx[near]] = instances[kept_stems[nearest[near]]]
-            labels[wire_idx[~near]] = Label.OTHER
-        elif len(wire_idx):
-            labels[wire_idx] = Label.OTHER
+        if len(wire_idx):
+            if axes:
+                dist = np.stack([a.distance(pts[wire_idx]) for a in axes], axis=1)
+                nearest = np.argmin(dist, axis=1)
+                near = dist[np.arange(len(wire_idx)), nearest] <= c.wire_to_stem_max_m
+                instances[wire_idx[near]] = nearest[near].astype(np.int32)
+                labels[wire_idx[~near]] = Label.OTHER
+            else:
+                labels[wire_idx] = Label.OTHER
+
+        # --- fruit: spheres in warm clusters (always fruit) and in blue-green clusters (fruit if round)
+        spheres: list[SphereFit] = []
+        pieces: list[np.ndarray] = []   # point indices per fruit piece
+        for label, certain in ((Label.FRUIT, True), (Label.LEAF, False)):
+            idx = np.flatnonzero(labels == label)
+            if not len(idx):
+                continue
+            ids = voxel_dbscan(pts[idx], c.fruit_cluster_eps_m, c.fruit_min_points)
+            if certain:
+                labels[idx[ids < 0]] = Label.OTHER   # specks too small to be fruit
+            for k in range(int(ids.max()) + 1 if len(ids) else 0):
+                members = idx[ids == k]
+                found = list(self._fruit_in_cluster(pts[members], origin, rng, certain))
+                if certain:
+                    # Warm points are fruit whatever the fits say: unclaimed ones join the nearest sphere.
+                    if not found:
+                        found = [(SphereFit(pts[members].mean(axis=0), 0.0, np.ones(len(members), bool)),
+                                  np.ones(len(members), bool))]
+                    claimed = np.any([sel for _, sel in found], axis=0)
+                    if not claimed.all():
+                        d = np.stack([np.linalg.norm(pts[members] - sph.centre, axis=1) for sph, _ in found], 1)
+                        owner = np.argmin(d, axis=1)
+                        for j, (_, sel) in enumerate(found):
+                            sel |= ~claimed & (owner == j)
+                for sph, sel in found:
+                    spheres.append(sph)
+                    pieces.append(members[sel])
+                    labels[members[sel]] = Label.FRUIT
+        # Pieces of a green fruit cut off by an occluder: leaf-coloured points inside a found ball join it.
+        leaf_idx = np.flatnonzero(labels == Label.LEAF)
+        for k, sph in enumerate(spheres):
+            if sph.radius <= 0 or not len(leaf_idx):
+                continue
+            inside = np.linalg.norm(pts[leaf_idx] - sph.centre, axis=1) <= sph.radius + c.fruit_absorb_margin_m
+            if inside.any():
+                pieces[k] = np.concatenate([pieces[k], leaf_idx[inside]])
+                labels[leaf_idx[inside]] = Label.FRUIT
+                leaf_idx = leaf_idx[~inside]
+        fruit_id = _merge_pieces(spheres, c.fruit_merge_fraction)
+        for piece, fid in zip(pieces, fruit_id):
+            instances[piece] = fid
         return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin)
+
+    def _fruit_in_cluster(self, points: np.ndarray, origin: np.ndarray, rng: np.random.Generator,
+                          certain: bool):
+        """Yield (sphere, member mask) per fruit found in one cluster; at most three fruit per cluster."""
+        c = self.config
+        free = np.ones(len(points), bool)
+        min_inliers = c.fruit_min_points if certain else c.green_fruit_min_inliers
+        if not certain:
+            if len(points) < min_inliers:
+                return
+            centroid = points.mean(axis=0)
+            sv = np.linalg.svd(points - centroid, compute_uv=False)
+            if sv[-1] / np.sqrt(len(points)) < c.green_fruit_min_plane_rms_m:
+                return   # the whole cluster is flat: a leaf blade (or several in one plane)
+        for _ in range(3):
+            if free.sum() < min_inliers:
+                return
+            fi = np.flatnonzero(free)
+            sph = ransac_sphere(points[fi], rng, c.fruit_radius_range_m, c.fruit_sphere_tolerance_m)
+            if sph is None or sph.inliers.sum() < min_inliers:
+                return
+            if not certain and not _is_round(points[fi[sph.inliers]], sph, origin, c.green_fruit_min_curvature,
+                                                     c.green_fruit_min_plane_rms_m, c.green_fruit_max_residual_m):
+                return
+            inside = np.linalg.norm(points - sph.centre, axis=1) <= sph.radius + c.fruit_absorb_margin_m
+            sel = free & inside
+            sel[fi[sph.inliers]] = True
+            free &= ~sel
+            yield sph, sel
+
+
+def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, min_curvature: float,
+              min_plane_rms: float, max_residual: float) -> bool:
+    """A visible cap of a ball: inliers far from a plane and the centre behind them as seen from origin."""
+    centroid = inliers.mean(axis=0)
+    _, sv, _ = np.linalg.svd(inliers - centroid, full_matrices=False)
+    plane_rms = sv[-1] / np.sqrt(len(inliers))
+    behind = (sph.centre - centroid) @ (centroid - origin) > 0
+    residual = np.sqrt(np.mean((np.linalg.norm(inliers - sph.centre, axis=1) - sph.radius) ** 2))
+    if residual > max_residual:
+        return False
+    return bool(behind and plane_rms >= max(min_curvature * sph.radius, min_plane_rms))
+
+
+def _merge_pieces(spheres: list[SphereFit], fraction: float) -> list[int]:
+    """Instance id per piece; pieces whose fitted centres nearly coincide are one fruit (union–find)."""
+    n = len(spheres)
+    parent = list(range(n))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            ri, rj = spheres[i].radius, spheres[j].radius
+            if ri <= 0 or rj <= 0:
+                continue
+            if np.linalg.norm(spheres[i].centre - spheres[j].centre) <= fraction * min(ri, rj):
+                parent[find(j)] = find(i)
+    roots = [find(i) for i in range(n)]
+    order = {r: k for k, r in enumerate(dict.fromkeys(roots))}
+    return [order[r] for r in roots]

@@ -22,6 +22,7 @@ from perception.header import (
 
 __all__ = [
     "Header", "InvalidMessage", "Label", "CameraModel", "RgbdFrame", "StereoFrame", "LabelledCloud",
+    "SensorCloud",
 ]
 
 
@@ -138,3 +139,24 @@ class LabelledCloud:
         """The sub-cloud where ``mask`` holds."""
         return LabelledCloud(self.header, self.points[mask], self.colours[mask], self.labels[mask],
                              self.instances[mask], self.sensor_origin)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorCloud:
+    """A sensor path's output: the (unsegmented) cloud, the image pixel of every point, and a reason.
+
+    ``pixel_index`` is the flat row-major index (v·W + u) into the colour image (the left image for
+    stereo) of each point, ascending; ``reason`` is "" for a normal frame and says why otherwise (an
+    empty cloud is a valid result, e.g. "no valid depth in 307200 pixels").
+    """
+
+    cloud: LabelledCloud
+    pixel_index: np.ndarray   # (N,) int64
+    reason: str = ""
+
+    def __post_init__(self):
+        check_type(self, "cloud", LabelledCloud)
+        idx = check_array(self, "pixel_index", np.int64, (len(self.cloud),))
+        if idx.size > 1 and np.any(np.diff(idx) <= 0):
+            raise InvalidMessage("SensorCloud", "pixel_index", "must be strictly ascending (row-major order)")
+        check_type(self, "reason", str)

@@ -1,22 +1,58 @@
-"""Seeded synthetic sweet-pepper crop row with ground truth (Bac 2015 §2.2 and §4).
+"""Seeded synthetic crop rows with ground truth: sweet pepper (Bac 2015 §2.2 and §4), tomato (Chen 2023
+§3.1) and high-wire cucumber (Van Henten 2009 §3).
 
-Plants stand 0.4 m apart and are pruned to two stems; stem spacing varies 0.1–0.3 m (average 0.2 m);
-a support wire is twisted round each stem; fruit hang at the front, left, right or back of their stem.
-World frame: x along the rail, y from the aisle into the crop, z up (m).
+Sweet pepper: plants stand 0.4 m apart and are pruned to two stems; stem spacing varies 0.1–0.3 m
+(average 0.2 m); a support wire is twisted round each stem; fruit hang at the front, left, right or back
+of their stem. Leaves are soft obstacles (Bac 2015 §2.2.1): thin elliptic discs on petioles that occlude
+but are not hard primitives. World frame: x along the rail, y from the aisle into the crop, z up (m).
+
+The random stream is drawn in a fixed order: stems, wires, fruit (the hard obstacles, unchanged by the
+appearance fields added later), then fruit colours, then leaves; so adding leaves never moves a fruit.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from enum import Enum
 
 import numpy as np
 
 from mapping.fruit_geometry import SIDE_AZIMUTH_DEG, azimuth_direction, side_of_azimuth
 from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-from perception.header import Header
+from perception.header import Header, check_array, check_finite_scalar
 from perception.types import Label
 
 # Bac 2015 §4: fruit sides by measured azimuth φ_Fruit. Counts of the 158 accessible fruit (Table 3).
 SIDE_COUNTS = {FruitSide.FRONT: 46, FruitSide.LEFT: 31, FruitSide.RIGHT: 32, FruitSide.BACK: 48}
+
+
+class FruitColour(str, Enum):
+    """Ripeness colour of a fruit; green fruit share the hue of leaves and stems."""
+
+    RED = "red"
+    YELLOW = "yellow"
+    GREEN = "green"
+
+
+FRUIT_COLOURS = (FruitColour.RED, FruitColour.YELLOW, FruitColour.GREEN)
+
+
+@dataclass(frozen=True, slots=True)
+class LeafPrimitive:
+    """A leaf: a flat elliptic disc (a soft obstacle, Bac 2015 §2.2.1) on a petiole from its stem."""
+
+    instance: int
+    centre: np.ndarray     # (3,) float64 m, world
+    normal: np.ndarray     # (3,) float64 unit normal of the blade
+    major: np.ndarray      # (3,) float64 unit direction of the blade's length, ⟂ normal
+    length: float          # m, along ``major``
+    width: float           # m, across
+    stem_instance: int
+
+    def __post_init__(self):
+        for f in ("centre", "normal", "major"):
+            check_array(self, f, np.float64, (3,))
+        check_finite_scalar(self, "length", positive=True)
+        check_finite_scalar(self, "width", positive=True)
 @dataclass(frozen=True, slots=True)
 class CropRowConfig:
     """Crop-row statistics; defaults after Bac 2015 §2.2 and §4 (narrow spacing)."""
@@ -41,6 +77,59 @@ class CropRowConfig:
     side_weights: tuple[float, float, float, float] = tuple(float(SIDE_COUNTS[s]) for s in
                                                             (FruitSide.FRONT, FruitSide.RIGHT,
                                                              FruitSide.BACK, FruitSide.LEFT))
+    # ---- fields added for perception (issue 3); defaults keep the hard obstacles above unchanged ----
+    stems_per_plant: int = 2                # §4: plants pruned to two stems
+    fruit_colour_weights: tuple[float, float, float] = (0.5, 0.3, 0.2)  # red, yellow, green (assumed)
+    leaves_per_stem: int = 5                # assumed: a lightly de-leafed canopy round the working height
+    leaf_length_range_m: tuple[float, float] = (0.08, 0.15)   # assumed blade length
+    leaf_aspect_range: tuple[float, float] = (0.45, 0.65)     # blade width / length (assumed)
+    leaf_petiole_range_m: tuple[float, float] = (0.02, 0.06)  # stem axis to the blade's base (assumed)
+    leaf_z_range_m: tuple[float, float] = (0.35, 1.5)
+    leaf_fruit_clearance_m: float = 0.02    # leaf centres this far outside a fruit's bounding sphere
+    leaf_free_band_m: float = 0.0           # no leaves within ± this height of a fruit (cucumber practice)
+
+    @classmethod
+    def sweet_pepper(cls, **overrides) -> "CropRowConfig":
+        """Bac 2015 §2.2/§4, narrow stem spacing (the defaults)."""
+        return replace(cls(), **overrides)
+
+    @classmethod
+    def sweet_pepper_wide(cls, **overrides) -> "CropRowConfig":
+        """Bac 2015 §4 'wide' variant: plant and stem spacing +50 %."""
+        return replace(cls(spacing_scale=1.5), **overrides)
+
+    @classmethod
+    def tomato(cls, **overrides) -> "CropRowConfig":
+        """Chen 2023 §3.1: single-stem plants bearing fruit in all directions, defoliated before picking.
+
+        The paper gives plant spacing as 1.2–1.7 m (its mean 1.45 m is used; unclear whether it means
+        plants or rows); fruit size and stem thickness are not given and are assumed (cherry-to-round
+        tomato, 10 mm stems).
+        """
+        return replace(cls(
+            plant_spacing_m=1.45, stems_per_plant=1, stem_spacing_range_m=(0.0, 0.0), stem_radius_m=0.005,
+            stem_top_z_m=2.0, fruit_width_range_m=(0.05, 0.07), fruit_height_range_m=(0.045, 0.065),
+            fruit_stem_offset_range_m=(0.0, 0.03), side_weights=(1.0, 1.0, 1.0, 1.0),
+            fruit_colour_weights=(0.7, 0.0, 0.3), leaves_per_stem=2), **overrides)
+
+    @classmethod
+    def cucumber(cls, **overrides) -> "CropRowConfig":
+        """Van Henten 2009 §3: high-wire single stems 350 mm apart; leaves removed round ripe fruit.
+
+        Fruit centres 100 mm from the stem (the 'left/right' positions of Case 2); cucumber size is
+        not in the paper and is assumed (40 mm × 300 mm).
+        """
+        return replace(cls(
+            plant_spacing_m=0.35, stems_per_plant=1, stem_spacing_range_m=(0.0, 0.0), stem_radius_m=0.007,
+            stem_top_z_m=2.2, fruit_width_range_m=(0.035, 0.045), fruit_height_range_m=(0.25, 0.35),
+            fruit_z_range_m=(0.7, 1.1), fruit_stem_offset_range_m=(0.07, 0.075),
+            side_weights=(1.0, 1.0, 1.0, 1.0), fruit_colour_weights=(0.0, 0.0, 1.0),
+            leaves_per_stem=6, leaf_length_range_m=(0.15, 0.25), leaf_free_band_m=0.25), **overrides)
+
+
+#: Named presets for the CLI and the bench.
+PRESETS = {"sweet_pepper": CropRowConfig.sweet_pepper, "sweet_pepper_wide": CropRowConfig.sweet_pepper_wide,
+           "tomato": CropRowConfig.tomato, "cucumber": CropRowConfig.cucumber}
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +141,8 @@ class CropRow:
     wires: tuple[CylinderChain, ...]
     fruit: tuple[FruitPrimitive, ...]
     x_range: tuple[float, float] = field(default=(0.0, 0.0))
+    leaves: tuple[LeafPrimitive, ...] = ()             # soft obstacles: never in the ObstacleMap
+    fruit_colours: tuple[FruitColour, ...] = ()        # per fruit, in the order of ``fruit``
 
     def as_obstacle_map(self, stamp_ns: int = 0) -> ObstacleMap:
         """The ground truth as an ObstacleMap (no octree), e.g. to plan on a perfect map."""
@@ -80,14 +171,18 @@ def _wire_chain(rng: np.random.Generator, cfg: CropRowConfig, stem: CylinderChai
 def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRow:
     """Generate a row holding ``config.n_fruit`` fruit on as many two-stem plants as needed."""
     cfg = config
+    per_plant = max(1, int(cfg.stems_per_plant))
     n_plants = max(1, int(np.ceil(cfg.n_fruit / 2.0)))
     stems: list[CylinderChain] = []
     lo, hi = cfg.stem_spacing_range_m
     for p in range(n_plants):
         centre = cfg.row_start_x_m + p * cfg.plant_spacing_m * cfg.spacing_scale
+        if per_plant == 1:
+            stems.append(_stem_chain(rng, cfg, centre, len(stems)))
+            continue
         # The two stems of a plant diverge; their spacing (and so the average) scales with the variant.
         gap = rng.uniform(lo, hi) * cfg.spacing_scale
-        for side in (-0.5, 0.5):
+        for side in np.linspace(-0.5, 0.5, per_plant):
             stems.append(_stem_chain(rng, cfg, centre + side * gap, len(stems)))
     wires = tuple(_wire_chain(rng, cfg, s, s.instance) for s in stems)
 
@@ -115,7 +210,40 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
         if _fruit_clear(candidate, fruit, stems, cfg):
             fruit.append(candidate)
     xs = np.concatenate([s.points[:, 0] for s in stems])
-    return CropRow(cfg, tuple(stems), wires, tuple(fruit), (float(xs.min()), float(xs.max())))
+    w = np.asarray(cfg.fruit_colour_weights, float)
+    colours = tuple(FRUIT_COLOURS[i] for i in rng.choice(3, size=len(fruit), p=w / w.sum()))
+    leaves = _leaves(rng, cfg, stems, fruit)
+    return CropRow(cfg, tuple(stems), wires, tuple(fruit), (float(xs.min()), float(xs.max())), leaves, colours)
+
+
+def _leaves(rng: np.random.Generator, cfg: CropRowConfig, stems: list[CylinderChain],
+            fruit: list[FruitPrimitive]) -> tuple[LeafPrimitive, ...]:
+    """Leaves on petioles round each stem, blades tilted, kept out of the fruit (they drape, not pierce)."""
+    leaves: list[LeafPrimitive] = []
+    for stem in stems:
+        for _ in range(cfg.leaves_per_stem):
+            for _attempt in range(10):
+                z = float(rng.uniform(*cfg.leaf_z_range_m))
+                axis_xy = np.array([np.interp(z, stem.points[:, 2], stem.points[:, k]) for k in (0, 1)])
+                azimuth = float(rng.uniform(0.0, 2 * np.pi))
+                out = azimuth_direction(azimuth)
+                length = float(rng.uniform(*cfg.leaf_length_range_m))
+                width = length * float(rng.uniform(*cfg.leaf_aspect_range))
+                petiole = float(rng.uniform(*cfg.leaf_petiole_range_m))
+                droop = float(rng.uniform(-0.6, 0.2))        # blade pitch below/above horizontal (rad)
+                major = np.array([out[0] * np.cos(droop), out[1] * np.cos(droop), np.sin(droop)])
+                roll = float(rng.uniform(-0.8, 0.8))           # twist of the blade about its length
+                side = np.cross([0.0, 0.0, 1.0], major)
+                side /= np.linalg.norm(side)
+                up = np.cross(major, side)
+                normal = np.cos(roll) * up + np.sin(roll) * side
+                centre = np.array([*axis_xy, z]) + major * (stem.radius + petiole + 0.5 * length)
+                leaf = LeafPrimitive(len(leaves), centre, normal / np.linalg.norm(normal), major, length, width,
+                                     stem.instance)
+                if _leaf_clear(leaf, fruit, cfg):
+                    leaves.append(leaf)
+                    break
+    return tuple(leaves)
 
 
 def _fruit_clear(f: FruitPrimitive, placed: list[FruitPrimitive], stems: list[CylinderChain],
@@ -131,5 +259,26 @@ def _fruit_clear(f: FruitPrimitive, placed: list[FruitPrimitive], stems: list[Cy
             continue
         axis_xy = np.array([np.interp(f.centre[2], s.points[:, 2], s.points[:, k]) for k in (0, 1)])
         if np.linalg.norm(f.centre[:2] - axis_xy) < f.radius + s.radius + 2 * cfg.wire_radius_m + 0.005:
+            return False
+    return True
+
+
+def leaf_outline(leaf: LeafPrimitive, n: int = 24) -> np.ndarray:
+    """(n, 3) points on the blade's elliptic outline, world frame."""
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    side = np.cross(leaf.normal, leaf.major)
+    return (leaf.centre[None] + 0.5 * leaf.length * np.cos(t)[:, None] * leaf.major[None]
+            + 0.5 * leaf.width * np.sin(t)[:, None] * side[None])
+
+
+def _leaf_clear(leaf: LeafPrimitive, fruit: list[FruitPrimitive], cfg: CropRowConfig) -> bool:
+    """No blade point (outline, half-outline and centre) inside a fruit's ellipsoid grown by the clearance."""
+    outline = leaf_outline(leaf, 16)
+    pts = np.concatenate([outline, 0.5 * (outline + leaf.centre[None]), leaf.centre[None]])
+    for f in fruit:
+        if cfg.leaf_free_band_m > 0 and abs(leaf.centre[2] - f.centre[2]) < cfg.leaf_free_band_m:
+            return False
+        scale = np.array([f.radius, f.radius, 0.5 * f.height]) + cfg.leaf_fruit_clearance_m
+        if np.any(np.sum(((pts - f.centre[None]) / scale[None]) ** 2, axis=1) < 1.0):
             return False
     return True

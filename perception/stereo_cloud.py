@@ -1,0 +1,134 @@
+"""Stereo pair → rectification → disparity (OpenCV SGBM + post-filter) → coloured cloud in ``world``.
+
+opencv-python-headless has no ``ximgproc`` (the WLS disparity filter is in opencv-contrib), so the
+post-filter is SGBM's own speckle filter plus a 3×3 median on the disparity; disparities of unlit
+(background-dark) pixels are dropped since such pixels have no texture to match.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception.header import Header, InvalidMessage
+from perception.rgbd_cloud import empty_cloud
+from perception.types import Label, LabelledCloud, SensorCloud, StereoFrame
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class StereoCloudConfig:
+    """SGBM parameters (OpenCV units: pixels; disparities) and the metric range kept."""
+
+    min_disparity: int = 16        # z ≤ fx·b/16 ≈ 1.7 m at fx 460 px, b 60 mm: the row, not beyond
+    num_disparities: int = 48      # multiple of 16; z ≥ fx·b/64 ≈ 0.43 m. Cost grows linearly with it
+    block_size: int = 5
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 100  # px: disparity blobs smaller than this are removed
+    speckle_range: int = 2
+    disp12_max_diff: int = 1        # left-right consistency (px)
+    median_ksize: int = 3           # 0 = no median post-filter
+    min_intensity: int = 30         # grey level below which a pixel is unlit background: no match
+    depth_min_m: float = 0.2
+    depth_max_m: float = 2.5
+    mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY   # the fastest of OpenCV's SGBM modes
+
+
+@dataclass(frozen=True, slots=True)
+class _Rectification:
+    identity: bool
+    maps: tuple | None
+    left_R_rect: np.ndarray      # rotation rectified-left → left camera
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    baseline: float
+
+
+def _rectification(frame: StereoFrame) -> _Rectification:
+    lc, rc = frame.left_camera, frame.right_camera
+    right_T_left = np.linalg.inv(rc.world_T_camera) @ lc.world_T_camera
+    t = right_T_left[:3, 3]
+    baseline = float(np.linalg.norm(t))
+    if baseline < 1e-4 or abs(t[0]) < 0.9 * baseline:
+        raise InvalidMessage("StereoFrame", "right_camera",
+                             f"baseline {t.round(4).tolist()} m is not a horizontal stereo baseline")
+    k1, k2 = lc.intrinsic_matrix, rc.intrinsic_matrix
+    size = (lc.width, lc.height)
+    if np.allclose(right_T_left[:3, :3], np.eye(3), atol=1e-9) and np.allclose(t[1:], 0, atol=1e-9) \
+            and np.allclose(k1, k2) and t[0] < 0:
+        return _Rectification(True, None, np.eye(3), lc.fx, lc.fy, lc.cx, lc.cy, baseline)
+    d0 = np.zeros(5)
+    r1, r2, _p1, _p2, _q, _, _ = cv2.stereoRectify(k1, d0, k2, d0, size, right_T_left[:3, :3], t,
+                                                   flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    # Both rectified views keep the left intrinsics, so rectified pixels are comparable to the left image.
+    maps = (cv2.initUndistortRectifyMap(k1, d0, r1, k1, size, cv2.CV_32FC1),
+            cv2.initUndistortRectifyMap(k2, d0, r2, k1, size, cv2.CV_32FC1))
+    return _Rectification(False, maps, r1.T, lc.fx, lc.fy, lc.cx, lc.cy, baseline)
+
+
+class StereoCloud:
+    """A reusable SGBM matcher (construction allocates; keep one per camera stream)."""
+
+    def __init__(self, config: StereoCloudConfig = StereoCloudConfig()):
+        c = config
+        if c.num_disparities <= 0 or c.num_disparities % 16:
+            raise ValueError(f"num_disparities must be a positive multiple of 16, got {c.num_disparities}")
+        self.config = c
+        ch = 1
+        self.matcher = cv2.StereoSGBM.create(
+            minDisparity=c.min_disparity, numDisparities=c.num_disparities, blockSize=c.block_size,
+            P1=8 * ch * c.block_size ** 2, P2=32 * ch * c.block_size ** 2, disp12MaxDiff=c.disp12_max_diff,
+            uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window_size,
+            speckleRange=c.speckle_range, mode=c.mode)
+
+    def __call__(self, frame: StereoFrame) -> SensorCloud:
+        if not isinstance(frame, StereoFrame):
+            raise InvalidMessage("StereoFrame", "frame", f"expected a StereoFrame, got {type(frame).__name__}")
+        c = self.config
+        rect = _rectification(frame)
+        left, right = frame.left, frame.right
+        if not rect.identity:
+            (l1, l2), (r1, r2) = rect.maps
+            left = cv2.remap(left, l1, l2, cv2.INTER_LINEAR)
+            right = cv2.remap(right, r1, r2, cv2.INTER_LINEAR)
+        grey_l = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+        grey_r = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+        disp16 = self.matcher.compute(grey_l, grey_r)
+        if c.median_ksize:
+            disp16 = cv2.medianBlur(disp16, c.median_ksize) if c.median_ksize <= 5 else disp16
+        disp = disp16.astype(np.float32) / 16.0
+        valid = (disp16 >= 16 * c.min_disparity) & (grey_l >= c.min_intensity)
+        z = np.where(valid, rect.fx * rect.baseline / np.maximum(disp, 1e-3), 0.0)
+        valid &= (z >= c.depth_min_m) & (z <= c.depth_max_m)
+        pixel_index = np.flatnonzero(valid).astype(np.int64)
+        origin = frame.left_camera.world_T_camera[:3, 3]
+        if len(pixel_index) == 0:
+            reason = f"no valid disparity in {valid.size} pixels"
+            log.warning("stereo frame %d: %s", frame.header.stamp_ns, reason)
+            return SensorCloud(empty_cloud(frame.header.stamp_ns, origin), pixel_index, reason)
+        w = frame.left_camera.width
+        v, u = np.divmod(pixel_index, w)
+        zs = z.reshape(-1)[pixel_index]
+        rect_pts = np.stack([(u - rect.cx) * zs / rect.fx, (v - rect.cy) * zs / rect.fy, zs], axis=1)
+        world_T_rect = frame.left_camera.world_T_camera[:3, :3] @ rect.left_R_rect
+        points = (rect_pts @ world_T_rect.T + origin).astype(np.float32)
+        colours = left.reshape(-1, 3)[pixel_index]
+        n = len(points)
+        cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, np.ascontiguousarray(colours),
+                              np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
+                              np.asarray(origin, np.float64).copy())
+        return SensorCloud(cloud, pixel_index)
+
+
+def stereo_to_sensor_cloud(frame: StereoFrame, config: StereoCloudConfig = StereoCloudConfig()) -> SensorCloud:
+    """One-shot convenience: build a matcher and run it (keep a ``StereoCloud`` for streams)."""
+    return StereoCloud(config)(frame)
+
+
+def stereo_to_cloud(frame: StereoFrame, config: StereoCloudConfig = StereoCloudConfig()) -> LabelledCloud:
+    return stereo_to_sensor_cloud(frame, config).cloud
