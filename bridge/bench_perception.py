@@ -1,0 +1,242 @@
+"""`harvest bench perception`: both sensor paths against the renderer's ground truth on fresh seeded rows.
+
+Each frame generates a new row of the chosen preset (seeded from ``--seed`` and the frame number), puts
+the platform camera at a random place along it, renders an RGB-D frame and a stereo pair from the same
+pose, runs RGB-D → cloud → segmentation and stereo → cloud → segmentation, and compares with the truth.
+
+Definitions (all pooled over frames):
+- ``iou[c]``: over the pixels for which the sensor path produced a point, |pred = c ∧ true = c| /
+  |pred = c ∨ true = c| (pixels without a return are no prediction, so missing depth is not counted here).
+- A fruit *counts* when ≥ 50 % of it is visible: its pixels in the rendered image over its pixels when
+  rendered alone in a camera with a 160-px margin (so the image border also hides).
+- Predicted fruit instances are matched to the truth fruit holding most of their points; a match to a
+  counting fruit is a true positive (once per fruit), a match to a non-fruit is a false positive, a
+  match to a non-counting fruit is ignored. Recall over counting fruit, precision over TP + FP.
+- ``fruit_centre_error_m``: 3-D distance of the mapping stage's single-view fruit fit (vertical cylinder,
+  ``mapping.primitive_fitting.fit_fruit``) of each true positive from the true centre.
+- ``stem_axis_error_m``: per visible true stem, the largest predicted stem instance on it is fitted
+  (``fit_stem``, a single view) and its horizontal distance from the true axis is taken at the height of
+  the points' median.
+- ``frame_ms``: sensor frame → labelled cloud (back-projection or rectification + SGBM + cloud, then
+  segmentation), wall time with one thread.
+"""
+from __future__ import annotations
+
+import os
+
+# One core, as the targets say: set before numpy/OpenCV/Open3D start their thread pools.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+CLASSES = ("fruit", "stem", "wire", "leaf")
+PAD_PX = 160
+
+
+@dataclass
+class _Tally:
+    inter: np.ndarray
+    union: np.ndarray
+    counting: int = 0
+    tp: int = 0
+    fp: int = 0
+
+    def __init__(self):
+        self.inter = np.zeros(5, np.int64)
+        self.union = np.zeros(5, np.int64)
+        self.centre_err: list[float] = []
+        self.stem_err: list[float] = []
+        self.ms: list[float] = []
+
+
+def _fruit_full_pixels(row, cam) -> dict[int, int]:
+    """Pixels each fruit would cover unoccluded, in a camera with a margin round the image."""
+    from perception.open3d_loader import o3d
+    from sim.rgbd_camera import _fruit_mesh, cast_view
+
+    class _Only:
+        pass
+
+    only = _Only()
+    only.scene = o3d.t.geometry.RaycastingScene()
+    for f in row.fruit:
+        only.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_fruit_mesh(f)))
+    only.geometry_label = np.zeros(len(row.fruit) + 1, np.uint8)
+    k = cam.intrinsic_matrix.copy()
+    k[0, 2] += PAD_PX
+    k[1, 2] += PAD_PX
+    hits = cast_view(only, k, cam.world_T_camera, cam.width + 2 * PAD_PX, cam.height + 2 * PAD_PX)
+    counts = np.bincount(hits.ids[hits.valid].ravel(), minlength=len(row.fruit))
+    return {f.instance: int(counts[i]) for i, f in enumerate(row.fruit)}
+
+
+def _score(tally: _Tally, row, cloud, pixel_index, true_labels, true_instances, full, origin) -> None:
+    from mapping.primitive_fitting import PrimitiveFitConfig, fit_fruit, fit_stem
+    from perception.types import Label
+
+    tl = true_labels.reshape(-1)[pixel_index]
+    ti = true_instances.reshape(-1)[pixel_index]
+    pl = cloud.labels
+    for c in range(1, 5):
+        a, b = pl == c, tl == c
+        tally.inter[c] += int(np.count_nonzero(a & b))
+        tally.union[c] += int(np.count_nonzero(a | b))
+
+    visible = np.bincount(true_instances[true_labels == Label.FRUIT].ravel(), minlength=len(row.fruit))
+    counting = {f.instance for f in row.fruit if full[f.instance] > 0 and visible[f.instance] >= 0.5 * full[f.instance]}
+    tally.counting += len(counting)
+    pts = cloud.points.astype(np.float64)
+    fit_cfg = PrimitiveFitConfig()
+    matched: set[int] = set()
+    fruit_by_id = {f.instance: f for f in row.fruit}
+    pred_ids = np.unique(cloud.instances[pl == Label.FRUIT])
+    sizes = [(int(np.count_nonzero((pl == Label.FRUIT) & (cloud.instances == p))), int(p)) for p in pred_ids]
+    for _, p in sorted(sizes, reverse=True):
+        sel = (pl == Label.FRUIT) & (cloud.instances == p)
+        is_fruit = tl[sel] == Label.FRUIT
+        if is_fruit.sum() * 2 < sel.sum():
+            tally.fp += 1
+            continue
+        truth = int(np.bincount(ti[sel][is_fruit]).argmax())
+        if truth not in counting:
+            continue
+        if truth in matched:
+            tally.fp += 1          # a second instance on one fruit: over-segmentation
+            continue
+        matched.add(truth)
+        tally.tp += 1
+        fitted = fit_fruit(pts[sel], 0, origin, [], fit_cfg)
+        if fitted is not None:
+            tally.centre_err.append(float(np.linalg.norm(fitted.centre - fruit_by_id[truth].centre)))
+
+    stems_by_id = {s.instance: s for s in row.stems}
+    for truth in np.unique(ti[tl == Label.STEM]):
+        on = (tl == Label.STEM) & (ti == truth) & (pl == Label.STEM)
+        if not on.any():
+            continue
+        pred = int(np.bincount(cloud.instances[on] + 1).argmax()) - 1
+        if pred < 0:
+            continue
+        sel = (pl == Label.STEM) & (cloud.instances == pred)
+        fitted = fit_stem(pts[sel], 0, origin, 0.0, fit_cfg)
+        if fitted is None:
+            continue
+        z = float(np.median(pts[sel, 2]))
+        t = stems_by_id[int(truth)].points
+        true_xy = np.array([np.interp(z, t[:, 2], t[:, k]) for k in (0, 1)])
+        p0, p1 = fitted.points[0], fitted.points[-1]
+        fit_xy = (p0 + (z - p0[2]) / (p1[2] - p0[2]) * (p1 - p0))[:2]
+        tally.stem_err.append(float(np.linalg.norm(fit_xy - true_xy)))
+
+
+def _summary(t: _Tally) -> dict:
+    def stats(values):
+        if not values:
+            return {"median": None, "p95": None}
+        return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))}
+
+    iou = {name: (float(t.inter[c] / t.union[c]) if t.union[c] else None) for c, name in enumerate(CLASSES, 1)}
+    return {"iou": iou,
+            "fruit_recall": float(t.tp / t.counting) if t.counting else None,
+            "fruit_precision": float(t.tp / (t.tp + t.fp)) if (t.tp + t.fp) else None,
+            "fruit_centre_error_m": stats(t.centre_err),
+            "stem_axis_error_m": stats(t.stem_err),
+            "frame_ms": stats(t.ms),
+            "fruit_counted": t.counting}
+
+
+def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_fruit: int = 8) -> dict:
+    import cv2
+
+    from perception.colour_segmenter import ColourSegmenter
+    from perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from perception.stereo_cloud import StereoCloud
+    from sim.crop_row import PRESETS, generate_crop_row
+    from sim.rgbd_camera import RgbdScene, SimRgbdCamera, platform_camera_pose
+    from sim.stereo_camera import SimStereoCamera
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    cv2.setNumThreads(1)
+    segmenter = ColourSegmenter()
+    stereo = StereoCloud()
+    rgbd_cam, stereo_cam = SimRgbdCamera(), SimStereoCamera()
+    tallies = {"rgbd": _Tally(), "stereo": _Tally()}
+    for f in range(frames):
+        rng = np.random.default_rng([seed, f])
+        row = generate_crop_row(PRESETS[preset](n_fruit=n_fruit), rng)
+        scene = RgbdScene(row)
+        x = float(rng.uniform(*row.x_range))
+        pose = platform_camera_pose(x, y=float(rng.uniform(-0.3, -0.15)), z=float(rng.uniform(0.8, 1.0)))
+        r = rgbd_cam.render(scene, pose, f, rng)
+        s = stereo_cam.render(scene, pose, f, rng)
+        full = _fruit_full_pixels(row, r.frame.camera)
+
+        t0 = time.perf_counter()
+        sc = rgbd_to_sensor_cloud(r.frame)
+        labelled = segmenter.segment(sc.cloud)
+        tallies["rgbd"].ms.append(1e3 * (time.perf_counter() - t0))
+        _score(tallies["rgbd"], row, labelled, sc.pixel_index, r.true_labels, r.true_instances, full,
+               pose[:3, 3])
+
+        t0 = time.perf_counter()
+        sc = stereo(s.frame)
+        labelled = segmenter.segment(sc.cloud)
+        tallies["stereo"].ms.append(1e3 * (time.perf_counter() - t0))
+        _score(tallies["stereo"], row, labelled, sc.pixel_index, s.true_labels, s.true_instances, full,
+               pose[:3, 3])
+    out = {k: _summary(t) for k, t in tallies.items()}
+    out["config"] = {"seed": seed, "frames": frames, "preset": preset, "fruit_per_row": n_fruit}
+    return out
+
+
+def _fmt(v, scale=1.0, digits=3):
+    return "  n/a" if v is None else f"{v * scale:.{digits}f}"
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.frames < 1:
+        print("harvest bench perception: --frames must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        result = run_bench(args.seed, args.frames, args.preset, args.fruit)
+    except ValueError as exc:
+        print(f"harvest bench perception: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"perception bench: preset {args.preset}, seed {args.seed}, {args.frames} frames")
+    print(f"{'':28s}{'rgbd':>10s}{'stereo':>10s}")
+    rows = [(f"IoU {c}", lambda r, c=c: _fmt(r['iou'][c])) for c in CLASSES]
+    rows += [("fruit recall", lambda r: _fmt(r["fruit_recall"])),
+             ("fruit precision", lambda r: _fmt(r["fruit_precision"])),
+             ("fruit centre err median mm", lambda r: _fmt(r["fruit_centre_error_m"]["median"], 1e3, 1)),
+             ("fruit centre err p95 mm", lambda r: _fmt(r["fruit_centre_error_m"]["p95"], 1e3, 1)),
+             ("stem axis err median mm", lambda r: _fmt(r["stem_axis_error_m"]["median"], 1e3, 1)),
+             ("stem axis err p95 mm", lambda r: _fmt(r["stem_axis_error_m"]["p95"], 1e3, 1)),
+             ("frame ms median", lambda r: _fmt(r["frame_ms"]["median"], 1, 1)),
+             ("frame ms p95", lambda r: _fmt(r["frame_ms"]["p95"], 1, 1))]
+    for name, get in rows:
+        print(f"{name:28s}{get(result['rgbd']):>10s}{get(result['stereo']):>10s}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("perception", help="RGB-D and stereo perception against ground truth",
+                              description="Segmentation IoU, fruit recall/precision, fruit-centre and stem-axis "
+                                          "errors and frame time of both sensor paths on fresh seeded rows.")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rows and sensor noise (default 0)")
+    p.add_argument("--frames", type=int, default=10, help="frames, each of a fresh row (default 10)")
+    p.add_argument("--preset", default="sweet_pepper",
+                   help="crop-row preset: sweet_pepper, sweet_pepper_wide, tomato, cucumber")
+    p.add_argument("--fruit", type=int, default=8, help="fruit per generated row (default 8)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=run)
