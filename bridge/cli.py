@@ -124,9 +124,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 # Modules that add subcommands. Each has ``register(subparsers)`` adding its parser(s) with
 # ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
-COMMAND_MODULES: tuple[str, ...] = ()
-BENCH_MODULES: tuple[str, ...] = ("bridge.bench_perception",)
-STUDY_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("bridge.robot_cli",)
+BENCH_MODULES: tuple[str, ...] = ("bridge.bench_collision", "bridge.bench_perception")
+STUDY_MODULES: tuple[str, ...] = ("bridge.study_azimuth",)
 
 
 def _register(modules: tuple[str, ...], subparsers) -> None:

@@ -118,9 +118,12 @@ class LinkBox:
 
 @dataclass(frozen=True)
 class ArmModel:
-    """The immutable arm description: pinocchio model, limits, collision boxes and self-collision pairs."""
+    """The immutable arm description: pinocchio model, limits, collision boxes and self-collision pairs.
 
-    config: ArmConfig
+    ``config`` is the builder's config (ArmConfig for CROPS; see planning.robots for the others).
+    """
+
+    config: object
     model: pin.Model
     joint_names: tuple[str, ...]
     lower: np.ndarray                 # (9,) m / rad
@@ -132,6 +135,7 @@ class ArmModel:
     self_collision_pairs: tuple[tuple[int, int], ...]   # indices into link_boxes
     tcp_frame_id: int
     ee_frame_id: int
+    name: str = "crops"
 
     @property
     def nq(self) -> int:

@@ -1,0 +1,142 @@
+"""`harvest study azimuth`: Bac 2015 §5.1–5.2 goal-configuration study on a generated sweet-pepper row.
+
+Constrained azimuth (13 angles) and full azimuth (36 angles) over eight robot positions, per fruit of a
+seeded row with the ground-truth primitives as the map; Suc_Goal overall and by side, mean φ_Dev by side,
+beside the paper's Table 3, Fig. 10 and Fig. 12.
+
+Crop density (ASSUMPTION, see ``FRUIT_PER_METRE``): Bac's row held 165 fruit on 60 stems (30 plants 0.4 m
+apart, §2.2.1, §4), i.e. 2.75 fruit per stem and ≈ 13.75 fruit per metre of row. ``CropRowConfig`` has no
+fruit-per-stem field (its generator puts two fruit per plant), so the study sets ``plant_spacing_m`` such
+that fruit per metre matches the paper: 0.4 · 5 / 13.75 ≈ 0.145 m. Stems are then denser than in the
+paper; a ``fruit_per_stem`` field in ``CropRowConfig`` would let the row match both statistics.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+#: Bac 2015 Table 3 (Suc_Goal %), Fig. 10 (narrow spacing, big end effector) and Fig. 12 (mean φ_Dev).
+PAPER = {
+    "constrained": {"suc_goal": 0.63, "by_side": {"front": 0.93, "left_right": 0.59, "back": 0.41}},
+    "full": {"suc_goal": 0.66},
+    "phi_dev_deg": {"front": "< 30", "left_right": "55–75", "back": "> 110"},
+    "wide_small_suc_goal": 0.84,
+}
+#: Bac 2015 §2.2.1, §4: 165 fruit on 30 plants 0.4 m apart.
+FRUIT_PER_METRE = 165 / (30 * 0.4)
+SIDES = ("front", "left_right", "back")
+
+
+def _side_group(side) -> str:
+    from mapping.types import FruitSide
+
+    return {FruitSide.FRONT: "front", FruitSide.BACK: "back"}.get(side, "left_right")
+
+
+def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None) -> dict:
+    from mapping.collision_scene import CollisionScene
+    from planning.crops_arm import ArmConfig, build_crops_arm
+    from planning.goal_search import FULL_AZIMUTHS_DEG, GoalSearch, GoalSearchConfig
+    from sim.crop_row import CropRowConfig, generate_crop_row
+
+    t0 = time.perf_counter()
+    row_rng, search_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    plant_spacing = 0.4 * (2 / 0.4) / FRUIT_PER_METRE
+    row = generate_crop_row(CropRowConfig(n_fruit=n_fruit, plant_spacing_m=plant_spacing,
+                                          spacing_scale=1.5 if spacing == "wide" else 1.0), row_rng)
+    base = ArmConfig()
+    scale = 0.75 if ee == "small" else 1.0      # Bac 2015 §4, Table 2: D_EE = −25 %
+    arm = build_crops_arm(ArmConfig(ee_width=base.ee_width * scale, ee_length=base.ee_length * scale,
+                                    ee_height=base.ee_height * scale))
+    scene = CollisionScene(row.as_obstacle_map())
+    searches = {"constrained": GoalSearch(arm, scene, GoalSearchConfig())}
+    searches["full"] = GoalSearch(arm, scene, GoalSearchConfig(azimuths_deg=FULL_AZIMUTHS_DEG),
+                                  fast_arm=searches["constrained"].fast_arm)
+    groups = [_side_group(f.side) for f in row.fruit]
+    out: dict = {"seed": seed, "fruit": n_fruit, "spacing": spacing, "ee": ee,
+                 "n_by_side": {s: groups.count(s) for s in SIDES}}
+    total = len(searches) * len(row.fruit)
+    done = 0
+    for method, gs in searches.items():
+        found, dev, ms, reasons = [], [], [], {"out_of_reach": 0, "all_collide": 0}
+        for f in row.fruit:
+            r = gs.search(f, search_rng)
+            found.append(r.found)
+            dev.append(np.degrees(r.goal.phi_dev))
+            ms.append(r.elapsed_s * 1000)
+            if not r.found:
+                reasons[r.goal.status.value] += 1
+            done += 1
+            if progress:
+                progress(done, total)
+        found_a, dev_a, g = np.array(found), np.array(dev), np.array(groups)
+        out[method] = {
+            "suc_goal": float(found_a.mean()),
+            "by_side": {s: float(found_a[g == s].mean()) if np.any(g == s) else 0.0 for s in SIDES},
+            "phi_dev_mean_deg": {s: float(dev_a[(g == s) & found_a].mean()) if np.any((g == s) & found_a) else 0.0
+                                 for s in SIDES},
+            "failures": reasons,
+            "search_ms_median": float(np.median(ms)),
+        }
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _bar(done: int, total: int) -> None:
+    width = 30
+    k = int(width * done / total)
+    sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total} goal searches")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def _human(r: dict) -> str:
+    p = PAPER
+    c, f = r["constrained"], r["full"]
+    lines = [f"Bac 2015 goal-configuration study: seed {r['seed']}, {r['fruit']} fruit "
+             f"(front {r['n_by_side']['front']}, left+right {r['n_by_side']['left_right']}, back {r['n_by_side']['back']}), "
+             f"{r['spacing']} stem spacing, {r['ee']} end effector",
+             "",
+             "Suc_Goal                 ours     paper (narrow, big)",
+             f"  constrained, all     {c['suc_goal'] * 100:5.0f} %   {p['constrained']['suc_goal'] * 100:3.0f} %  (Table 3, Fig. 10)",
+             f"  full, all            {f['suc_goal'] * 100:5.0f} %   {p['full']['suc_goal'] * 100:3.0f} %  (Table 3)"]
+    for s in SIDES:
+        lines.append(f"  constrained, {s:<10} {c['by_side'][s] * 100:3.0f} %   "
+                     f"{p['constrained']['by_side'][s] * 100:3.0f} %  (Fig. 10)")
+    for s in SIDES:
+        lines.append(f"  full, {s:<17} {f['by_side'][s] * 100:3.0f} %")
+    lines += ["", "mean φ_Dev (deg)       constrained   full   paper (Fig. 12)"]
+    for s in SIDES:
+        lines.append(f"  {s:<20} {c['phi_dev_mean_deg'][s]:8.0f}   {f['phi_dev_mean_deg'][s]:6.0f}   {p['phi_dev_deg'][s]}")
+    lines += ["", f"(paper, wide spacing + small end effector: all {p['wide_small_suc_goal'] * 100:.0f} %)",
+              f"failures constrained: {c['failures']}, full: {f['failures']}",
+              f"goal search median: constrained {c['search_ms_median']:.1f} ms, full {f['search_ms_median']:.1f} ms; "
+              f"wall {r['wall_s']:.1f} s"]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.fruit < 1:
+        print("harvest study azimuth: --fruit must be >= 1", file=sys.stderr)
+        return 2
+    r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar)
+    print(json.dumps(r) if args.json else _human(r))
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("azimuth", help="Bac 2015 constrained vs full azimuth goal study",
+                              description="Goal configurations (Bac 2015 §2.3.2, §5.1) for every fruit of a generated "
+                                          "row, constrained (13 azimuths) and full (36), eight robot positions; "
+                                          "Suc_Goal and mean φ_Dev by side beside Table 3, Figs 10 and 12.")
+    p.add_argument("--seed", type=int, default=0, help="seed of the row and the IK seeds (default 0)")
+    p.add_argument("--fruit", type=int, default=158, help="fruit in the row (default 158, Bac 2015)")
+    p.add_argument("--spacing", choices=("narrow", "wide"), default="narrow", help="stem spacing (wide = +50 %%)")
+    p.add_argument("--ee", choices=("big", "small"), default="big", help="end-effector box (small = −25 %%)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=run)

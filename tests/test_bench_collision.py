@@ -1,0 +1,14 @@
+"""`harvest bench collision` smoke test on a few configurations."""
+import json
+
+from bridge.cli import main
+
+
+def test_bench_json_keys(capsys):
+    assert main(["bench", "collision", "--json", "--configs", "400", "--fcl-configs", "200", "--repeats", "1",
+                 "--fruit", "12"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["configs"] == 400
+    assert r["fast"]["checks_per_s"] > 0 and r["fcl"]["checks_per_s"] > 0
+    assert r["fast_free_fcl_collides"] == 0
+    assert 0 <= r["fast_collides_fcl_free"] <= 200
