@@ -54,6 +54,8 @@ class ColourSegmenterConfig:
     green_fruit_min_plane_rms_m: float = 0.005  # ... and in metres (a flat blade: the depth noise, ~2 mm)
     green_fruit_max_residual_m: float = 0.003   # RMS off the sphere: a ball fits well, crossed blades not
     fruit_merge_fraction: float = 0.6      # pieces whose sphere centres are within this × radius merge
+    fruit_fragment_points: int = 300       # a fruit instance smaller than this is a fragment (edge, occluder) ...
+    fruit_fragment_reach_m: float = 0.03   # ... and joins a larger fruit whose ball it is this close to
     stem_cluster_eps_m: float = 0.02
     stem_min_points: int = 40
     stem_inlier_m: float = 0.014           # distance of stem surface points from the fitted axis line
@@ -171,6 +173,8 @@ class ColourSegmenter:
                 labels[leaf_idx[inside]] = Label.FRUIT
                 leaf_idx = leaf_idx[~inside]
         fruit_id = _merge_pieces(spheres, c.fruit_merge_fraction)
+        fruit_id = _absorb_fragments(pts, pieces, spheres, fruit_id, c.fruit_fragment_points,
+                                     c.fruit_fragment_reach_m)
         for piece, fid in zip(pieces, fruit_id):
             instances[piece] = fid
         return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin)
@@ -239,3 +243,27 @@ def _merge_pieces(spheres: list[SphereFit], fraction: float) -> list[int]:
     roots = [find(i) for i in range(n)]
     order = {r: k for k, r in enumerate(dict.fromkeys(roots))}
     return [order[r] for r in roots]
+
+
+def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[SphereFit], fruit_id: list[int],
+                      min_points: int, reach: float) -> list[int]:
+    """Small fruit instances near a larger fruit's sphere become part of it (stereo edge fragments,
+    pieces cut off by a stem); ids are then renumbered densely in order of first appearance."""
+    ids = np.asarray(fruit_id, np.int64)
+    if not len(ids):
+        return fruit_id
+    n_ids = int(ids.max()) + 1
+    size = np.zeros(n_ids, np.int64)
+    for piece, fid in zip(pieces, ids):
+        size[fid] += len(piece)
+    big = [k for k in range(len(pieces)) if size[ids[k]] >= min_points and spheres[k].radius > 0]
+    for k in range(len(pieces)):
+        if size[ids[k]] >= min_points or not big or not len(pieces[k]):
+            continue
+        centroid = pts[pieces[k]].mean(axis=0)
+        gaps = [np.linalg.norm(centroid - spheres[b].centre) - spheres[b].radius for b in big]
+        j = int(np.argmin(gaps))
+        if gaps[j] <= reach:
+            ids[ids == ids[k]] = ids[big[j]]
+    order = {v: i for i, v in enumerate(dict.fromkeys(ids.tolist()))}
+    return [order[v] for v in ids.tolist()]

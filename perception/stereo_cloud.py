@@ -63,7 +63,7 @@ def _rectification(frame: StereoFrame) -> _Rectification:
             and np.allclose(k1, k2) and t[0] < 0:
         return _Rectification(True, None, np.eye(3), lc.fx, lc.fy, lc.cx, lc.cy, baseline)
     d0 = np.zeros(5)
-    r1, r2, _p1, _p2, _q, _, _ = cv2.stereoRectify(k1, d0, k2, d0, size, right_T_left[:3, :3], t,
+    r1, r2, _p1, _p2, _q, _, _ = cv2.stereoRectify(k1, d0, k2, d0, size, right_T_left[:3, :3].copy(), t.reshape(3, 1).copy(),
                                                    flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
     # Both rectified views keep the left intrinsics, so rectified pixels are comparable to the left image.
     maps = (cv2.initUndistortRectifyMap(k1, d0, r1, k1, size, cv2.CV_32FC1),

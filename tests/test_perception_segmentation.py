@@ -1,0 +1,165 @@
+"""Segmentation pieces on synthetic clouds with known truth: colour classes, shape fits, instances."""
+import numpy as np
+import pytest
+
+from perception.colour_segmenter import ColourSegmenter
+from perception.geometry_fits import ransac_line, ransac_sphere
+from perception.header import Header
+from perception.segmentation import Segmenter
+from perception.types import Label, LabelledCloud
+
+STEM_RGB, LEAF_RGB, WIRE_RGB = (90, 150, 45), (35, 95, 65), (150, 150, 155)
+RED_RGB, YELLOW_RGB, GREEN_FRUIT_RGB = (200, 30, 25), (230, 180, 20), (40, 105, 55)
+ORIGIN = np.array([0.0, -0.3, 0.9])     # sensor looking along +y
+
+
+def _cap(rng, centre, radius, n=1500, noise=0.001, vertical_scale=1.0):
+    """Points on the half of an ellipsoid facing the sensor at ORIGIN."""
+    v = rng.normal(size=(4 * n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    toward = ORIGIN - centre
+    v = v[v @ toward > 0][:n]
+    p = centre + radius * v * np.array([1.0, 1.0, vertical_scale])
+    return p + rng.normal(0.0, noise, p.shape)
+
+
+def _stem(rng, x, y, radius=0.006, z=(0.5, 1.3), n=3000, lean=(0.0, 0.0)):
+    zz = rng.uniform(*z, n)
+    ang = rng.uniform(np.pi, 2 * np.pi, n)   # the half facing -y (the sensor)
+    frac = (zz - z[0]) / (z[1] - z[0])
+    ax = np.stack([x + lean[0] * frac, y + lean[1] * frac], axis=1)
+    return np.column_stack([ax[:, 0] + radius * np.cos(ang), ax[:, 1] + radius * np.sin(ang), zz])
+
+
+def _disc(rng, centre, normal, radius, n=1500, noise=0.001):
+    normal = np.asarray(normal, float) / np.linalg.norm(normal)
+    a = np.cross(normal, [0.0, 0.0, 1.0])
+    if np.linalg.norm(a) < 1e-6:
+        a = np.cross(normal, [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    r = radius * np.sqrt(rng.uniform(0, 1, n))
+    t = rng.uniform(0, 2 * np.pi, n)
+    return centre + np.outer(r * np.cos(t), a) + np.outer(r * np.sin(t), b) + np.outer(rng.normal(0, noise, n), normal)
+
+
+def _cloud(parts):
+    pts = np.concatenate([p for p, _ in parts]).astype(np.float32)
+    cols = np.concatenate([np.tile(np.array(c, np.uint8), (len(p), 1)) for p, c in parts])
+    n = len(pts)
+    return LabelledCloud(Header(0, "world"), pts, cols, np.zeros(n, np.uint8), np.full(n, -1, np.int32), ORIGIN.copy())
+
+
+def _spans(parts):
+    out, start = [], 0
+    for p, _ in parts:
+        out.append(slice(start, start + len(p)))
+        start += len(p)
+    return out
+
+
+def test_colour_classes():
+    seg = ColourSegmenter()
+    cols = np.array([RED_RGB, YELLOW_RGB, STEM_RGB, LEAF_RGB, GREEN_FRUIT_RGB, WIRE_RGB, (20, 20, 25)], np.uint8)
+    got = seg.classify(cols).tolist()
+    # Colour alone cannot tell green fruit from leaves: both LEAF here; geometry decides later.
+    assert got == [Label.FRUIT, Label.FRUIT, Label.STEM, Label.LEAF, Label.LEAF, Label.WIRE, Label.OTHER]
+
+
+def test_ransac_line_recovers_a_leaning_stem_axis(rng):
+    pts = _stem(rng, 0.1, 0.6, lean=(0.03, -0.02))
+    outliers = rng.uniform([0.0, 0.5, 0.5], [0.3, 0.7, 1.3], (300, 3))
+    fit = ransac_line(np.concatenate([pts, outliers]), rng, 0.012)
+    assert fit is not None
+    true_dir = np.array([0.03, -0.02, 0.8]) / np.linalg.norm([0.03, -0.02, 0.8])
+    assert np.degrees(np.arccos(min(1.0, abs(fit.direction @ true_dir)))) < 1.0
+    # The line runs through the visible surface: within one radius of the true axis at mid-height.
+    z = 0.9
+    p = fit.point + fit.direction * (z - fit.point[2]) / fit.direction[2]
+    true_xy = np.array([0.1 + 0.03 * 0.5, 0.6 - 0.02 * 0.5])
+    assert np.linalg.norm(p[:2] - true_xy) < 0.006
+    assert fit.inliers[:len(pts)].mean() > 0.98 and fit.inliers[len(pts):].mean() < 0.2
+
+
+def test_ransac_sphere_finds_a_fruit_next_to_a_leaf(rng):
+    centre = np.array([0.05, 0.6, 0.9])
+    cap = _cap(rng, centre, 0.04)
+    leaf = _disc(rng, np.array([0.14, 0.58, 0.92]), [0.3, -1.0, 0.4], 0.05)
+    fit = ransac_sphere(np.concatenate([cap, leaf]), rng, (0.015, 0.065), 0.005)
+    assert fit is not None
+    assert np.linalg.norm(fit.centre - centre) < 0.003 and abs(fit.radius - 0.04) < 0.003
+    assert fit.inliers[:len(cap)].mean() > 0.95 and fit.inliers[len(cap):].mean() < 0.1
+
+
+def test_green_fruit_is_told_from_leaves_by_shape(rng):
+    parts = [(_cap(rng, np.array([0.0, 0.6, 0.9]), 0.042), GREEN_FRUIT_RGB),
+             (_disc(rng, np.array([0.15, 0.6, 0.95]), [0.2, -1.0, 0.3], 0.06), LEAF_RGB),
+             (_disc(rng, np.array([-0.15, 0.62, 0.8]), [-0.4, -1.0, -0.5], 0.05), LEAF_RGB)]
+    out = ColourSegmenter().segment(_cloud(parts))
+    fruit, leaf_a, leaf_b = _spans(parts)
+    assert (out.labels[fruit] == Label.FRUIT).mean() > 0.97
+    assert (out.labels[leaf_a] == Label.LEAF).mean() > 0.97 and (out.labels[leaf_b] == Label.LEAF).mean() > 0.97
+    assert len(np.unique(out.instances[fruit])) == 1 and out.instances[fruit][0] >= 0
+
+
+def test_touching_fruit_are_two_instances_and_a_split_fruit_is_one(rng):
+    a, b = np.array([0.0, 0.6, 0.9]), np.array([0.087, 0.6, 0.9])    # surfaces 7 mm apart
+    c = np.array([0.3, 0.6, 0.9])
+    cap_c = _cap(rng, c, 0.04)
+    keep = np.abs(cap_c[:, 0] - c[0]) > 0.008                         # a stem hides a 16 mm band
+    parts = [(_cap(rng, a, 0.04), RED_RGB), (_cap(rng, b, 0.04), YELLOW_RGB), (cap_c[keep], RED_RGB)]
+    out = ColourSegmenter().segment(_cloud(parts))
+    sa, sb, sc = _spans(parts)
+    ia, ib, ic = (np.bincount(out.instances[s][out.instances[s] >= 0]).argmax() for s in (sa, sb, sc))
+    assert len({ia, ib, ic}) == 3
+    for s, i in ((sa, ia), (sb, ib), (sc, ic)):
+        assert (out.instances[s] == i).mean() > 0.95
+    assert np.all(out.labels[: sc.stop] == Label.FRUIT)
+
+
+def test_stems_get_an_instance_each_and_wire_joins_its_stem(rng):
+    s1, s2 = _stem(rng, 0.0, 0.6), _stem(rng, 0.2, 0.62, lean=(0.02, 0.0))
+    z = rng.uniform(0.5, 1.3, 800)
+    ang = np.pi + np.pi * ((z * 4.0) % 1.0)                          # a helix round stem 2, front half
+    wire = np.column_stack([0.2 + 0.02 * (z - 0.5) / 0.8 + 0.0075 * np.cos(ang), 0.62 + 0.0075 * np.sin(ang), z])
+    stray = rng.uniform([0.5, 0.5, 0.5], [0.6, 0.6, 0.6], (100, 3))  # grey clutter far from stems
+    parts = [(s1, STEM_RGB), (s2, STEM_RGB), (wire - np.array([0, 0.002, 0]), WIRE_RGB), (stray, WIRE_RGB)]
+    out = ColourSegmenter().segment(_cloud(parts))
+    p1, p2, pw, ps = _spans(parts)
+    assert (out.labels[p1] == Label.STEM).mean() > 0.98 and (out.labels[p2] == Label.STEM).mean() > 0.98
+    i1, i2 = np.bincount(out.instances[p1] + 1).argmax() - 1, np.bincount(out.instances[p2] + 1).argmax() - 1
+    assert i1 >= 0 and i2 >= 0 and i1 != i2
+    assert (out.labels[pw] == Label.WIRE).mean() > 0.95 and (out.instances[pw] == i2).mean() > 0.95
+    assert np.all(out.labels[ps] == Label.OTHER)
+
+
+def test_a_leaf_patch_of_stem_colour_is_not_a_stem(rng):
+    """A short, flat blade that happens to be yellow-green: too short to be a stem, so LEAF."""
+    parts = [(_disc(rng, np.array([0.0, 0.6, 0.9]), [0.0, -1.0, 0.2], 0.04), STEM_RGB)]
+    out = ColourSegmenter().segment(_cloud(parts))
+    assert np.all(out.labels == Label.LEAF) and np.all(out.instances == -1)
+
+
+def test_segmentation_is_deterministic_and_keeps_points(rng):
+    parts = [(_cap(rng, np.array([0.0, 0.6, 0.9]), 0.04), GREEN_FRUIT_RGB), (_stem(rng, 0.1, 0.6), STEM_RGB)]
+    cloud = _cloud(parts)
+    seg = ColourSegmenter()
+    assert isinstance(seg, Segmenter)
+    a, b = seg.segment(cloud), seg.segment(cloud)
+    assert np.array_equal(a.labels, b.labels) and np.array_equal(a.instances, b.instances)
+    assert np.array_equal(a.points, cloud.points) and np.array_equal(a.colours, cloud.colours)
+
+
+def test_empty_cloud_segments_to_empty():
+    empty = LabelledCloud(Header(0, "world"), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8),
+                          np.zeros(0, np.uint8), np.zeros(0, np.int32), ORIGIN.copy())
+    out = ColourSegmenter().segment(empty)
+    assert len(out) == 0 and out.labels.dtype == np.uint8
+
+
+@pytest.mark.parametrize("n", [1, 5, 29])
+def test_a_few_points_never_crash(rng, n):
+    parts = [(_cap(rng, np.array([0.0, 0.6, 0.9]), 0.04, n=n), RED_RGB),
+             (_stem(rng, 0.1, 0.6, n=n), STEM_RGB), (_cap(rng, np.array([0.2, 0.6, 0.9]), 0.04, n=n), LEAF_RGB)]
+    out = ColourSegmenter().segment(_cloud(parts))
+    assert len(out) == sum(len(p) for p, _ in parts)
