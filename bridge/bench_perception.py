@@ -155,7 +155,7 @@ def _summary(t: _Tally) -> dict:
 def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_fruit: int = 8) -> dict:
     import cv2
 
-    from perception.colour_segmenter import ColourSegmenter
+    from perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig
     from perception.rgbd_cloud import rgbd_to_sensor_cloud
     from perception.stereo_cloud import StereoCloud
     from sim.crop_row import PRESETS, generate_crop_row
@@ -166,6 +166,7 @@ def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_f
         raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
     cv2.setNumThreads(1)
     segmenter = ColourSegmenter()
+    stereo_segmenter = ColourSegmenter(ColourSegmenterConfig.for_stereo())
     stereo = StereoCloud()
     rgbd_cam, stereo_cam = SimRgbdCamera(), SimStereoCamera()
     tallies = {"rgbd": _Tally(), "stereo": _Tally()}
@@ -188,7 +189,7 @@ def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_f
 
         t0 = time.perf_counter()
         sc = stereo(s.frame)
-        labelled = segmenter.segment(sc.cloud)
+        labelled = stereo_segmenter.segment(sc.cloud)
         tallies["stereo"].ms.append(1e3 * (time.perf_counter() - t0))
         _score(tallies["stereo"], row, labelled, sc.pixel_index, s.true_labels, s.true_instances, full,
                pose[:3, 3])

@@ -20,7 +20,7 @@ cloud gives the same labels (replay compares them). Never reads ground truth.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -50,8 +50,9 @@ class ColourSegmenterConfig:
     fruit_sphere_tolerance_m: float = 0.007
     fruit_absorb_margin_m: float = 0.012   # cluster points inside sphere radius + this join the fruit
     green_fruit_min_inliers: int = 150
-    green_fruit_min_curvature: float = 0.10  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
-    green_fruit_min_plane_rms_m: float = 0.005  # ... and in metres (a flat blade: the depth noise, ~2 mm)
+    green_fruit_min_curvature: float = 0.06  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
+    green_fruit_min_plane_rms_m: float = 0.003  # ... and in metres (a flat blade: the depth noise, ~2 mm)
+    green_fruit_min_plane_to_sphere: float = 2.2  # plane-fit RMS / sphere-fit RMS: ≈1 for a flat blade
     green_fruit_max_residual_m: float = 0.003   # RMS off the sphere: a ball fits well, crossed blades not
     fruit_merge_fraction: float = 0.6      # pieces whose sphere centres are within this × radius merge
     fruit_fragment_points: int = 300       # a fruit instance smaller than this is a fragment (edge, occluder) ...
@@ -60,8 +61,15 @@ class ColourSegmenterConfig:
     stem_min_points: int = 40
     stem_inlier_m: float = 0.014           # distance of stem surface points from the fitted axis line
     stem_min_height_m: float = 0.15     # stems span the view; leaf patches do not
+    stem_depth_slack_m: float = 0.05       # stem-coloured points this far off the axis along the view ray
+    #                                        (depth error, e.g. stereo at a thin stem) still count as stem
     wire_to_stem_max_m: float = 0.03
     seed: int = 0
+
+    @classmethod
+    def for_stereo(cls, **overrides) -> "ColourSegmenterConfig":
+        """Stereo depth is noisier than RGB-D (σ_z = z²σ_d/(f b) ≈ 3–7 mm at 0.9 m): looser sphere residual."""
+        return replace(cls(green_fruit_max_residual_m=0.005, fruit_sphere_tolerance_m=0.01), **overrides)
 
 
 class ColourSegmenter:
@@ -118,8 +126,10 @@ class ColourSegmenter:
                 if fit is None or np.ptp(pts[members[fit.inliers], 2]) < c.stem_min_height_m:
                     labels[members] = Label.LEAF
                     continue
-                labels[members[~fit.inliers]] = Label.LEAF
-                instances[members[fit.inliers]] = len(axes)
+                inl = fit.inliers | _near_axis_laterally(pts[members], fit, origin, c.stem_inlier_m,
+                                                         c.stem_depth_slack_m)
+                labels[members[~inl]] = Label.LEAF
+                instances[members[inl]] = len(axes)
                 axes.append(fit)
 
         # --- wires: thin grey lines hugging a stem axis
@@ -199,8 +209,7 @@ class ColourSegmenter:
             sph = ransac_sphere(points[fi], rng, c.fruit_radius_range_m, c.fruit_sphere_tolerance_m)
             if sph is None or sph.inliers.sum() < min_inliers:
                 return
-            if not certain and not _is_round(points[fi[sph.inliers]], sph, origin, c.green_fruit_min_curvature,
-                                                     c.green_fruit_min_plane_rms_m, c.green_fruit_max_residual_m):
+            if not certain and not _is_round(points[fi[sph.inliers]], sph, origin, c):
                 return
             inside = np.linalg.norm(points - sph.centre, axis=1) <= sph.radius + c.fruit_absorb_margin_m
             sel = free & inside
@@ -209,17 +218,28 @@ class ColourSegmenter:
             yield sph, sel
 
 
-def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, min_curvature: float,
-              min_plane_rms: float, max_residual: float) -> bool:
+def _near_axis_laterally(points: np.ndarray, fit, origin: np.ndarray, lateral_tol: float,
+                         depth_tol: float) -> np.ndarray:
+    """Points within ``lateral_tol`` of the axis across the view and ``depth_tol`` along it."""
+    rel = points - fit.point
+    rel -= np.outer(rel @ fit.direction, fit.direction)
+    view = fit.point - origin
+    view -= (view @ fit.direction) * fit.direction
+    view /= max(np.linalg.norm(view), 1e-9)
+    side = np.cross(fit.direction, view)
+    return (np.abs(rel @ side) <= lateral_tol) & (np.abs(rel @ view) <= depth_tol)
+
+
+def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, c: ColourSegmenterConfig) -> bool:
     """A visible cap of a ball: inliers far from a plane and the centre behind them as seen from origin."""
     centroid = inliers.mean(axis=0)
     _, sv, _ = np.linalg.svd(inliers - centroid, full_matrices=False)
     plane_rms = sv[-1] / np.sqrt(len(inliers))
     behind = (sph.centre - centroid) @ (centroid - origin) > 0
     residual = np.sqrt(np.mean((np.linalg.norm(inliers - sph.centre, axis=1) - sph.radius) ** 2))
-    if residual > max_residual:
+    if residual > c.green_fruit_max_residual_m or plane_rms < c.green_fruit_min_plane_to_sphere * residual:
         return False
-    return bool(behind and plane_rms >= max(min_curvature * sph.radius, min_plane_rms))
+    return bool(behind and plane_rms >= max(c.green_fruit_min_curvature * sph.radius, c.green_fruit_min_plane_rms_m))
 
 
 def _merge_pieces(spheres: list[SphereFit], fraction: float) -> list[int]:

@@ -28,7 +28,7 @@ class SphereFit:
 
 
 def ransac_line(points: np.ndarray, rng: np.random.Generator, tolerance: float, *, min_dz: float = 0.04,
-                min_axis_z: float = 0.8, hypotheses: int = 48, sample: int = 3000) -> LineFit | None:
+                min_axis_z: float = 0.8, hypotheses: int = 32, sample: int = 1500) -> LineFit | None:
     """The near-vertical line with most points within ``tolerance`` (m), refined by PCA on its inliers."""
     n = len(points)
     if n < 10:

@@ -163,3 +163,24 @@ def test_a_few_points_never_crash(rng, n):
              (_stem(rng, 0.1, 0.6, n=n), STEM_RGB), (_cap(rng, np.array([0.2, 0.6, 0.9]), 0.04, n=n), LEAF_RGB)]
     out = ColourSegmenter().segment(_cloud(parts))
     assert len(out) == sum(len(p) for p, _ in parts)
+
+
+def test_pixel_mask_adapter_labels_points_from_their_pixels():
+    from perception.segmentation import PixelMaskSegmenter
+    from perception.types import SensorCloud
+
+    h, w = 4, 5
+    pix = np.array([0, 3, 7, 19], np.int64)
+    n = len(pix)
+    cloud = LabelledCloud(Header(0, "world"), np.zeros((n, 3), np.float32), np.zeros((n, 3), np.uint8),
+                          np.zeros(n, np.uint8), np.full(n, -1, np.int32), ORIGIN.copy())
+    labels = np.zeros((h, w), np.uint8)
+    labels.flat[[3, 19]] = [Label.FRUIT, Label.LEAF]
+    inst = np.full((h, w), 2, np.int32)
+    out = PixelMaskSegmenter(lambda img: (labels, inst)).segment_image(np.zeros((h, w, 3), np.uint8),
+                                                                      SensorCloud(cloud, pix))
+    assert out.labels.tolist() == [Label.OTHER, Label.FRUIT, Label.OTHER, Label.LEAF]
+    assert out.instances.tolist() == [-1, 2, -1, -1]
+    with pytest.raises(Exception, match="model must return"):
+        PixelMaskSegmenter(lambda img: (labels.astype(np.int64), inst)).segment_image(
+            np.zeros((h, w, 3), np.uint8), SensorCloud(cloud, pix))
