@@ -68,9 +68,21 @@ class FastScene:
     group_count: np.ndarray   # (G,)
     order: np.ndarray         # (N,) cylinder rows grouped
     max_group_radius: float
+    # Uniform grid over the cylinders' world AABBs (the broad phase the kernels use): cell (ix, iy, iz) holds
+    # ``cell_items[cell_start[c]:cell_start[c + 1]]``, c = (ix · ny + iy) · nz + iz, every cylinder whose
+    # AABB (axis segment ± radius on every axis, a superset of the capped cylinder) meets the cell.
+    seg_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # (N, 3) axis segment ends
+    seg_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    aabb_lo: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3)
+    aabb_hi: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    grid_origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    grid_dims: np.ndarray = field(default_factory=lambda: np.ones(3, np.int64))
+    grid_cell: float = 0.1
+    cell_start: np.ndarray = field(default_factory=lambda: np.zeros(2, np.int64))
+    cell_items: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @classmethod
-    def from_scene(cls, scene: CollisionScene, group_size: int = 6) -> "FastScene":
+    def from_scene(cls, scene: CollisionScene, group_size: int = 6, cell: float = 0.1) -> "FastScene":
         cyl = scene.cylinders()
         n = len(cyl.radius)
         groups: list[list[int]] = []
@@ -98,9 +110,38 @@ class FastScene:
             start.append(len(order))
             count.append(len(groups[g]))
             order.extend(groups[g])
+        grid = _cylinder_grid(cyl, cell)
         return cls(cyl, np.ascontiguousarray(centres[srt, 0]), np.ascontiguousarray(centres[srt]), radii[srt],
                    np.array(start, np.int64), np.array(count, np.int64), np.array(order, np.int64),
-                   float(radii.max()) if len(radii) else 0.0)
+                   float(radii.max()) if len(radii) else 0.0, *grid)
+
+
+def _cylinder_grid(cyl: SceneCylinders, cell: float):
+    """Segment ends, AABBs and the CSR cell lists of :class:`FastScene`'s broad-phase grid."""
+    n = len(cyl.radius)
+    a = np.ascontiguousarray(cyl.centre - cyl.axis * cyl.half_length[:, None]).reshape(n, 3)
+    b = np.ascontiguousarray(cyl.centre + cyl.axis * cyl.half_length[:, None]).reshape(n, 3)
+    lo = np.minimum(a, b) - cyl.radius[:, None]
+    hi = np.maximum(a, b) + cyl.radius[:, None]
+    if n == 0:
+        return (a, b, lo.reshape(0, 3), hi.reshape(0, 3), np.zeros(3), np.ones(3, np.int64), float(cell),
+                np.zeros(2, np.int64), np.zeros(0, np.int64))
+    origin = lo.min(axis=0) - cell
+    dims = np.maximum(1, np.ceil((hi.max(axis=0) + cell - origin) / cell).astype(np.int64))
+    i0 = np.clip(np.floor((lo - origin) / cell).astype(np.int64), 0, dims - 1)
+    i1 = np.clip(np.floor((hi - origin) / cell).astype(np.int64), 0, dims - 1)
+    cells, items = [], []
+    for k in range(n):
+        gx, gy, gz = np.meshgrid(*(np.arange(i0[k, d], i1[k, d] + 1) for d in range(3)), indexing="ij")
+        c = ((gx * dims[1] + gy) * dims[2] + gz).ravel()
+        cells.append(c)
+        items.append(np.full(len(c), k, np.int64))
+    cells_a, items_a = np.concatenate(cells), np.concatenate(items)
+    srt = np.argsort(cells_a, kind="stable")
+    start = np.zeros(int(np.prod(dims)) + 1, np.int64)
+    np.add.at(start, cells_a + 1, 1)
+    return (a, b, np.ascontiguousarray(lo), np.ascontiguousarray(hi), origin, dims, float(cell),
+            np.cumsum(start), np.ascontiguousarray(items_a[srt]))
 
 
 @dataclass(frozen=True)
@@ -118,6 +159,11 @@ class FastArm:
     pair_j: np.ndarray
     safety_zone: float         # m, the largest over all boxes
     box_half: np.ndarray       # (B, 3) half edges of the link boxes
+
+    @property
+    def box_bound(self) -> np.ndarray:
+        """(B,) half diagonals: the radius of each link box's circumscribed sphere (m)."""
+        return np.linalg.norm(self.box_half, axis=1)
 
     @classmethod
     def build(cls, arm: ArmModel, octree: SphereOctreeConfig | None = None) -> "FastArm":
@@ -190,11 +236,11 @@ def _box_hits_cylinder(pose, root, nc, nr, nf, nn, oc, oa, oh, orad, k, stack, p
 
 
 @numba.njit(cache=True)
-def _obb_separated(pa, ha, pb, hb, grow):
-    """Separating-axis test of two boxes (poses (4,4), half extents (3,)) each grown by ``grow`` (m)."""
-    r = np.empty((3, 3))
-    ar = np.empty((3, 3))
-    t = np.empty(3)
+def _obb_separated(pa, ha, pb, hb, grow, r, ar, t):
+    """Separating-axis test of two boxes (poses (4,4), half extents (3,)) each grown by ``grow`` (m).
+
+    ``r``, ``ar`` (3, 3) and ``t`` (3,) are scratch arrays (no allocation on the hot path).
+    """
     for i in range(3):
         for j in range(3):
             r[i, j] = pa[0, i] * pb[0, j] + pa[1, i] * pb[1, j] + pa[2, i] * pb[2, j]
@@ -225,6 +271,34 @@ def _obb_separated(pa, ha, pb, hb, grow):
             if abs(t[i2] * r[i1, j] - t[i1] * r[i2, j]) > ra + rb:
                 return True
     return False
+
+
+@numba.njit(cache=True, inline="always")
+def _slab(a, d, h, t0, t1):
+    """Clip the parameter range [t0, t1] of a + t·d to the slab |x| <= h (empty: t0 > t1)."""
+    if abs(d) < 1e-300:
+        if abs(a) > h:
+            return 1.0, 0.0
+        return t0, t1
+    inv = 1.0 / d
+    ta = (-h - a) * inv
+    tb = (h - a) * inv
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@numba.njit(cache=True, inline="always")
+def _segment_meets_box(ax, ay, az, dx, dy, dz, hx, hy, hz):
+    """Does the segment a + t·d, t in [0, 1] (box frame) meet the box |x_k| <= h_k? Exact slab clipping."""
+    t0, t1 = _slab(ax, dx, hx, 0.0, 1.0)
+    if t0 > t1:
+        return False
+    t0, t1 = _slab(ay, dy, hy, t0, t1)
+    if t0 > t1:
+        return False
+    t0, t1 = _slab(az, dz, hz, t0, t1)
+    return t0 <= t1
 
 
 @numba.njit(cache=True)
@@ -268,9 +342,9 @@ def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, stack_a, stack_
 
 @numba.njit(cache=True)
 def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
-                  parent, placement, axis, prismatic, box_joint, joint_T_box, box_root, box_half, zone, self_budget,
-                  nc, nr, nf, nn, pair_i, pair_j,
-                  gx, gcentre, gradius, gstart, gcount, order, max_gr,
+                  parent, placement, axis, prismatic, box_joint, joint_T_box, box_root, box_half, box_bound, zone,
+                  self_budget, nc, nr, nf, nn, pair_i, pair_j,
+                  seg_a, seg_b, aabb_lo, aabb_hi, grid_origin, grid_dims, cell, cell_start, cell_items,
                   oc, oa, oh, orad, olabel, oinst,
                   kind, hit_a, hit_b):
     nb = len(box_joint)
@@ -279,7 +353,14 @@ def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
     stack = np.empty(4096, np.int64)
     stack2 = np.empty(4096, np.int64)
     p = np.empty(3)
-    ng = len(gx)
+    sr = np.empty((3, 3))
+    sar = np.empty((3, 3))
+    st = np.empty(3)
+    stamp = np.zeros(len(orad), np.int64)
+    cur = 0
+    gnx, gny, gnz = grid_dims[0], grid_dims[1], grid_dims[2]
+    ox, oy, oz = grid_origin[0], grid_origin[1], grid_origin[2]
+    inv_cell = 1.0 / cell
     for m in range(qs.shape[0]):
         joint_poses(parent, placement, axis, prismatic, mounts[m], qs[m], poses)
         for b in range(nb):
@@ -288,18 +369,27 @@ def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
         hit_a[m] = -1
         hit_b[m] = -1
         found = False
-        # self-collision first: a handful of root-sphere tests, rarely a descent
+        # Self-collision first (most random configurations that collide do so with themselves).
         if self_collision:
             for k in range(len(pair_i)):
                 i = pair_i[k]
                 j = pair_j[k]
+                bi = boxes[i]
+                bj = boxes[j]
+                # Bounding spheres of the boxes grown by the safety zone: apart means no sphere can touch.
+                ddx = bi[0, 3] - bj[0, 3]
+                ddy = bi[1, 3] - bj[1, 3]
+                ddz = bi[2, 3] - bj[2, 3]
+                reach = box_bound[i] + box_bound[j] + 2.0 * zone
+                if ddx * ddx + ddy * ddy + ddz * ddz > reach * reach:
+                    continue
                 # Exact box-box prefilter: the spheres lie within their box grown by its safety zone, so boxes
                 # apart by more than both zones cannot have touching spheres; overlapping boxes (FCL's
                 # contact) always do. Only the band in between needs the octree descent.
-                if _obb_separated(boxes[i], box_half[i], boxes[j], box_half[j], zone):
+                if _obb_separated(bi, box_half[i], bj, box_half[j], zone, sr, sar, st):
                     continue
-                if (not _obb_separated(boxes[i], box_half[i], boxes[j], box_half[j], 0.0)
-                        or _boxes_touch(boxes[i], box_root[i], boxes[j], box_root[j], nc, nr, nf, nn, stack, stack2,
+                if (not _obb_separated(bi, box_half[i], bj, box_half[j], 0.0, sr, sar, st)
+                        or _boxes_touch(bi, box_root[i], bj, box_root[j], nc, nr, nf, nn, stack, stack2,
                                         self_budget)):
                     kind[m] = 2
                     hit_a[m] = i
@@ -311,31 +401,72 @@ def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
         skip = skip_fruit[m]
         for bb in range(nb):
             b = nb - 1 - bb          # end effector first: it is the link nearest the crop
-            root = box_root[b]
-            _node_world(boxes[b], nc, root, p)
-            cx, cy, cz = p[0], p[1], p[2]
-            r = nr[root]
-            lo = np.searchsorted(gx, cx - r - max_gr)
-            hi = np.searchsorted(gx, cx + r + max_gr, side="right")
-            for g in range(lo, min(hi, ng)):
-                dx = gcentre[g, 0] - cx
-                dy = gcentre[g, 1] - cy
-                dz = gcentre[g, 2] - cz
-                rg = gradius[g] + r
-                if dx * dx + dy * dy + dz * dz > rg * rg:
-                    continue
-                for u in range(gstart[g], gstart[g] + gcount[g]):
-                    o = order[u]
-                    if skip >= 0 and olabel[o] == fruit_label and oinst[o] == skip:
-                        continue
-                    if _sphere_cylinder(cx, cy, cz, r, oc, oa, oh, orad, o):
-                        if _box_hits_cylinder(boxes[b], root, nc, nr, nf, nn, oc, oa, oh, orad, o, stack, p):
+            pose = boxes[b]
+            hx, hy, hz = box_half[b, 0], box_half[b, 1], box_half[b, 2]
+            tx, ty, tz = pose[0, 3], pose[1, 3], pose[2, 3]
+            # world AABB of the box grown by the safety zone (it holds every leaf sphere)
+            ex = abs(pose[0, 0]) * hx + abs(pose[0, 1]) * hy + abs(pose[0, 2]) * hz + zone
+            ey = abs(pose[1, 0]) * hx + abs(pose[1, 1]) * hy + abs(pose[1, 2]) * hz + zone
+            ez = abs(pose[2, 0]) * hx + abs(pose[2, 1]) * hy + abs(pose[2, 2]) * hz + zone
+            ix0 = int(np.floor((tx - ex - ox) * inv_cell))
+            ix1 = int(np.floor((tx + ex - ox) * inv_cell))
+            iy0 = int(np.floor((ty - ey - oy) * inv_cell))
+            iy1 = int(np.floor((ty + ey - oy) * inv_cell))
+            iz0 = int(np.floor((tz - ez - oz) * inv_cell))
+            iz1 = int(np.floor((tz + ez - oz) * inv_cell))
+            if ix1 < 0 or iy1 < 0 or iz1 < 0 or ix0 >= gnx or iy0 >= gny or iz0 >= gnz:
+                continue
+            ix0 = max(ix0, 0)
+            iy0 = max(iy0, 0)
+            iz0 = max(iz0, 0)
+            ix1 = min(ix1, gnx - 1)
+            iy1 = min(iy1, gny - 1)
+            iz1 = min(iz1, gnz - 1)
+            cur += 1
+            for ix in range(ix0, ix1 + 1):
+                for iy in range(iy0, iy1 + 1):
+                    base = (ix * gny + iy) * gnz
+                    for u in range(cell_start[base + iz0], cell_start[base + iz1 + 1]):
+                        o = cell_items[u]
+                        if stamp[o] == cur:
+                            continue
+                        stamp[o] = cur
+                        if (aabb_lo[o, 0] > tx + ex or aabb_hi[o, 0] < tx - ex or aabb_lo[o, 1] > ty + ey
+                                or aabb_hi[o, 1] < ty - ey or aabb_lo[o, 2] > tz + ez or aabb_hi[o, 2] < tz - ez):
+                            continue
+                        if skip >= 0 and olabel[o] == fruit_label and oinst[o] == skip:
+                            continue
+                        # axis segment in the box frame
+                        wx = seg_a[o, 0] - tx
+                        wy = seg_a[o, 1] - ty
+                        wz = seg_a[o, 2] - tz
+                        ax = pose[0, 0] * wx + pose[1, 0] * wy + pose[2, 0] * wz
+                        ay = pose[0, 1] * wx + pose[1, 1] * wy + pose[2, 1] * wz
+                        az = pose[0, 2] * wx + pose[1, 2] * wy + pose[2, 2] * wz
+                        wx = seg_b[o, 0] - seg_a[o, 0]
+                        wy = seg_b[o, 1] - seg_a[o, 1]
+                        wz = seg_b[o, 2] - seg_a[o, 2]
+                        dx = pose[0, 0] * wx + pose[1, 0] * wy + pose[2, 0] * wz
+                        dy = pose[0, 1] * wx + pose[1, 1] * wy + pose[2, 1] * wz
+                        dz = pose[0, 2] * wx + pose[1, 2] * wy + pose[2, 2] * wz
+                        # The capped cylinder lies within its radius of the axis segment and every leaf sphere
+                        # within the safety zone of the box: a segment missing the box grown by both (a
+                        # superset of the rounded box) cannot bring them into contact.
+                        g = orad[o] + zone
+                        if not _segment_meets_box(ax, ay, az, dx, dy, dz, hx + g, hy + g, hz + g):
+                            continue
+                        # The axis segment (inside the cylinder) entering the box itself is a box contact
+                        # (FCL's) and so a sphere contact too: no descent needed. Otherwise descend.
+                        if (_segment_meets_box(ax, ay, az, dx, dy, dz, hx, hy, hz)
+                                or _box_hits_cylinder(pose, box_root[b], nc, nr, nf, nn, oc, oa, oh, orad, o,
+                                                      stack, p)):
                             kind[m] = 1
                             hit_a[m] = b
                             hit_b[m] = o
                             found = True
                             break
-                        _node_world(boxes[b], nc, root, p)   # p was reused by the descent
+                    if found:
+                        break
                 if found:
                     break
             if found:
@@ -365,11 +496,11 @@ def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_base
     c = scene.cylinders
     _check_kernel(qs, mounts, skip, int(Label.FRUIT), bool(self_collision),
                   ch.parent, ch.placement, ch.axis, ch.prismatic, ch.box_joint, ch.joint_T_box, fast_arm.box_root,
-                  fast_arm.box_half, fast_arm.safety_zone + _EPS, self_budget,
+                  fast_arm.box_half, fast_arm.box_bound, fast_arm.safety_zone + _EPS, self_budget,
                   fast_arm.node_centre, fast_arm.node_radius, fast_arm.node_first, fast_arm.node_count,
                   fast_arm.pair_i, fast_arm.pair_j,
-                  scene.group_x, scene.group_centre, scene.group_radius, scene.group_start, scene.group_count,
-                  scene.order, scene.max_group_radius,
+                  scene.seg_a, scene.seg_b, scene.aabb_lo, scene.aabb_hi, scene.grid_origin, scene.grid_dims,
+                  scene.grid_cell, scene.cell_start, scene.cell_items,
                   c.centre, c.axis, c.half_length, c.radius, c.label, c.instance, kind, a, b)
     return kind, a, b
 
