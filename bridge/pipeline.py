@@ -29,20 +29,15 @@ from perception.segmentation import Segmenter
 from perception.types import RgbdFrame
 from planning.collision import FclChecker
 from planning.crops_arm import ArmModel, build_crops_arm
-from planning.goal_configuration import GoalConfig, find_goal, home_configuration
+from planning.goal_configuration import home_configuration
+from planning.fast_collision import FastChecker
+from planning.goal_search import GoalSearch, GoalSearchConfig
+from planning.region_guided import RegionGuidedConfig, plan_region_guided
 from planning.rrt_connect import PlannerConfig, plan_rrt_connect
 from planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 from sim.robot import RAIL_JOINTS, RailConfig
 
 log = logging.getLogger(__name__)
-
-#: Bac 2015 §4 and Fig. 8: eight robot positions P_Robot = 0, 0.1, …, 0.7 m along the rail per fruit.
-ROBOT_POSITIONS_M = tuple(round(0.1 * i, 1) for i in range(8))
-#: Fruit-to-base offset along the rail at P_Robot = 0. Bac 2015 uses 1.5 m to its platform's reference
-#: point, which the paper does not locate; for the DH base frame of Table 1 the arm reaches fruit from
-#: about 0.45 m behind to beyond 0.9 m ahead, so P_Robot = 0 is put at 0.9 m ahead (ASSUMPTION).
-RAIL_OFFSET_AT_P0_M = 0.9
-
 
 @dataclass(frozen=True, slots=True)
 class PipelineConfig:
@@ -53,8 +48,10 @@ class PipelineConfig:
     cloud: RgbdCloudConfig = field(default_factory=RgbdCloudConfig)
     mapping: MapBuilderConfig = field(default_factory=MapBuilderConfig)
     scene: CollisionSceneConfig = field(default_factory=lambda: CollisionSceneConfig(inflation=0.01))
-    goal: GoalConfig = field(default_factory=GoalConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    goal_search: GoalSearchConfig = field(default_factory=GoalSearchConfig)   # Bac 2015 §2.3.2, §4, §5.1
+    planner: str = "region_guided"          # "region_guided" (Chen 2023, the default) or "rrt_connect"
+    region_guided: RegionGuidedConfig = field(default_factory=RegionGuidedConfig)
+    rrt_connect: PlannerConfig = field(default_factory=PlannerConfig)
     timing: TimeParameterisationConfig = field(default_factory=TimeParameterisationConfig)
     rail: RailConfig = field(default_factory=RailConfig)
     controller_timeout_s: float = 30.0        # wall-clock allowance beyond a trajectory's duration
@@ -112,6 +109,8 @@ class HarvestPipeline:
         self.rail_client = ControllerClient(bus, "rail", config.robot)
         self.home = home_configuration(self.arm)
         self._goal_numbers = itertools.count(1)   # goal ids are deterministic, so replays compare
+        self._search_for: ObstacleMap | None = None
+        self._search: tuple[CollisionScene, GoalSearch] | None = None
 
     # ------------------------------------------------------------------ motion through the controllers
     def _execute(self, client: ControllerClient, path: np.ndarray, names: tuple[str, ...],
@@ -166,34 +165,32 @@ class HarvestPipeline:
                            1e3 * map_s, omap)
 
     # ------------------------------------------------------------------ planning and execution per fruit
-    def goal_for(self, scene: CollisionScene, fruit: FruitPrimitive) -> GoalConfiguration:
-        """Bac 2015 §4: try the eight robot positions, the middle ones first; the first free goal wins.
+    def _goal_search(self, omap: ObstacleMap) -> tuple[CollisionScene, GoalSearch]:
+        """The collision scene and goal search of a map, built once per map."""
+        if self._search_for is not omap:
+            scene = CollisionScene(omap, self.config.scene)
+            self._search = (scene, GoalSearch(self.arm, scene, self.config.goal_search))
+            self._search_for = omap
+        return self._search
 
-        (The full rule — most collision-free azimuths, ties to the middle — comes with the azimuth search.)
-        """
-        order = sorted(ROBOT_POSITIONS_M, key=lambda p: (abs(p - 0.35), p))
-        first_reason = ""
-        for p in order:
-            rail = float(fruit.centre[0] - (RAIL_OFFSET_AT_P0_M - p))
-            checker = FclChecker(self.arm, scene, rail)
-            goal = find_goal(self.arm, checker, fruit, rail, self.rng, self.config.goal, start=self.home,
-                             stamp_ns=time.time_ns())
-            if goal.status is GoalStatus.FOUND:
-                return goal
-            first_reason = first_reason or goal.reason
-        return GoalConfiguration(Header(time.time_ns(), "world"), fruit.instance, goal.status, np.zeros(0),
-                                 self.config.goal.phi_ee, abs(fruit.azimuth - self.config.goal.phi_ee),
-                                 float(fruit.centre[0] - RAIL_OFFSET_AT_P0_M),
-                                 f"at all {len(order)} robot positions; at P_Robot={order[0]:.1f} m: {first_reason}")
+    def plan(self, checker: FclChecker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
+        c = self.config
+        if c.planner == "region_guided":
+            return plan_region_guided(self.arm, checker, start, goal, self.rng, c.region_guided,
+                                      stamp_ns=time.time_ns())
+        if c.planner == "rrt_connect":
+            return plan_rrt_connect(self.arm, checker, start, goal, int(self.rng.integers(1, 2**31)),
+                                    c.rrt_connect, stamp_ns=time.time_ns())
+        raise ValueError(f"PipelineConfig.planner: 'region_guided' or 'rrt_connect', got {c.planner!r}")
 
     def harvest(self, omap: ObstacleMap, fruit: FruitPrimitive) -> FruitOutcome:
         c = self.config
         base = dict(instance=fruit.instance, side=fruit.side.name.lower(),
                     centre=tuple(round(float(v), 4) for v in fruit.centre))
         self.bus.publish(keys.target(c.robot), HarvestTarget(Header(time.time_ns(), "world"), fruit))
-        scene = CollisionScene(omap, c.scene)
         t0 = time.perf_counter()
-        goal = self.goal_for(scene, fruit)
+        _, search = self._goal_search(omap)
+        goal = search.search(fruit, self.rng, start=self.home, stamp_ns=time.time_ns()).goal
         goal_ms = 1e3 * (time.perf_counter() - t0)
         self.bus.publish(keys.goal(c.robot), goal)
         if goal.status is not GoalStatus.FOUND:
@@ -203,10 +200,20 @@ class HarvestPipeline:
 
         self.move_rail(goal.rail_position)
         start = self.arm_client.wait_for_state(c.controller_timeout_s).position
-        checker = FclChecker(self.arm, scene, goal.rail_position)
+        # Bac 2015 §2.3.2 leaves the target fruit out of the goal check; the end effector must reach it,
+        # so the path is planned without it too (every other fruit, stem and wire stays an obstacle).
+        # Planning runs on the fast conservative checker; FCL, the reference, checks the result densely.
+        plan_scene = CollisionScene(omap, c.scene, exclude_fruit=fruit.instance)
+        _, search = self._goal_search(omap)
+        checker = FastChecker(self.arm, plan_scene, goal.rail_position, search.config.checker,
+                              fast_arm=search.fast_arm)
         t0 = time.perf_counter()
-        plan = plan_rrt_connect(self.arm, checker, start, goal.q, int(self.rng.integers(1, 2**31)), c.planner,
-                                stamp_ns=time.time_ns())
+        plan = self.plan(checker, start, goal.q)
+        if plan.status is PlanStatus.SUCCESS and \
+                not FclChecker(self.arm, plan_scene, goal.rail_position).path_free(plan.path, 0.01):
+            plan = PlanResult(plan.header, PlanStatus.INVALID_PATH, plan.joint_names, np.empty((0, self.arm.nq)),
+                              plan.rail_position, plan.planning_time_s, 0.0, 0.0,
+                              "the path failed the FCL reference check at 0.01 per joint")
         plan_ms = 1e3 * (time.perf_counter() - t0)
         self.bus.publish(keys.plan(c.robot), plan)
         if plan.status is not PlanStatus.SUCCESS:

@@ -79,7 +79,7 @@ def jaic(path: np.ndarray) -> float:
     return float(np.abs(path[-1] - path[0]).sum()) / travelled
 
 
-def _set_ompl_seed(seed: int) -> None:
+def set_ompl_seed(seed: int) -> None:
     """Seed OMPL's global seed generator: RNGs created afterwards (planner, sampler, simplifier) are
     deterministic. OMPL logs an error when some RNG already exists; the reseed works anyway (checked
     with ompl 2.0.1), so the message is silenced."""
@@ -132,7 +132,7 @@ def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray
     if not goal_report.free:
         return fail(PlanStatus.NO_GOAL, f"goal collides: {goal_report.reason}")
 
-    _set_ompl_seed(seed)
+    set_ompl_seed(seed)
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
     for j in range(n):

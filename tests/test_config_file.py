@@ -7,11 +7,11 @@ from bridge.demo import DemoConfig
 
 def test_yaml_overrides_nested_fields_and_keeps_defaults(tmp_path):
     path = tmp_path / "demo.yaml"
-    path.write_text("seed: 7\nfruit: 2\npipeline:\n  scan_step_m: 0.3\n  planner:\n    timeout_s: 1.5\n")
+    path.write_text("seed: 7\nfruit: 2\npipeline:\n  scan_step_m: 0.3\n  rrt_connect:\n    timeout_s: 1.5\n")
     cfg = load_config_file(DemoConfig, path)
     assert (cfg.seed, cfg.fruit) == (7, 2)
-    assert cfg.pipeline.scan_step_m == 0.3 and cfg.pipeline.planner.timeout_s == 1.5
-    assert cfg.pipeline.planner.motion_resolution == DemoConfig().pipeline.planner.motion_resolution
+    assert cfg.pipeline.scan_step_m == 0.3 and cfg.pipeline.rrt_connect.timeout_s == 1.5
+    assert cfg.pipeline.rrt_connect.motion_resolution == DemoConfig().pipeline.rrt_connect.motion_resolution
 
 
 def test_toml_with_tuples(tmp_path):
@@ -24,15 +24,15 @@ def test_toml_with_tuples(tmp_path):
 
 def test_unknown_key_is_named_with_its_path(tmp_path):
     path = tmp_path / "typo.yaml"
-    path.write_text("pipeline:\n  planner:\n    timeout: 3\n")
-    with pytest.raises(ConfigError, match=r"unknown key 'pipeline\.planner\.timeout'"):
+    path.write_text("pipeline:\n  rrt_connect:\n    timeout: 3\n")
+    with pytest.raises(ConfigError, match=r"unknown key 'pipeline\.rrt_connect\.timeout'"):
         load_config_file(DemoConfig, path)
 
 
 @pytest.mark.parametrize("data,problem", [
     ({"seed": "seven"}, "seed: expected an integer"),
     ({"pipeline": {"scan_step_m": True}}, "pipeline.scan_step_m: expected a number"),
-    ({"pipeline": {"planner": {"timeout_s": -1.0}}}, "timeout_s: must be > 0"),
+    ({"pipeline": {"rrt_connect": {"timeout_s": -1.0}}}, "timeout_s: must be > 0"),
     ({"pipeline": 3}, "pipeline: expected a table"),
 ])
 def test_bad_values_are_refused_clearly(data, problem):

@@ -1,0 +1,505 @@
+"""The region-guided planner of Chen et al. 2023 (Algorithms 1 and 2), as an OMPL planner.
+
+The workspace around the start and goal end-effector positions is cut into a uniform grid of regions
+(§2.1). Dijkstra over the region graph gives an expected exploration order from R_start to R_goal,
+with region weights built from FREEVOL (share of collision-free random configurations whose TCP falls
+in the region), COV (fine cells of the region holding roadmap vertices), CONN (roadmap edges joining
+the region to others) and SEL (how often the region was sampled). Configurations are drawn by
+workspace-guided sampling (Algorithm 2): a point in a region of the order, inverse kinematics from the
+roadmap vertex nearest to it in the workspace, kept when valid and close enough in joint space. A
+roadmap connects them; when coverage and connectivity stop growing, the region where the search is
+stuck is weighted up (configuration-space feedback, §2.2.2) and a new order is computed.
+
+Deviations, all named in ``RegionGuidedConfig``: the paper gives no values for p1, p2, c1, c2, the
+sample budget, α or the weight formula, so those are our choices; IK is position-only (the redundant
+arm keeps its orientation free) rather than a uniform SO(3) sample, since random orientations make
+most workspace samples unreachable for a harvesting arm; Algorithm 2 line 15 rejects a sample
+*closer* than α to its nearest vertex while the text of §2.2.1 bounds the *largest* joint change: we
+do both (a minimum and a maximum distance).
+"""
+from __future__ import annotations
+
+import heapq
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from perception.header import Header
+from planning.collision import CollisionChecker, interpolate_segment
+from planning.crops_arm import ArmModel, fk, make_workspace
+from planning.kinematics import jacobian
+from planning.rrt_connect import jaic, path_length, set_ompl_seed
+from planning.types import PlanResult, PlanStatus
+
+__all__ = ["RegionGuidedConfig", "WorkspaceGrid", "RegionGuidedPlanner", "plan_region_guided",
+           "tcp_path_length"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class RegionGuidedConfig:
+    """Settings of the region-guided planner. Chen 2023 gives the structure, not these numbers (ASSUMPTION
+    unless a section is cited).
+
+    granularity: regions per workspace axis; Chen 2023 §3.3 finds 3–6 best, time rising beyond 6.
+    workspace_margin_m: the grid box is the start/goal TCP box grown by this much on every side.
+    p1: probability of a random exploration order instead of the weighted one (Alg. 1 line 5).
+    p2: probability of abandoning an order once an iteration adds neither coverage nor connectivity
+        (Alg. 1 line 19); small, since single stalled iterations are common.
+    c1, c2: coverage and connectivity gains at or below which an iteration counts as stalled (Alg. 1 l.17).
+    n_max: guided samples per exploration order (Alg. 1 line 11).
+    freevol_samples: random configurations for the initial FREEVOL weights (§2.1 (2)).
+    fine_cells: coverage mesh cells per region axis for COV (§2.1 (1)).
+    alpha_min, alpha_max: joint-space distance (rad) a guided sample must keep from, and may move from,
+        its nearest vertex (Alg. 2 line 15 and §2.2.1).
+    connect_k, connect_radius: roadmap edges tried from each new vertex (k nearest within the radius).
+    stall_penalty: factor on the weight of the region the search could not enter (§2.2.2 "significantly").
+    ik_iterations, ik_tolerance_m: position-only damped-least-squares IK budget and acceptance.
+    null_space_gain: pull of the arm's redundancy towards the goal configuration during IK (0 = none).
+    motion_resolution: joint-space step of edge checks (rad or m); equal to the final dense check, so a
+        roadmap path never fails it.
+    simplify: shorten the found path with OMPL's simplifier (Chen 2023 §3.2 smooths every planner's path).
+    """
+
+    granularity: int = 6
+    workspace_margin_m: float = 0.3
+    p1: float = 0.1
+    p2: float = 0.05
+    c1: int = 0
+    c2: int = 0
+    n_max: int = 60
+    freevol_samples: int = 600
+    fine_cells: int = 3
+    alpha_min: float = 0.05
+    alpha_max: float = 0.8
+    connect_k: int = 4
+    connect_radius: float = 2.0
+    stall_penalty: float = 4.0
+    ik_iterations: int = 25
+    null_space_gain: float = 0.3
+    ik_tolerance_m: float = 0.01
+    motion_resolution: float = 0.01
+    timeout_s: float = 2.0
+    final_check_resolution: float = 0.01
+    simplify: bool = True
+
+    def __post_init__(self):
+        if not 2 <= self.granularity <= 12:
+            raise ValueError(f"RegionGuidedConfig.granularity: Chen 2023 §3.3 spans 2..12, got {self.granularity}")
+        for f in ("p1", "p2"):
+            if not 0.0 <= getattr(self, f) <= 1.0:
+                raise ValueError(f"RegionGuidedConfig.{f}: a probability in [0, 1], got {getattr(self, f)}")
+        for f in ("timeout_s", "motion_resolution", "final_check_resolution", "alpha_max", "connect_radius"):
+            if not getattr(self, f) > 0:
+                raise ValueError(f"RegionGuidedConfig.{f}: must be > 0, got {getattr(self, f)}")
+
+
+class WorkspaceGrid:
+    """Uniform decomposition of a box into g×g×g regions (Chen 2023 §2.1) with 6-neighbour adjacency."""
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, granularity: int):
+        self.lower = np.asarray(lower, float)
+        self.upper = np.asarray(upper, float)
+        self.g = int(granularity)
+        self.cell = (self.upper - self.lower) / self.g
+        self.n = self.g ** 3
+
+    def locate(self, points: np.ndarray) -> np.ndarray:
+        """LocateRegion: region index of each point (N, 3); -1 outside the box."""
+        points = np.atleast_2d(points)
+        idx = np.floor((points - self.lower) / self.cell).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self.g), axis=1)
+        flat = (idx[:, 0] * self.g + idx[:, 1]) * self.g + idx[:, 2]
+        return np.where(inside, flat, -1)
+
+    def ijk(self, region: int) -> tuple[int, int, int]:
+        return region // (self.g * self.g), (region // self.g) % self.g, region % self.g
+
+    def neighbours(self, region: int) -> list[int]:
+        i, j, k = self.ijk(region)
+        out = []
+        for di, dj, dk in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
+            a, b, c = i + di, j + dj, k + dk
+            if 0 <= a < self.g and 0 <= b < self.g and 0 <= c < self.g:
+                out.append((a * self.g + b) * self.g + c)
+        return out
+
+    def box(self, region: int) -> tuple[np.ndarray, np.ndarray]:
+        lo = self.lower + np.array(self.ijk(region)) * self.cell
+        return lo, lo + self.cell
+
+    def shortest_order(self, start: int, goal: int, weight: np.ndarray, blocked: np.ndarray) -> list[int]:
+        """Dijkstra over regions, edge cost = mean weight of its ends; blocked regions are skipped.
+
+        Returns the region sequence start..goal, or [] when the goal cannot be reached.
+        """
+        dist = np.full(self.n, np.inf)
+        prev = np.full(self.n, -1, np.int64)
+        dist[start] = 0.0
+        heap = [(0.0, start)]
+        while heap:
+            d, r = heapq.heappop(heap)
+            if d > dist[r]:
+                continue
+            if r == goal:
+                break
+            for nb in self.neighbours(r):
+                if blocked[nb] and nb != goal:
+                    continue
+                nd = d + 0.5 * (weight[r] + weight[nb])
+                if nd < dist[nb]:
+                    dist[nb] = nd
+                    prev[nb] = r
+                    heapq.heappush(heap, (nd, nb))
+        if not np.isfinite(dist[goal]):
+            return []
+        order = [goal]
+        while order[-1] != start:
+            order.append(int(prev[order[-1]]))
+        return order[::-1]
+
+
+def _segment_free(checker: CollisionChecker, a: np.ndarray, b: np.ndarray, resolution: float) -> bool:
+    """``checker.segment_free``, but through ``check_batch`` in chunks when the checker batches natively
+    (the fast checker is ~4× cheaper per configuration in a batch), midpoint chunk first."""
+    if type(checker).check_batch is CollisionChecker.check_batch:
+        return checker.segment_free(a, b, resolution)
+    qs = interpolate_segment(a, b, resolution)
+    if len(qs) > 32:
+        mid = len(qs) // 2
+        order = np.concatenate([qs[mid - 8:mid + 8], qs[:mid - 8], qs[mid + 8:]])
+        for chunk in np.array_split(order, max(1, len(order) // 64)):
+            if not checker.check_batch(chunk).all():
+                return False
+        return True
+    return bool(checker.check_batch(qs).all())
+
+
+class _Roadmap:
+    """Vertices (joint vectors and TCP positions), edges, and union-find connectivity."""
+
+    def __init__(self, n_joints: int):
+        self.q = np.zeros((0, n_joints))
+        self.tcp = np.zeros((0, 3))
+        self.region = np.zeros(0, np.int64)
+        self.parent: list[int] = []
+        self.edges: dict[int, list[tuple[int, float]]] = {}
+
+    def add(self, q: np.ndarray, tcp: np.ndarray, region: int) -> int:
+        self.q = np.vstack([self.q, q])
+        self.tcp = np.vstack([self.tcp, tcp])
+        self.region = np.append(self.region, region)
+        v = len(self.parent)
+        self.parent.append(v)
+        self.edges[v] = []
+        return v
+
+    def find(self, v: int) -> int:
+        while self.parent[v] != v:
+            self.parent[v] = self.parent[self.parent[v]]
+            v = self.parent[v]
+        return v
+
+    def connect(self, a: int, b: int, cost: float) -> None:
+        self.edges[a].append((b, cost))
+        self.edges[b].append((a, cost))
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[ra] = rb
+
+    def path(self, a: int, b: int) -> list[int]:
+        """Shortest (joint-space length) vertex path a → b over the roadmap edges."""
+        dist = {a: 0.0}
+        prev: dict[int, int] = {}
+        heap = [(0.0, a)]
+        while heap:
+            d, v = heapq.heappop(heap)
+            if v == b:
+                break
+            if d > dist.get(v, np.inf):
+                continue
+            for w, c in self.edges[v]:
+                nd = d + c
+                if nd < dist.get(w, np.inf):
+                    dist[w] = nd
+                    prev[w] = v
+                    heapq.heappush(heap, (nd, w))
+        out = [b]
+        while out[-1] != a:
+            out.append(prev[out[-1]])
+        return out[::-1]
+
+
+class RegionGuidedPlanner(ob.Planner):
+    """Chen 2023 Algorithm 1 over an OMPL RealVectorStateSpace of the arm's joints."""
+
+    def __init__(self, si: ob.SpaceInformation, arm: ArmModel, checker: CollisionChecker,
+                 rng: np.random.Generator, config: RegionGuidedConfig = RegionGuidedConfig()):
+        super().__init__(si, "RegionGuided")
+        self.si_ = si
+        self.arm = arm
+        self.checker = checker
+        self.rng = rng
+        self.config = config
+        self.ws = make_workspace(arm)
+        self.stats: dict[str, float] = {}
+        self._query: tuple[np.ndarray, np.ndarray] | None = None
+
+    def set_query(self, q_start: np.ndarray, q_goal: np.ndarray) -> None:
+        """The start and goal as arrays. (Reading them back from OMPL's ProblemDefinition in Python is
+        unsafe with the ompl 2.0.1 bindings: the returned state wrappers free states OMPL still owns.)"""
+        self._query = (np.asarray(q_start, float).copy(), np.asarray(q_goal, float).copy())
+
+    # -- helpers --------------------------------------------------------------------------------------
+    def _tcp(self, q: np.ndarray) -> np.ndarray:
+        return fk(self.arm, self.ws, q)[:3, 3]
+
+    def _ik_towards(self, seed: np.ndarray, target: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+        """Position-only damped least squares from ``seed`` towards ``target`` (base frame), within the
+        joint limits and at most ``alpha_max`` from the seed: the IK projection of the workspace sample,
+        cut to the largest joint change of §2.2.1 (the sample then lies on the way to the target).
+        The arm's redundancy (null space of the position Jacobian) is pulled towards ``q_ref`` (the goal),
+        so that vertices near the goal's TCP also resemble the goal configuration and can connect to it."""
+        c = self.config
+        q = seed.copy()
+        lam2 = 1e-3
+        for _ in range(c.ik_iterations):
+            err = target - self._tcp(q)
+            if np.linalg.norm(err) <= c.ik_tolerance_m:
+                break
+            j = jacobian(self.arm, self.ws, q)[:3]
+            j_pinv = j.T @ np.linalg.inv(j @ j.T + lam2 * np.eye(3))
+            dq = j_pinv @ err + c.null_space_gain * (q_ref - q - j_pinv @ (j @ (q_ref - q)))
+            step = np.max(np.abs(dq))
+            if step > 0.3:
+                dq *= 0.3 / step
+            q = np.clip(q + dq, self.arm.lower, self.arm.upper)
+            if np.linalg.norm(q - seed) >= c.alpha_max:
+                break
+        delta = q - seed
+        dist = float(np.linalg.norm(delta))
+        return seed + delta * (c.alpha_max / dist) if dist > c.alpha_max else q
+
+    def _state(self, q: np.ndarray):
+        s = self.si_.allocState()
+        for i, v in enumerate(q):
+            s[i] = float(v)
+        return s
+
+    # -- Algorithm 1 ----------------------------------------------------------------------------------
+    def solve(self, ptc) -> ob.PlannerStatus:
+        c = self.config
+        t0 = time.perf_counter()
+        pdef = self.getProblemDefinition()
+        n = self.arm.nq
+        if self._query is None:
+            raise RuntimeError("RegionGuidedPlanner.solve: call set_query(q_start, q_goal) first")
+        q_start, q_goal = self._query
+        p_start, p_goal = self._tcp(q_start), self._tcp(q_goal)
+        grid = WorkspaceGrid(np.minimum(p_start, p_goal) - c.workspace_margin_m,
+                             np.maximum(p_start, p_goal) + c.workspace_margin_m, c.granularity)
+        r_start, r_goal = (int(r) for r in grid.locate(np.stack([p_start, p_goal])))
+
+        # FREEVOL (§2.1 (2)): valid share of random configurations whose TCP falls in each region.
+        total = np.zeros(grid.n)
+        valid = np.zeros(grid.n)
+        qs = self.rng.uniform(self.arm.lower, self.arm.upper, size=(c.freevol_samples, n))
+        tcps = np.array([self._tcp(q) for q in qs])
+        regions = grid.locate(tcps)
+        inside = regions >= 0
+        free = np.zeros(len(qs), bool)
+        free[inside] = self.checker.check_batch(qs[inside])
+        np.add.at(total, regions[inside], 1)
+        np.add.at(valid, regions[free], 1)
+        freevol = (valid + 1.0) / (total + 2.0)          # Laplace prior: unsampled regions are uncertain
+        blocked = (total >= 3) & (valid == 0)            # sampled and never free: an obstacle region
+        penalty = np.ones(grid.n)
+        sel = np.zeros(grid.n)
+        conn = np.zeros(grid.n)
+        covered: set[tuple[int, int, int]] = set()
+
+        rm = _Roadmap(n)
+        v_start = rm.add(q_start, p_start, r_start)
+        v_goal = rm.add(q_goal, p_goal, r_goal)
+        fine = grid.cell / c.fine_cells
+
+        def weights() -> np.ndarray:
+            # Low FREEVOL, stall penalties and repeated selection raise a region's cost; coverage and
+            # connectivity already achieved lower it (§2.1: the four indicators).
+            cov = np.zeros(grid.n)
+            for cell in covered:
+                r = grid.locate(grid.lower + (np.array(cell) + 0.5) * fine)[0]
+                if r >= 0:
+                    cov[r] += 1
+            gain = 1.0 + 0.5 * (cov / c.fine_cells ** 3) + 0.5 * np.minimum(conn, 10) / 10
+            return penalty * (1.0 + sel / c.n_max) / (freevol * gain)
+
+        def add_vertex(q: np.ndarray, p: np.ndarray, region: int) -> int:
+            v = rm.add(q, p, region)
+            covered.add(tuple(np.floor((p - grid.lower) / fine).astype(int)))
+            d = np.linalg.norm(rm.q[:-1] - q, axis=1)
+            roots = np.array([rm.find(w) for w in range(len(d))])
+            # k nearest overall, then the nearest few of the start's and the goal's components if the
+            # new vertex is not already in them: the two trees must meet (roadmap query RM.ispath).
+            tried: list[int] = [int(w) for w in np.argsort(d)[:c.connect_k]]
+            for target_root in (rm.find(v_start), rm.find(v_goal)):
+                members = np.flatnonzero(roots == target_root)
+                tried += [int(w) for w in members[np.argsort(d[members])[:3]]]
+            for w in dict.fromkeys(tried):
+                if d[w] > c.connect_radius or rm.find(w) == rm.find(v):
+                    continue   # too far, or already connected: an extra edge is not worth its check
+                if _segment_free(self.checker, rm.q[w], q, c.motion_resolution):
+                    rm.connect(w, v, float(d[w]))
+                    if rm.region[w] != region and region >= 0 and rm.region[w] >= 0:
+                        conn[region] += 1
+                        conn[rm.region[w]] += 1
+            return v
+
+        # The straight line first: in sparse scenes there is nothing to guide.
+        if _segment_free(self.checker, q_start, q_goal, c.motion_resolution):
+            rm.connect(v_start, v_goal, float(np.linalg.norm(q_goal - q_start)))
+        iterations, orders, samples_kept = 0, 0, 0
+        while rm.find(v_start) != rm.find(v_goal) and not ptc() and time.perf_counter() - t0 < c.timeout_s:
+            w = weights()
+            if self.rng.random() < c.p1:      # random exploration order (Alg. 1 line 6)
+                w = w * self.rng.uniform(0.2, 5.0, size=grid.n)
+            order = grid.shortest_order(r_start, r_goal, w, blocked)
+            orders += 1
+            if not order:
+                blocked[:] = False            # the grid is cut off: forget the blocking and explore freely
+                continue
+            prev_cov, prev_con = len(covered), float(conn.sum())
+            for _ in range(c.n_max):
+                iterations += 1
+                region = order[int(self.rng.integers(len(order)))]
+                sel[region] += 1
+                lo, hi = grid.box(region)
+                target = self.rng.uniform(lo, hi)                        # Alg. 2 lines 1–4
+                near = int(np.argmin(np.linalg.norm(rm.tcp - target, axis=1)))   # FindNearestInW
+                q = self._ik_towards(rm.q[near], target, q_goal)         # IK, seeded at the nearest vertex
+                if True:
+                    step = float(np.linalg.norm(q - rm.q[near]))
+                    if c.alpha_min <= step and self.checker.is_free(q):
+                        p = self._tcp(q)
+                        add_vertex(q, p, int(grid.locate(p)[0]))
+                        samples_kept += 1
+                if rm.find(v_start) == rm.find(v_goal):
+                    break
+                if ptc() or time.perf_counter() - t0 >= c.timeout_s:
+                    break
+                cov_gain, con_gain = len(covered) - prev_cov, float(conn.sum()) - prev_con
+                prev_cov, prev_con = len(covered), float(conn.sum())
+                if cov_gain <= c.c1 and con_gain <= c.c2 and self.rng.random() < c.p2:
+                    # Feedback (§2.2.2): the first region of the order the start's component has not
+                    # reached is where the search is stuck; make it costly and re-plan the order.
+                    root = rm.find(v_start)
+                    reached = {int(rm.region[v]) for v in range(len(rm.parent)) if rm.find(v) == root}
+                    stuck = next((r for r in order if r not in reached), order[-1])
+                    penalty[stuck] *= c.stall_penalty
+                    break
+        log.info("kept %d, vertices %d, comps %d", samples_kept, len(rm.parent), len({rm.find(v) for v in range(len(rm.parent))}))
+        self.stats = {"iterations": iterations, "orders": orders, "vertices": len(rm.parent),
+                      "samples_kept": samples_kept, "time_s": time.perf_counter() - t0}
+        if rm.find(v_start) != rm.find(v_goal):
+            return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
+        path = og.PathGeometric(self.si_)
+        for v in rm.path(v_start, v_goal):
+            path.append(self._state(rm.q[v]))
+        pdef.addSolutionPath(path)
+        return ob.PlannerStatus(ob.PlannerStatus.EXACT_SOLUTION)
+
+
+def _path_array(p: og.PathGeometric, n: int) -> np.ndarray:
+    return np.array([[p.getState(i)[j] for j in range(n)] for i in range(p.getStateCount())])
+
+
+def tcp_path_length(arm: ArmModel, path: np.ndarray, resolution: float = 0.02) -> float:
+    """End-effector Cartesian path length (m) along the joint path, interpolated (Chen 2023 §3.2 quality)."""
+    ws = make_workspace(arm)
+    total, last = 0.0, None
+    for a, b in zip(path[:-1], path[1:]):
+        steps = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
+        for s in np.linspace(0.0, 1.0, steps + 1)[(0 if last is None else 1):]:
+            p = fk(arm, ws, a + s * (b - a))[:3, 3]
+            if last is not None:
+                total += float(np.linalg.norm(p - last))
+            last = p
+    return total
+
+
+def plan_region_guided(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
+                       rng: np.random.Generator, config: RegionGuidedConfig = RegionGuidedConfig(),
+                       stamp_ns: int = 0) -> PlanResult:
+    """A collision-free joint path from ``start`` to ``goal`` by the region-guided planner (same checker,
+    same OMPL simplifier and dense final check as the baselines)."""
+    c = config
+    n = arm.nq
+    names = arm.joint_names
+    header = Header(stamp_ns, "world")
+    rail = float(getattr(checker, "rail_position", 0.0))
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    t0 = time.perf_counter()
+
+    def fail(status: PlanStatus, reason: str) -> PlanResult:
+        return PlanResult(header, status, names, np.empty((0, n)), rail, time.perf_counter() - t0, 0.0, 0.0, reason)
+
+    for label, q in (("start", start), ("goal", goal)):
+        if q.shape != (n,):
+            raise ValueError(f"plan_region_guided: {label} must have shape ({n},), got {q.shape}")
+    if not arm.within_limits(start) or not checker.is_free(start):
+        return fail(PlanStatus.INVALID_START, f"start is invalid: {checker.check(start).reason or 'outside limits'}")
+    if not arm.within_limits(goal) or not checker.is_free(goal):
+        return fail(PlanStatus.NO_GOAL, f"goal is invalid: {checker.check(goal).reason or 'outside limits'}")
+    set_ompl_seed(int(rng.integers(1, 2**31)))   # OMPL's simplifier draws from OMPL's own RNG
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for j in range(n):
+        bounds.setLow(j, float(arm.lower[j]))
+        bounds.setHigh(j, float(arm.upper[j]))
+    space.setBounds(bounds)
+    space.setLongestValidSegmentFraction(c.motion_resolution / space.getMaximumExtent())
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(lambda s: checker.is_free(np.array([s[i] for i in range(n)])))
+    s, g = space.allocState(), space.allocState()
+    for j in range(n):
+        s[j], g[j] = float(start[j]), float(goal[j])
+    ss.setStartAndGoalStates(s, g)
+    planner = RegionGuidedPlanner(ss.getSpaceInformation(), arm, checker, rng, c)
+    planner.set_query(start, goal)
+    ss.setPlanner(planner)
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_WARN)
+    try:
+        ss.solve(c.timeout_s)
+        if not ss.haveExactSolutionPath():
+            st = planner.stats
+            return fail(PlanStatus.TIMEOUT, f"region-guided planner found no path in {c.timeout_s:.2f} s "
+                                            f"({st.get('iterations', 0)} samples, {st.get('orders', 0)} orders)")
+        raw = _path_array(ss.getSolutionPath(), n)
+        simplified = None
+        if c.simplify:
+            ss.simplifySolution()
+            simplified = _path_array(ss.getSolutionPath(), n)
+    finally:
+        ou.setLogLevel(level)
+    path = raw
+    # OMPL's simplifier checks motions at its own sample points; keep its result only if it passes the
+    # dense check, else the roadmap path, whose edges were checked at exactly the final check's samples.
+    for candidate in ([simplified] if simplified is not None else []) + [raw]:
+        candidate[0], candidate[-1] = start, goal
+        if checker.path_free(candidate, c.final_check_resolution):
+            path = candidate
+            break
+    else:
+        return fail(PlanStatus.INVALID_PATH, f"path failed the dense check at {c.final_check_resolution}")
+    path.flags.writeable = False
+    st = planner.stats
+    return PlanResult(header, PlanStatus.SUCCESS, names, path, rail, time.perf_counter() - t0, path_length(path),
+                      jaic(path), f"{st['vertices']} roadmap vertices from {st['iterations']} guided samples, "
+                                  f"{st['orders']} exploration orders, {len(path)} waypoints")
