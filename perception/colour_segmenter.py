@@ -53,7 +53,9 @@ class ColourSegmenterConfig:
     green_fruit_min_curvature: float = 0.06  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
     green_fruit_min_plane_rms_m: float = 0.003  # ... and in metres (a flat blade: the depth noise, ~2 mm)
     green_fruit_min_plane_to_sphere: float = 2.2  # plane-fit RMS / sphere-fit RMS: ≈1 for a flat blade
-    green_fruit_max_residual_m: float = 0.003   # RMS off the sphere: a ball fits well, crossed blades not
+    elongated_radius_range_m: tuple[float, float] = (0.01, 0.035)   # cucumber-like fruit (assumed sizes)
+    elongated_min_aspect: float = 2.5       # PCA extent ratio along / across the vertical axis
+    green_fruit_max_residual_m: float = 0.004   # RMS off the sphere: a ball fits well, crossed blades not
     fruit_merge_fraction: float = 0.6      # pieces whose sphere centres are within this × radius merge
     fruit_fragment_points: int = 300       # a fruit instance smaller than this is a fragment (edge, occluder) ...
     fruit_fragment_reach_m: float = 0.03   # ... and joins a larger fruit whose ball it is this close to
@@ -69,7 +71,7 @@ class ColourSegmenterConfig:
     @classmethod
     def for_stereo(cls, **overrides) -> "ColourSegmenterConfig":
         """Stereo depth is noisier than RGB-D (σ_z = z²σ_d/(f b) ≈ 3–7 mm at 0.9 m): looser sphere residual."""
-        return replace(cls(green_fruit_max_residual_m=0.005, fruit_sphere_tolerance_m=0.01), **overrides)
+        return replace(cls(green_fruit_max_residual_m=0.006, fruit_sphere_tolerance_m=0.01), **overrides)
 
 
 class ColourSegmenter:
@@ -207,9 +209,14 @@ class ColourSegmenter:
                 return
             fi = np.flatnonzero(free)
             sph = ransac_sphere(points[fi], rng, c.fruit_radius_range_m, c.fruit_sphere_tolerance_m)
-            if sph is None or sph.inliers.sum() < min_inliers:
-                return
-            if not certain and not _is_round(points[fi[sph.inliers]], sph, origin, c):
+            if sph is None or sph.inliers.sum() < min_inliers or \
+                    (not certain and not _is_round(points[fi[sph.inliers]], sph, origin, c)):
+                if not certain:   # not a ball: perhaps an elongated fruit (cucumber) hanging vertically
+                    sel = _vertical_cylinder(points, free, origin, c)
+                    if sel is not None:
+                        free &= ~sel
+                        q = points[sel]
+                        yield SphereFit(q.mean(axis=0), 0.0, sel), sel
                 return
             inside = np.linalg.norm(points - sph.centre, axis=1) <= sph.radius + c.fruit_absorb_margin_m
             sel = free & inside
@@ -228,6 +235,43 @@ def _near_axis_laterally(points: np.ndarray, fit, origin: np.ndarray, lateral_to
     view /= max(np.linalg.norm(view), 1e-9)
     side = np.cross(fit.direction, view)
     return (np.abs(rel @ side) <= lateral_tol) & (np.abs(rel @ view) <= depth_tol)
+
+
+def _vertical_cylinder(points: np.ndarray, free: np.ndarray, origin: np.ndarray,
+                       c: ColourSegmenterConfig) -> np.ndarray | None:
+    """Mask of the free points forming the visible half of a near-vertical cylinder (an elongated fruit).
+
+    Elongated along a near-vertical principal axis, curved across it (horizontal Kåsa circle fit with a
+    radius in ``elongated_radius_range_m``, small residual, much better than a plane), centre behind
+    the surface as seen from ``origin``.
+    """
+    q = points[free]
+    if len(q) < c.green_fruit_min_inliers:
+        return None
+    centroid = q.mean(axis=0)
+    _, sv, vt = np.linalg.svd(q - centroid, full_matrices=False)
+    if abs(vt[0, 2]) < 0.9 or sv[0] < c.elongated_min_aspect * sv[1]:
+        return None
+    # Cross-section at mid-length only: an elongated fruit tapers towards its ends.
+    z_lo, z_hi = np.percentile(q[:, 2], [2, 98])
+    band = np.abs(q[:, 2] - 0.5 * (z_lo + z_hi)) <= 0.2 * (z_hi - z_lo)
+    if band.sum() < 20:
+        return None
+    xy = q[band, :2]
+    a = np.column_stack([2 * xy, np.ones(len(xy))])
+    sol, *_ = np.linalg.lstsq(a, np.sum(xy ** 2, axis=1), rcond=None)
+    centre = sol[:2]
+    radius = float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
+    lo, hi = c.elongated_radius_range_m
+    if not lo <= radius <= hi:
+        return None
+    residual = float(np.sqrt(np.mean((np.linalg.norm(xy - centre, axis=1) - radius) ** 2)))
+    plane_rms = np.sqrt(np.mean(((xy - xy.mean(axis=0)) @ np.linalg.svd(xy - xy.mean(axis=0))[2][1]) ** 2))
+    behind = (centre - centroid[:2]) @ (centroid[:2] - origin[:2]) > 0
+    if not behind or residual > c.green_fruit_max_residual_m or plane_rms < c.green_fruit_min_plane_to_sphere * residual:
+        return None
+    near = np.linalg.norm(points[:, :2] - centre, axis=1) <= radius + c.fruit_absorb_margin_m
+    return free & near
 
 
 def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, c: ColourSegmenterConfig) -> bool:
