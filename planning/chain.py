@@ -135,14 +135,56 @@ def _mul(a, b, out):
 
 @numba.njit(cache=True)
 def joint_poses(parent, placement, axis, prismatic, world_T_base, q, out):
-    """out (J, 4, 4) = world_T_joint for one configuration q (J,)."""
+    """out (J, 4, 4) = world_T_joint for one configuration q (J,).
+
+    Joints about / along their z axis (every modified-DH joint) take a short path: parent_T_joint ·
+    motion only touches columns 0–1 (revolute) or column 3 (prismatic), so the product with the parent
+    pose is one 3 × 4 product, without building the motion matrix. Other axes use Rodrigues.
+    """
     tmp = np.empty((4, 4))
     mot = np.empty((4, 4))
     for j in range(len(parent)):
-        if parent[j] < 0:
+        pj = parent[j]
+        zaxis = axis[j, 0] == 0.0 and axis[j, 1] == 0.0 and axis[j, 2] == 1.0
+        if zaxis:
+            # tmp = placement · motion, rows 0..2
+            if prismatic[j]:
+                for r in range(3):
+                    tmp[r, 0] = placement[j, r, 0]
+                    tmp[r, 1] = placement[j, r, 1]
+                    tmp[r, 2] = placement[j, r, 2]
+                    tmp[r, 3] = placement[j, r, 3] + q[j] * placement[j, r, 2]
+            else:
+                c = np.cos(q[j])
+                s = np.sin(q[j])
+                for r in range(3):
+                    p0 = placement[j, r, 0]
+                    p1 = placement[j, r, 1]
+                    tmp[r, 0] = c * p0 + s * p1
+                    tmp[r, 1] = c * p1 - s * p0
+                    tmp[r, 2] = placement[j, r, 2]
+                    tmp[r, 3] = placement[j, r, 3]
+            if pj < 0:
+                for r in range(3):
+                    a0, a1, a2, a3 = world_T_base[r, 0], world_T_base[r, 1], world_T_base[r, 2], world_T_base[r, 3]
+                    for cc in range(4):
+                        out[j, r, cc] = a0 * tmp[0, cc] + a1 * tmp[1, cc] + a2 * tmp[2, cc]
+                    out[j, r, 3] += a3
+            else:
+                for r in range(3):
+                    a0, a1, a2, a3 = out[pj, r, 0], out[pj, r, 1], out[pj, r, 2], out[pj, r, 3]
+                    for cc in range(4):
+                        out[j, r, cc] = a0 * tmp[0, cc] + a1 * tmp[1, cc] + a2 * tmp[2, cc]
+                    out[j, r, 3] += a3
+            out[j, 3, 0] = 0.0
+            out[j, 3, 1] = 0.0
+            out[j, 3, 2] = 0.0
+            out[j, 3, 3] = 1.0
+            continue
+        if pj < 0:
             _mul(world_T_base, placement[j], tmp)
         else:
-            _mul(out[parent[j]], placement[j], tmp)
+            _mul(out[pj], placement[j], tmp)
         _motion(axis[j], prismatic[j], q[j], mot)
         _mul(tmp, mot, out[j])
 

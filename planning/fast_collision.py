@@ -53,7 +53,7 @@ class FastCheckerConfig:
     octree: SphereOctreeConfig = field(default_factory=SphereOctreeConfig)
     group_size: int = 6
     self_collision: bool = True
-    self_budget: int = 512
+    self_budget: int = 4096
 
 
 @dataclass(frozen=True)
@@ -159,6 +159,7 @@ class FastArm:
     pair_j: np.ndarray
     safety_zone: float         # m, the largest over all boxes
     box_half: np.ndarray       # (B, 3) half edges of the link boxes
+    node_half: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) half edges of node boxes
 
     @property
     def box_bound(self) -> np.ndarray:
@@ -168,7 +169,7 @@ class FastArm:
     @classmethod
     def build(cls, arm: ArmModel, octree: SphereOctreeConfig | None = None) -> "FastArm":
         cfg = octree if octree is not None else SphereOctreeConfig()
-        roots, cs, rs, fs, ns = [], [], [], [], []
+        roots, cs, rs, fs, ns, hs = [], [], [], [], [], []
         offset = 0
         zone = 0.0
         for box in arm.link_boxes:
@@ -178,13 +179,15 @@ class FastArm:
             rs.append(t.radius + _EPS)
             fs.append(np.where(t.n_children > 0, t.first_child + offset, 0))
             ns.append(t.n_children)
+            hs.append(t.half)
             offset += len(t.radius)
             zone = max(zone, t.safety_zone)
         pairs = np.array(arm.self_collision_pairs, np.int64).reshape(-1, 2)
         return cls(arm, chain_of(arm), np.array(roots, np.int64), np.ascontiguousarray(np.concatenate(cs)),
                    np.concatenate(rs), np.concatenate(fs).astype(np.int64), np.concatenate(ns).astype(np.int64),
                    np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1]), zone,
-                   np.array([0.5 * b.size for b in arm.link_boxes], float).reshape(-1, 3))
+                   np.array([0.5 * b.size for b in arm.link_boxes], float).reshape(-1, 3),
+                   np.ascontiguousarray(np.concatenate(hs)))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -301,18 +304,62 @@ def _segment_meets_box(ax, ay, az, dx, dy, dz, hx, hy, hz):
     return t0 <= t1
 
 
-@numba.njit(cache=True)
-def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, stack_a, stack_b, budget):
-    """Simultaneous octree descent of two boxes; True when two leaf spheres overlap.
+@numba.njit(cache=True, inline="always")
+def _sat_rel(r, ar, tx, ty, tz, a0, a1, a2, b0, b1, b2):
+    """Separating-axis test of box A (half edges a, at the origin, axis-aligned) and box B (half edges b,
+    centre t, rotation r, ``ar`` = |r| + ε, in A's frame). True when separated."""
+    if abs(tx) > a0 + b0 * ar[0, 0] + b1 * ar[0, 1] + b2 * ar[0, 2]:
+        return True
+    if abs(ty) > a1 + b0 * ar[1, 0] + b1 * ar[1, 1] + b2 * ar[1, 2]:
+        return True
+    if abs(tz) > a2 + b0 * ar[2, 0] + b1 * ar[2, 1] + b2 * ar[2, 2]:
+        return True
+    if abs(tx * r[0, 0] + ty * r[1, 0] + tz * r[2, 0]) > a0 * ar[0, 0] + a1 * ar[1, 0] + a2 * ar[2, 0] + b0:
+        return True
+    if abs(tx * r[0, 1] + ty * r[1, 1] + tz * r[2, 1]) > a0 * ar[0, 1] + a1 * ar[1, 1] + a2 * ar[2, 1] + b1:
+        return True
+    if abs(tx * r[0, 2] + ty * r[1, 2] + tz * r[2, 2]) > a0 * ar[0, 2] + a1 * ar[1, 2] + a2 * ar[2, 2] + b2:
+        return True
+    t = (tx, ty, tz)
+    a = (a0, a1, a2)
+    b = (b0, b1, b2)
+    for i in range(3):
+        i1 = (i + 1) % 3
+        i2 = (i + 2) % 3
+        for j in range(3):
+            j1 = (j + 1) % 3
+            j2 = (j + 2) % 3
+            if abs(t[i2] * r[i1, j] - t[i1] * r[i2, j]) > (a[i1] * ar[i2, j] + a[i2] * ar[i1, j]
+                                                           + b[j1] * ar[i, j2] + b[j2] * ar[i, j1]):
+                return True
+    return False
 
-    Conservative work cap: after ``budget`` sphere-pair tests the pair is reported as touching.
+
+@numba.njit(cache=True)
+def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, nh, zone, stack_a, stack_b, r, ar, budget):
+    """Simultaneous octree descent of two boxes; True when two leaf spheres overlap (Bac 2015 §2.3.1).
+
+    Works in A's box frame (B's nodes moved by the relative pose once per pair). A pair of nodes is
+    descended when their spheres overlap and, for inner nodes, when their node boxes grown by the safety
+    zone ``zone`` overlap: every leaf sphere lies within the zone of its ancestors' boxes, so that second
+    test never prunes a pair with overlapping leaves below it; it only cuts the spheres' slack.
+    Conservative work cap: after ``budget`` node-pair tests the pair is reported as touching.
     """
-    pa = np.empty(3)
-    pb = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            r[i, j] = pose_a[0, i] * pose_b[0, j] + pose_a[1, i] * pose_b[1, j] + pose_a[2, i] * pose_b[2, j]
+            ar[i, j] = abs(r[i, j]) + 1e-9
+    d0 = pose_b[0, 3] - pose_a[0, 3]
+    d1 = pose_b[1, 3] - pose_a[1, 3]
+    d2 = pose_b[2, 3] - pose_a[2, 3]
+    t0x = pose_a[0, 0] * d0 + pose_a[1, 0] * d1 + pose_a[2, 0] * d2
+    t0y = pose_a[0, 1] * d0 + pose_a[1, 1] * d1 + pose_a[2, 1] * d2
+    t0z = pose_a[0, 2] * d0 + pose_a[1, 2] * d1 + pose_a[2, 2] * d2
     stack_a[0] = root_a
     stack_b[0] = root_b
     top = 1
     tests = 0
+    cap = len(stack_a) - 16
     while top > 0:
         tests += 1
         if tests > budget:
@@ -320,30 +367,39 @@ def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, stack_a, stack_
         top -= 1
         a = stack_a[top]
         b = stack_b[top]
-        _node_world(pose_a, nc, a, pa)
-        _node_world(pose_b, nc, b, pb)
-        d2 = (pa[0] - pb[0]) ** 2 + (pa[1] - pb[1]) ** 2 + (pa[2] - pb[2]) ** 2
+        # centre of node b in A's frame, relative to node a's centre
+        tx = t0x + r[0, 0] * nc[b, 0] + r[0, 1] * nc[b, 1] + r[0, 2] * nc[b, 2] - nc[a, 0]
+        ty = t0y + r[1, 0] * nc[b, 0] + r[1, 1] * nc[b, 1] + r[1, 2] * nc[b, 2] - nc[a, 1]
+        tz = t0z + r[2, 0] * nc[b, 0] + r[2, 1] * nc[b, 1] + r[2, 2] * nc[b, 2] - nc[a, 2]
         rr = nr[a] + nr[b]
-        if d2 <= rr * rr:
-            if nn[a] == 0 and nn[b] == 0:
-                return True
-            if nn[b] == 0 or (nn[a] > 0 and nr[a] >= nr[b]):
-                for c in range(nf[a], nf[a] + nn[a]):
-                    stack_a[top] = c
-                    stack_b[top] = b
-                    top += 1
-            else:
-                for c in range(nf[b], nf[b] + nn[b]):
-                    stack_a[top] = a
-                    stack_b[top] = c
-                    top += 1
+        if tx * tx + ty * ty + tz * tz > rr * rr:
+            continue
+        la = nn[a] == 0
+        lb = nn[b] == 0
+        if la and lb:
+            return True
+        if _sat_rel(r, ar, tx, ty, tz, nh[a, 0] + zone, nh[a, 1] + zone, nh[a, 2] + zone,
+                    nh[b, 0] + zone, nh[b, 1] + zone, nh[b, 2] + zone):
+            continue
+        if top + 32 > cap:
+            return True          # stack full: conservative
+        if lb or (not la and nr[a] >= nr[b]):
+            for c in range(nf[a], nf[a] + nn[a]):
+                stack_a[top] = c
+                stack_b[top] = b
+                top += 1
+        else:
+            for c in range(nf[b], nf[b] + nn[b]):
+                stack_a[top] = a
+                stack_b[top] = c
+                top += 1
     return False
 
 
 @numba.njit(cache=True)
 def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
                   parent, placement, axis, prismatic, box_joint, joint_T_box, box_root, box_half, box_bound, zone,
-                  self_budget, nc, nr, nf, nn, pair_i, pair_j,
+                  self_budget, nc, nr, nf, nn, nh, pair_i, pair_j,
                   seg_a, seg_b, aabb_lo, aabb_hi, grid_origin, grid_dims, cell, cell_start, cell_items,
                   oc, oa, oh, orad, olabel, oinst,
                   kind, hit_a, hit_b):
@@ -389,8 +445,8 @@ def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
                 if _obb_separated(bi, box_half[i], bj, box_half[j], zone, sr, sar, st):
                     continue
                 if (not _obb_separated(bi, box_half[i], bj, box_half[j], 0.0, sr, sar, st)
-                        or _boxes_touch(bi, box_root[i], bj, box_root[j], nc, nr, nf, nn, stack, stack2,
-                                        self_budget)):
+                        or _boxes_touch(bi, box_root[i], bj, box_root[j], nc, nr, nf, nn, nh, zone, stack,
+                                        stack2, sr, sar, self_budget)):
                     kind[m] = 2
                     hit_a[m] = i
                     hit_b[m] = j
@@ -474,7 +530,7 @@ def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
 
 
 def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_bases: np.ndarray,
-               skip_fruit: np.ndarray | None = None, self_collision: bool = True, self_budget: int = 512
+               skip_fruit: np.ndarray | None = None, self_collision: bool = True, self_budget: int = 4096
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First contact of each configuration: (kind (M,) int8 HitKind, box (M,), obstacle row or other box (M,)).
 
@@ -498,7 +554,7 @@ def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_base
                   ch.parent, ch.placement, ch.axis, ch.prismatic, ch.box_joint, ch.joint_T_box, fast_arm.box_root,
                   fast_arm.box_half, fast_arm.box_bound, fast_arm.safety_zone + _EPS, self_budget,
                   fast_arm.node_centre, fast_arm.node_radius, fast_arm.node_first, fast_arm.node_count,
-                  fast_arm.pair_i, fast_arm.pair_j,
+                  fast_arm.node_half, fast_arm.pair_i, fast_arm.pair_j,
                   scene.seg_a, scene.seg_b, scene.aabb_lo, scene.aabb_hi, scene.grid_origin, scene.grid_dims,
                   scene.grid_cell, scene.cell_start, scene.cell_items,
                   c.centre, c.axis, c.half_length, c.radius, c.label, c.instance, kind, a, b)
