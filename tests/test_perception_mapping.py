@@ -102,3 +102,16 @@ def test_mapping_refuses_clouds_not_in_world(scene):
                         cloud.sensor_origin)
     with pytest.raises(InvalidMessage, match="frame_id"):
         ObstacleMapBuilder().insert(bad)
+
+
+def test_leaf_points_never_become_hard_primitives(scene):
+    """Leaves are soft obstacles (Bac 2015 §2.2.1): a map from leaf-only clouds has no primitives."""
+    row, rs = scene
+    r = SimRgbdCamera().render(rs, platform_camera_pose(0.2), 0, np.random.default_rng(0))
+    cloud = ColourSegmenter().segment(rgbd_to_cloud(r.frame))
+    assert np.count_nonzero(cloud.labels == Label.LEAF) > 500
+    leaves = cloud.select(cloud.labels == Label.LEAF)
+    builder = ObstacleMapBuilder()
+    builder.insert(leaves)
+    omap = builder.build(0)
+    assert omap.stems == () and omap.wires == () and omap.fruit == ()
