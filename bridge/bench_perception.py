@@ -22,19 +22,14 @@ Definitions (all pooled over frames):
 """
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import sys
+import time
+from dataclasses import dataclass
 
-# One core, as the targets say: set before numpy/OpenCV/Open3D start their thread pools.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 CLASSES = ("fruit", "stem", "wire", "leaf")
 PAD_PX = 160
@@ -203,6 +198,9 @@ def _fmt(v, scale=1.0, digits=3):
 
 
 def run(args: argparse.Namespace) -> int:
+    # One core, as the speed targets say. Only this command: set before Open3D (imported lazily in
+    # run_bench) starts its OpenMP pool; OpenCV is limited by cv2.setNumThreads(1) in run_bench.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.frames < 1:
         print("harvest bench perception: --frames must be >= 1", file=sys.stderr)
         return 2
