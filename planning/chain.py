@@ -251,15 +251,39 @@ class IkBatchResult:
     rotation_error: np.ndarray
 
 
+@numba.njit(cache=True, inline="always")
+def _solve_spd6(a, err, low, y):
+    """y = a⁻¹ err for the damped normal matrix a (6, 6) = J Jᵀ + λ²I (symmetric positive definite), by a
+    Cholesky factorisation into ``low`` (no allocation). Returns False if a is not positive definite."""
+    for i in range(6):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            if i == j:
+                if s <= 0.0:
+                    return False
+                low[i, i] = np.sqrt(s)
+            else:
+                low[i, j] = s / low[j, j]
+    for i in range(6):
+        s = err[i]
+        for k in range(i):
+            s -= low[i, k] * y[k]
+        y[i] = s / low[i, i]
+    for i in range(5, -1, -1):
+        s = y[i]
+        for k in range(i + 1, 6):
+            s -= low[k, i] * y[k]
+        y[i] = s / low[i, i]
+    return True
+
+
 @numba.njit(cache=True)
 def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, world_T_base, target,
-            q, max_iter, damping, max_step, ptol, rtol, wrot):
+            q, max_iter, damping, max_step, ptol, rtol, wrot, poses, tcp, jac, err, a, low, y, dq, r):
+    """Damped least squares from q (updated in place); scratch arrays are the caller's. Returns (dp, dr)."""
     n = len(parent)
-    poses = np.empty((n, 4, 4))
-    tcp = np.empty((4, 4))
-    jac = np.empty((6, n))
-    err = np.empty(6)
-    a = np.empty((6, 6))
     dp = 1e9
     dr = 1e9
     for it in range(max_iter + 1):
@@ -270,7 +294,6 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
             err[k] = target[k, 3] - tcp[k, 3]
         dp = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
         # R = Rt · Rcᵀ
-        r = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
                 r[i, j] = target[i, 0] * tcp[j, 0] + target[i, 1] * tcp[j, 1] + target[i, 2] * tcp[j, 2]
@@ -314,14 +337,15 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
         for k in range(3, 6):
             err[k] *= wrot
         for i in range(6):
-            for j in range(6):
+            for j in range(i + 1):
                 s = 0.0
                 for k in range(n):
                     s += jac[i, k] * jac[j, k]
                 a[i, j] = s + (damping if i == j else 0.0)
-        y = np.linalg.solve(a, err)
+                a[j, i] = a[i, j]
+        if not _solve_spd6(a, err, low, y):
+            y[:] = np.linalg.solve(a, err)
         big = 0.0
-        dq = np.empty(n)
         for k in range(n):
             s = 0.0
             for i in range(6):
@@ -338,14 +362,24 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
 @numba.njit(cache=True)
 def _ik_batch(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts, targets, seeds,
               max_iter, damping, max_step, ptol, rtol, wrot, q_out, pe, re):
+    n = len(parent)
+    poses = np.empty((n, 4, 4))
+    tcp = np.empty((4, 4))
+    jac = np.empty((6, n))
+    err = np.empty(6)
+    a = np.empty((6, 6))
+    low = np.zeros((6, 6))
+    y = np.empty(6)
+    dq = np.empty(n)
+    r = np.empty((3, 3))
     for p in range(seeds.shape[0]):
         for s in range(seeds.shape[1]):
-            q = seeds[p, s].copy()
-            for k in range(len(q)):
-                q[k] = min(upper[k], max(lower[k], q[k]))
+            q = q_out[p, s]
+            for k in range(n):
+                q[k] = min(upper[k], max(lower[k], seeds[p, s, k]))
             dp, dr = _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts[p],
-                             targets[p], q, max_iter, damping, max_step, ptol, rtol, wrot)
-            q_out[p, s] = q
+                             targets[p], q, max_iter, damping, max_step, ptol, rtol, wrot, poses, tcp, jac, err, a,
+                             low, y, dq, r)
             pe[p, s] = dp
             re[p, s] = dr
 
