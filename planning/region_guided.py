@@ -30,10 +30,11 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from perception.header import Header
-from planning.collision import CollisionChecker, interpolate_segment
+from planning.collision import CollisionChecker
 from planning.crops_arm import ArmModel, fk, make_workspace
 from planning.kinematics import jacobian
-from planning.rrt_connect import jaic, path_length, set_ompl_seed
+from planning.rrt_connect import jaic, path_length
+from planning.smoothing import segment_free_batched, shortcut
 from planning.types import PlanResult, PlanStatus
 
 __all__ = ["RegionGuidedConfig", "WorkspaceGrid", "RegionGuidedPlanner", "plan_region_guided",
@@ -62,9 +63,12 @@ class RegionGuidedConfig:
     stall_penalty: factor on the weight of the region the search could not enter (§2.2.2 "significantly").
     ik_iterations, ik_tolerance_m: position-only damped-least-squares IK budget and acceptance.
     null_space_gain: pull of the arm's redundancy towards the goal configuration during IK (0 = none).
+    uniform_fraction: share of unguided samples (an RRT step towards a uniform random configuration),
+        which keeps the planner probabilistically complete when the guidance leads into a dead end.
     motion_resolution: joint-space step of edge checks (rad or m); equal to the final dense check, so a
         roadmap path never fails it.
-    simplify: shorten the found path with OMPL's simplifier (Chen 2023 §3.2 smooths every planner's path).
+    simplify, shortcut_attempts: shorten the found path by random shortcutting (Chen 2023 §3.2 smooths
+        every planner's path with it), batched on the planner's checker.
     """
 
     granularity: int = 6
@@ -83,11 +87,13 @@ class RegionGuidedConfig:
     stall_penalty: float = 4.0
     ik_iterations: int = 25
     null_space_gain: float = 0.3
+    uniform_fraction: float = 0.1
     ik_tolerance_m: float = 0.01
     motion_resolution: float = 0.01
     timeout_s: float = 2.0
     final_check_resolution: float = 0.01
     simplify: bool = True
+    shortcut_attempts: int = 60
 
     def __post_init__(self):
         if not 2 <= self.granularity <= 12:
@@ -163,22 +169,6 @@ class WorkspaceGrid:
         while order[-1] != start:
             order.append(int(prev[order[-1]]))
         return order[::-1]
-
-
-def _segment_free(checker: CollisionChecker, a: np.ndarray, b: np.ndarray, resolution: float) -> bool:
-    """``checker.segment_free``, but through ``check_batch`` in chunks when the checker batches natively
-    (the fast checker is ~4× cheaper per configuration in a batch), midpoint chunk first."""
-    if type(checker).check_batch is CollisionChecker.check_batch:
-        return checker.segment_free(a, b, resolution)
-    qs = interpolate_segment(a, b, resolution)
-    if len(qs) > 32:
-        mid = len(qs) // 2
-        order = np.concatenate([qs[mid - 8:mid + 8], qs[:mid - 8], qs[mid + 8:]])
-        for chunk in np.array_split(order, max(1, len(order) // 64)):
-            if not checker.check_batch(chunk).all():
-                return False
-        return True
-    return bool(checker.check_batch(qs).all())
 
 
 class _Roadmap:
@@ -354,7 +344,7 @@ class RegionGuidedPlanner(ob.Planner):
             for w in dict.fromkeys(tried):
                 if d[w] > c.connect_radius or rm.find(w) == rm.find(v):
                     continue   # too far, or already connected: an extra edge is not worth its check
-                if _segment_free(self.checker, rm.q[w], q, c.motion_resolution):
+                if segment_free_batched(self.checker, rm.q[w], q, c.motion_resolution):
                     rm.connect(w, v, float(d[w]))
                     if rm.region[w] != region and region >= 0 and rm.region[w] >= 0:
                         conn[region] += 1
@@ -362,7 +352,7 @@ class RegionGuidedPlanner(ob.Planner):
             return v
 
         # The straight line first: in sparse scenes there is nothing to guide.
-        if _segment_free(self.checker, q_start, q_goal, c.motion_resolution):
+        if segment_free_batched(self.checker, q_start, q_goal, c.motion_resolution):
             rm.connect(v_start, v_goal, float(np.linalg.norm(q_goal - q_start)))
         iterations, orders, samples_kept = 0, 0, 0
         while rm.find(v_start) != rm.find(v_goal) and not ptc() and time.perf_counter() - t0 < c.timeout_s:
@@ -377,12 +367,20 @@ class RegionGuidedPlanner(ob.Planner):
             prev_cov, prev_con = len(covered), float(conn.sum())
             for _ in range(c.n_max):
                 iterations += 1
-                region = order[int(self.rng.integers(len(order)))]
-                sel[region] += 1
-                lo, hi = grid.box(region)
-                target = self.rng.uniform(lo, hi)                        # Alg. 2 lines 1–4
-                near = int(np.argmin(np.linalg.norm(rm.tcp - target, axis=1)))   # FindNearestInW
-                q = self._ik_towards(rm.q[near], target, q_goal)         # IK, seeded at the nearest vertex
+                if self.rng.random() < c.uniform_fraction:
+                    # Unguided exploration keeps the planner probabilistically complete when the
+                    # workspace guidance points into a dead end: an RRT-style step to a random q.
+                    q_rand = self.rng.uniform(self.arm.lower, self.arm.upper)
+                    near = int(np.argmin(np.linalg.norm(rm.q - q_rand, axis=1)))
+                    d = q_rand - rm.q[near]
+                    q = rm.q[near] + d * min(1.0, c.alpha_max / max(float(np.linalg.norm(d)), 1e-12))
+                else:
+                    region = order[int(self.rng.integers(len(order)))]
+                    sel[region] += 1
+                    lo, hi = grid.box(region)
+                    target = self.rng.uniform(lo, hi)                        # Alg. 2 lines 1–4
+                    near = int(np.argmin(np.linalg.norm(rm.tcp - target, axis=1)))   # FindNearestInW
+                    q = self._ik_towards(rm.q[near], target, q_goal)         # IK, seeded at the nearest vertex
                 if True:
                     step = float(np.linalg.norm(q - rm.q[near]))
                     if c.alpha_min <= step and self.checker.is_free(q):
@@ -456,7 +454,6 @@ def plan_region_guided(arm: ArmModel, checker: CollisionChecker, start: np.ndarr
         return fail(PlanStatus.INVALID_START, f"start is invalid: {checker.check(start).reason or 'outside limits'}")
     if not arm.within_limits(goal) or not checker.is_free(goal):
         return fail(PlanStatus.NO_GOAL, f"goal is invalid: {checker.check(goal).reason or 'outside limits'}")
-    set_ompl_seed(int(rng.integers(1, 2**31)))   # OMPL's simplifier draws from OMPL's own RNG
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
     for j in range(n):
@@ -482,21 +479,13 @@ def plan_region_guided(arm: ArmModel, checker: CollisionChecker, start: np.ndarr
             return fail(PlanStatus.TIMEOUT, f"region-guided planner found no path in {c.timeout_s:.2f} s "
                                             f"({st.get('iterations', 0)} samples, {st.get('orders', 0)} orders)")
         raw = _path_array(ss.getSolutionPath(), n)
-        simplified = None
-        if c.simplify:
-            ss.simplifySolution()
-            simplified = _path_array(ss.getSolutionPath(), n)
     finally:
         ou.setLogLevel(level)
-    path = raw
-    # OMPL's simplifier checks motions at its own sample points; keep its result only if it passes the
-    # dense check, else the roadmap path, whose edges were checked at exactly the final check's samples.
-    for candidate in ([simplified] if simplified is not None else []) + [raw]:
-        candidate[0], candidate[-1] = start, goal
-        if checker.path_free(candidate, c.final_check_resolution):
-            path = candidate
-            break
-    else:
+    raw[0], raw[-1] = start, goal
+    # Roadmap edges were checked at the final check's samples and so are the shortcuts: the result
+    # passes the dense check; check anyway, a cheap guard against a checker that is not deterministic.
+    path = shortcut(raw, checker, rng, c.final_check_resolution, c.shortcut_attempts) if c.simplify else raw
+    if not checker.path_free(path, c.final_check_resolution):
         return fail(PlanStatus.INVALID_PATH, f"path failed the dense check at {c.final_check_resolution}")
     path.flags.writeable = False
     st = planner.stats

@@ -20,9 +20,13 @@ from ompl import util as ou
 from perception.header import Header
 from planning.collision import CollisionChecker
 from planning.crops_arm import ArmModel
+from planning.smoothing import shortcut
 from planning.types import PlanResult, PlanStatus
 
-__all__ = ["PlannerConfig", "plan_rrt_connect", "jaic", "path_length"]
+__all__ = ["PlannerConfig", "OMPL_BASELINES", "plan_rrt_connect", "jaic", "path_length", "set_ompl_seed"]
+
+#: OMPL planners usable as baselines on the same checker (Chen 2023 §3.2 compares RRT, RRT-Connect, KPIECE).
+OMPL_BASELINES = {"rrt_connect": og.RRTConnect, "rrt": og.RRT, "kpiece": og.KPIECE1}
 
 log = logging.getLogger(__name__)
 
@@ -35,17 +39,22 @@ class PlannerConfig:
     time target is 6 s for the whole harvest. ``motion_resolution``: edge check step in joint space
     (rad / m); finer is safer and slower. ``final_check_resolution``: per-joint step of the final dense
     check (rad / m). ``range``: RRT-Connect's maximum extension (joint-space distance), 0 = OMPL's
-    default (20 % of the space extent). ``simplify``: run OMPL's path simplifier;
-    ``simplify_time_s``: its budget (s), 0 = run to completion, which is what keeps the result
+    default (20 % of the space extent). ``simplify``: shorten the path, by ``smoother``: random
+    shortcutting batched on the checker (``shortcut_attempts`` tries; the same smoother as the
+    region-guided planner, so comparisons are fair) or OMPL's simplifier, whose ``simplify_time_s`` is its
+    budget (s), 0 = run to completion, which is what keeps the result
     reproducible (a time budget cuts the simplifier at a machine-dependent point). ``ompl_log_level``:
     OMPL's own console output during planning (it does not go through ``logging``).
     """
 
+    algorithm: str = "rrt_connect"    # a key of OMPL_BASELINES
     timeout_s: float = 2.0
-    motion_resolution: float = 0.02
+    motion_resolution: float = 0.01   # = the final check's step, so a found path rarely fails it
     final_check_resolution: float = 0.01
     range: float = 0.0
     simplify: bool = True
+    smoother: str = "shortcut"        # "shortcut" (batched, planning.smoothing) or "ompl" (OMPL's simplifier)
+    shortcut_attempts: int = 60
     simplify_time_s: float = 0.0
     ompl_log_level: ou.LogLevel = ou.LOG_WARN
 
@@ -53,6 +62,8 @@ class PlannerConfig:
         for f in ("timeout_s", "motion_resolution", "final_check_resolution"):
             if not getattr(self, f) > 0:
                 raise ValueError(f"PlannerConfig.{f}: must be > 0, got {getattr(self, f)}")
+        if self.smoother not in ("shortcut", "ompl"):
+            raise ValueError(f"PlannerConfig.smoother: 'shortcut' or 'ompl', got {self.smoother!r}")
         if self.simplify_time_s < 0:
             raise ValueError(f"PlannerConfig.simplify_time_s: must be >= 0, got {self.simplify_time_s}")
         if self.range < 0:
@@ -153,7 +164,9 @@ def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray
         s[j] = float(start[j])
         g[j] = float(goal[j])
     ss.setStartAndGoalStates(s, g)
-    planner = og.RRTConnect(si)
+    if cfg.algorithm not in OMPL_BASELINES:
+        raise ValueError(f"PlannerConfig.algorithm: one of {sorted(OMPL_BASELINES)}, got {cfg.algorithm!r}")
+    planner = OMPL_BASELINES[cfg.algorithm](si)
     if cfg.range > 0:
         planner.setRange(cfg.range)
     ss.setPlanner(planner)
@@ -164,8 +177,8 @@ def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray
         status = ss.solve(cfg.timeout_s)
         solve_time = time.perf_counter() - t0
         if not ss.haveExactSolutionPath():
-            return fail(PlanStatus.TIMEOUT, f"RRT-Connect found no path in {cfg.timeout_s:.2f} s ({status})")
-        if cfg.simplify:
+            return fail(PlanStatus.TIMEOUT, f"{planner.getName()} found no path in {cfg.timeout_s:.2f} s ({status})")
+        if cfg.simplify and cfg.smoother == "ompl":
             ss.simplifySolution(cfg.simplify_time_s)
         path_ompl = ss.getSolutionPath()
     finally:
@@ -173,6 +186,8 @@ def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray
     path = np.array([_state_to_array(path_ompl.getState(i), n) for i in range(path_ompl.getStateCount())])
     # OMPL copies the exact start and goal states; pin them anyway against float round trips.
     path[0], path[-1] = start, goal
+    if cfg.simplify and cfg.smoother == "shortcut":
+        path = shortcut(path, checker, np.random.default_rng(seed), cfg.final_check_resolution, cfg.shortcut_attempts)
     elapsed = time.perf_counter() - t0
     if not checker.path_free(path, cfg.final_check_resolution):
         return fail(PlanStatus.INVALID_PATH,

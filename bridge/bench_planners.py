@@ -1,0 +1,114 @@
+"""`harvest bench planners`: the region-guided planner against OMPL's RRT, RRT-Connect and KPIECE.
+
+After Chen 2023 §3.2: every planner gets the same problems, the same fast collision checker, the same
+time-out (2 s), and OMPL's simplifier on its result; quality is the end effector's Cartesian path
+length (m). A problem is a fruit of a seeded sweet-pepper row with its Bac 2015 goal configuration,
+planned from the fixed start; problems whose straight joint-space line is already free are skipped
+(there is nothing to plan). Each problem is planned once per planner with the same seed.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+PLANNERS = ("region_guided", "rrt_connect", "rrt", "kpiece")
+
+
+def _problems(seed: int, runs: int):
+    """Yield (arm, checker, start, goal) of ``runs`` non-trivial problems from seeded rows."""
+    from mapping.collision_scene import CollisionScene, CollisionSceneConfig
+    from planning.crops_arm import build_crops_arm
+    from planning.fast_collision import FastChecker
+    from planning.goal_configuration import home_configuration
+    from planning.goal_search import GoalSearch
+    from sim.crop_row import CropRowConfig, generate_crop_row
+
+    arm = build_crops_arm()
+    home = home_configuration(arm)
+    rng = np.random.default_rng(seed)
+    found = 0
+    for _ in range(50 * runs):
+        row = generate_crop_row(CropRowConfig(n_fruit=6), rng)
+        omap = row.as_obstacle_map()
+        search = GoalSearch(arm, CollisionScene(omap, CollisionSceneConfig(inflation=0.01)))
+        for fruit in row.fruit:
+            result = search.search(fruit, rng, start=home)
+            if not result.found:
+                continue
+            goal = result.goal
+            scene = CollisionScene(omap, CollisionSceneConfig(inflation=0.01), exclude_fruit=fruit.instance)
+            checker = FastChecker(arm, scene, goal.rail_position, fast_arm=search.fast_arm)
+            if checker.segment_free(home, goal.q, 0.01):
+                continue
+            yield arm, checker, home, goal.q
+            found += 1
+            if found == runs:
+                return
+
+
+def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None) -> dict:
+    from planning.region_guided import RegionGuidedConfig, plan_region_guided, tcp_path_length
+    from planning.rrt_connect import PlannerConfig, plan_rrt_connect
+    from planning.types import PlanStatus
+
+    results = {p: {"ok": [], "time": [], "tcp": [], "jaic": []} for p in planners}
+    for i, (arm, checker, start, goal) in enumerate(_problems(seed, runs)):
+        plan_seed = seed * 1000 + i + 1
+        for name in planners:
+            if name == "region_guided":
+                res = plan_region_guided(arm, checker, start, goal, np.random.default_rng(plan_seed),
+                                         RegionGuidedConfig(timeout_s=timeout_s))
+            else:
+                res = plan_rrt_connect(arm, checker, start, goal, plan_seed,
+                                       PlannerConfig(algorithm=name, timeout_s=timeout_s))
+            r = results[name]
+            ok = res.status is PlanStatus.SUCCESS
+            r["ok"].append(ok)
+            r["time"].append(res.planning_time_s)
+            if ok:
+                r["tcp"].append(tcp_path_length(arm, res.path))
+                r["jaic"].append(res.jaic)
+        progress(i + 1, runs)
+
+    def stats(values):
+        if not values:
+            return {"median": None, "p95": None}
+        return {"median": round(float(np.median(values)), 4), "p95": round(float(np.percentile(values, 95)), 4)}
+
+    out = {"runs": len(results[planners[0]]["ok"]), "timeout_s": timeout_s, "seed": seed, "planners": {}}
+    for name, r in results.items():
+        out["planners"][name] = {"success_rate": round(float(np.mean(r["ok"])), 3) if r["ok"] else 0.0,
+                                 "time_s": stats(r["time"]), "tcp_path_m": stats(r["tcp"]),
+                                 "jaic": stats(r["jaic"])}
+    return out
+
+
+def run(args) -> int:
+    def progress(i, n):
+        if not args.json:
+            print(f"\r  problem {i}/{n}", end="", file=sys.stderr, flush=True)
+
+    out = run_bench(args.seed, args.runs, args.timeout, progress=progress)
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"\n{out['runs']} problems, time-out {out['timeout_s']} s, same fast checker, OMPL simplifier on every path")
+    print(f"{'planner':15s} {'success':>8s} {'time median':>12s} {'time p95':>9s} {'EE path median':>15s} {'JAIC':>6s}")
+    for name, r in out["planners"].items():
+        tcp = r["tcp_path_m"]["median"]
+        print(f"{name:15s} {r['success_rate'] * 100:7.0f}% {r['time_s']['median']:11.3f}s {r['time_s']['p95']:8.3f}s "
+              f"{'-' if tcp is None else f'{tcp:.3f} m':>15s} {r['jaic']['median'] or 0:6.2f}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("planners", help="region-guided planner vs OMPL RRT, RRT-Connect, KPIECE",
+                              description="Chen 2023 §3.2 comparison on generated sweet-pepper problems: success, "
+                                          "planning time and end-effector path length, medians.")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rows and planners (default 0)")
+    p.add_argument("--runs", type=int, default=50, help="problems (default 50, as Chen 2023)")
+    p.add_argument("--timeout", type=float, default=2.0, help="planning time-out per planner, s (default 2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=run)
