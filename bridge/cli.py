@@ -125,7 +125,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 # Modules that add subcommands. Each has ``register(subparsers)`` adding its parser(s) with
 # ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
 COMMAND_MODULES: tuple[str, ...] = ("bridge.robot_cli",)
-BENCH_MODULES: tuple[str, ...] = ("bridge.bench_collision", "bridge.bench_perception")
+BENCH_MODULES: tuple[str, ...] = ("bridge.bench_collision", "bridge.bench_perception", "bridge.bench_planners")
 STUDY_MODULES: tuple[str, ...] = ("bridge.study_azimuth",)
 
 
