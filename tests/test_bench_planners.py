@@ -1,0 +1,20 @@
+"""Smoke test of `harvest bench planners` (the full comparison is a CLI command, not a test)."""
+import json
+import subprocess
+import sys
+
+from bridge.bench_planners import PLANNERS
+
+
+def test_bench_planners_json_smoke():
+    out = subprocess.run([sys.executable, "-m", "bridge.cli", "bench", "planners", "--json", "--runs", "1",
+                          "--timeout", "1.0", "--seed", "3"], capture_output=True, text=True, timeout=300, check=True)
+    res = json.loads(out.stdout)
+    assert res["runs"] == 1 and res["timeout_s"] == 1.0
+    assert set(res["planners"]) == set(PLANNERS)
+    for name, r in res["planners"].items():
+        assert 0.0 <= r["success_rate"] <= 1.0
+        assert r["time_s"]["median"] > 0
+        if r["success_rate"] > 0:
+            assert r["tcp_path_m"]["median"] > 0 and 0 < r["jaic"]["median"] <= 1.0
+    assert res["planners"]["rrt_connect"]["success_rate"] + res["planners"]["region_guided"]["success_rate"] >= 1
