@@ -33,7 +33,7 @@ from perception.header import Header
 from planning.collision import CollisionChecker
 from planning.crops_arm import ArmModel, fk, make_workspace
 from planning.kinematics import jacobian
-from planning.rrt_connect import jaic, path_length
+from planning.rrt_connect import jaic, joint_space_setup, path_length
 from planning.smoothing import segment_free_batched, shortcut
 from planning.types import PlanResult, PlanStatus
 
@@ -454,19 +454,7 @@ def plan_region_guided(arm: ArmModel, checker: CollisionChecker, start: np.ndarr
         return fail(PlanStatus.INVALID_START, f"start is invalid: {checker.check(start).reason or 'outside limits'}")
     if not arm.within_limits(goal) or not checker.is_free(goal):
         return fail(PlanStatus.NO_GOAL, f"goal is invalid: {checker.check(goal).reason or 'outside limits'}")
-    space = ob.RealVectorStateSpace(n)
-    bounds = ob.RealVectorBounds(n)
-    for j in range(n):
-        bounds.setLow(j, float(arm.lower[j]))
-        bounds.setHigh(j, float(arm.upper[j]))
-    space.setBounds(bounds)
-    space.setLongestValidSegmentFraction(c.motion_resolution / space.getMaximumExtent())
-    ss = og.SimpleSetup(space)
-    ss.setStateValidityChecker(lambda s: checker.is_free(np.array([s[i] for i in range(n)])))
-    s, g = space.allocState(), space.allocState()
-    for j in range(n):
-        s[j], g[j] = float(start[j]), float(goal[j])
-    ss.setStartAndGoalStates(s, g)
+    ss = joint_space_setup(arm, checker, start, goal, c.motion_resolution)
     planner = RegionGuidedPlanner(ss.getSpaceInformation(), arm, checker, rng, c)
     planner.set_query(start, goal)
     ss.setPlanner(planner)

@@ -108,6 +108,33 @@ def _state_to_array(state: ob.State, n: int) -> np.ndarray:
     return np.fromiter((state[i] for i in range(n)), dtype=float, count=n)
 
 
+def joint_space_setup(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
+                      motion_resolution: float) -> og.SimpleSetup:
+    """An OMPL SimpleSetup over the arm's joint box with ``checker`` as validity checker and the
+    start/goal set; edges are checked every ``motion_resolution`` of joint-space distance."""
+    n = arm.nq
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for j in range(n):
+        bounds.setLow(j, float(arm.lower[j]))
+        bounds.setHigh(j, float(arm.upper[j]))
+    space.setBounds(bounds)
+    # OMPL checks edges at this fraction of the space's extent: a fixed joint-space step.
+    space.setLongestValidSegmentFraction(motion_resolution / space.getMaximumExtent())
+    ss = og.SimpleSetup(space)
+
+    def is_valid(state: ob.State) -> bool:
+        return checker.is_free(_state_to_array(state, n))
+
+    ss.setStateValidityChecker(is_valid)
+    s, g = space.allocState(), space.allocState()
+    for j in range(n):
+        s[j] = float(start[j])
+        g[j] = float(goal[j])
+    ss.setStartAndGoalStates(s, g)
+    return ss
+
+
 def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
                      seed: int, config: PlannerConfig | None = None, stamp_ns: int = 0) -> PlanResult:
     """A collision-free joint path from ``start`` to ``goal`` (both (n,)) by OMPL RRT-Connect.
@@ -144,26 +171,8 @@ def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray
         return fail(PlanStatus.NO_GOAL, f"goal collides: {goal_report.reason}")
 
     set_ompl_seed(seed)
-    space = ob.RealVectorStateSpace(n)
-    bounds = ob.RealVectorBounds(n)
-    for j in range(n):
-        bounds.setLow(j, float(arm.lower[j]))
-        bounds.setHigh(j, float(arm.upper[j]))
-    space.setBounds(bounds)
-    # OMPL checks edges at this fraction of the space's extent: a fixed joint-space step.
-    space.setLongestValidSegmentFraction(cfg.motion_resolution / space.getMaximumExtent())
-    ss = og.SimpleSetup(space)
-
-    def is_valid(state: ob.State) -> bool:
-        return checker.is_free(_state_to_array(state, n))
-
-    ss.setStateValidityChecker(is_valid)
+    ss = joint_space_setup(arm, checker, start, goal, cfg.motion_resolution)
     si = ss.getSpaceInformation()
-    s, g = space.allocState(), space.allocState()
-    for j in range(n):
-        s[j] = float(start[j])
-        g[j] = float(goal[j])
-    ss.setStartAndGoalStates(s, g)
     if cfg.algorithm not in OMPL_BASELINES:
         raise ValueError(f"PlannerConfig.algorithm: one of {sorted(OMPL_BASELINES)}, got {cfg.algorithm!r}")
     planner = OMPL_BASELINES[cfg.algorithm](si)
