@@ -126,7 +126,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 # ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
 COMMAND_MODULES: tuple[str, ...] = ("bridge.robot_cli",)
 BENCH_MODULES: tuple[str, ...] = ("bridge.bench_collision", "bridge.bench_perception", "bridge.bench_planners")
-STUDY_MODULES: tuple[str, ...] = ("bridge.study_azimuth",)
+STUDY_MODULES: tuple[str, ...] = ("bridge.study_azimuth", "bridge.study_granularity")
 
 
 def _register(modules: tuple[str, ...], subparsers) -> None:

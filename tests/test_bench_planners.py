@@ -18,3 +18,13 @@ def test_bench_planners_json_smoke():
         if r["success_rate"] > 0:
             assert r["tcp_path_m"]["median"] > 0 and 0 < r["jaic"]["median"] <= 1.0
     assert res["planners"]["rrt_connect"]["success_rate"] + res["planners"]["region_guided"]["success_rate"] >= 1
+
+
+def test_study_granularity_json_smoke():
+    out = subprocess.run([sys.executable, "-m", "bridge.cli", "study", "granularity", "--json", "--runs", "1",
+                          "--min", "3", "--max", "4", "--timeout", "1.0"], capture_output=True, text=True,
+                         timeout=300, check=True)
+    res = json.loads(out.stdout)
+    assert set(res["granularity"]) == {"3", "4"} and res["runs"] == 1
+    for r in res["granularity"].values():
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["time_s"]["median"] > 0
