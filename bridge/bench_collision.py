@@ -3,7 +3,8 @@
 Random configurations (uniform within the joint limits, from the seed) of the CROPS arm at the middle
 of a dense generated sweet-pepper row. Every configuration is checked by the fast checker; FCL checks the
 first ``--fcl-configs`` of them (FCL is ~10× slower), and the disagreement counts compare both on exactly
-those. Throughputs are medians over ``--repeats`` timed runs, one core.
+those. Throughputs are medians over ``--repeats`` timed runs, one core. ``goal_search_ms``: the Bac 2015
+goal search (13 azimuths × 8 robot positions) of the first ``--goal-fruit`` fruit of the same row.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import time
 import numpy as np
 
 
-def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: int) -> dict:
+def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: int, goal_fruit: int = 30) -> dict:
     from mapping.collision_scene import CollisionScene
     from planning.collision import FclChecker
     from planning.crops_arm import build_crops_arm
@@ -45,6 +46,7 @@ def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: in
         free_fcl = np.fromiter((ref.is_free(q) for q in qs[:n_fcl]), bool, count=n_fcl)
         fcl_t.append(time.perf_counter() - t0)
     sub = free_fast[:n_fcl]
+    gs_ms = _goal_search_ms(arm, scene, row, seed, goal_fruit) if goal_fruit > 0 else []
     return {
         "configs": configs,
         "fast": {"checks_per_s": configs / float(np.median(fast_t)), "free_fraction": float(free_fast.mean()),
@@ -56,14 +58,30 @@ def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: in
         "fast_collides_fcl_free": int(np.sum(~sub & free_fcl)),
         "repeats": repeats, "seed": seed, "scene_objects": len(scene), "row_fruit": fruit,
         "note": f"FCL timed and compared on the first {n_fcl} of the {configs} configurations",
+        "goal_search_ms": {"median": float(np.median(gs_ms)) if gs_ms else None,
+                           "p90": float(np.percentile(gs_ms, 90)) if gs_ms else None, "fruit": len(gs_ms),
+                           "note": "Bac 2015 goal search per fruit (13 azimuths × 8 robot positions), same row"},
     }
 
 
+def _goal_search_ms(arm, scene, row, seed: int, n: int) -> list[float]:
+    """Goal-search time (ms) of the first ``n`` fruit of the row, constrained azimuth, after a warm-up."""
+    from planning.goal_search import GoalSearch
+
+    gs = GoalSearch(arm, scene)
+    rng = np.random.default_rng(seed)
+    fruit = row.fruit[:n]
+    if not fruit:
+        return []
+    gs.search(fruit[0], rng)                     # compile outside the timing
+    return [gs.search(f, rng).elapsed_s * 1000.0 for f in fruit]
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.configs < 1 or args.fcl_configs < 1 or args.repeats < 1:
+    if args.configs < 1 or args.fcl_configs < 1 or args.repeats < 1 or args.goal_fruit < 0:
         print("harvest bench collision: --configs, --fcl-configs and --repeats must be >= 1", file=sys.stderr)
         return 2
-    r = run_bench(args.seed, args.configs, args.fcl_configs, args.repeats, args.fruit)
+    r = run_bench(args.seed, args.configs, args.fcl_configs, args.repeats, args.fruit, args.goal_fruit)
     if args.json:
         print(json.dumps(r))
     else:
@@ -74,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
               f"(free {r['fcl']['free_fraction'] * 100:.1f} %, {r['fcl']['configs_timed']} configs)")
         print(f"  on the same {r['compared_configs']} configs: fast free but FCL collides {r['fast_free_fcl_collides']}, "
               f"fast collides but FCL free {r['fast_collides_fcl_free']}")
+        g = r["goal_search_ms"]
+        if g["median"] is not None:
+            print(f"  goal search (13 azimuths × 8 positions): median {g['median']:.1f} ms, p90 {g['p90']:.1f} ms "
+                  f"over {g['fruit']} fruit")
     return 0
 
 
@@ -85,5 +107,7 @@ def register(subparsers) -> None:
     p.add_argument("--fcl-configs", type=int, default=20_000, help="of which FCL checks the first N (default 20000)")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported (default 3)")
     p.add_argument("--fruit", type=int, default=60, help="fruit in the generated row (default 60)")
+    p.add_argument("--goal-fruit", type=int, default=30,
+                   help="fruit of the row whose goal search is timed (default 30; 0: skip)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

@@ -90,3 +90,110 @@ def test_self_collision_exclusions(arm):
     assert not FclChecker(arm, empty, 0.0).is_free(q)
     assert kind[0] == HitKind.SELF
     assert (arm.link_boxes[a[0]].link, arm.link_boxes[b[0]].link) in pairs
+
+
+def test_fast_checker_is_conservative_next_to_contacts(arm, dense_scene, rng):
+    """Configurations within a few mm of FCL's first contact (bisected along joint-space segments from a free
+    to a colliding configuration) stress the grid broad phase, the grown-box prefilters and the descents."""
+    row, scene = dense_scene
+    rail = 0.5 * sum(row.x_range)
+    fast, ref = FastChecker(arm, scene, rail), FclChecker(arm, scene, rail)
+    qs = rng.uniform(arm.lower, arm.upper, (600, 9))
+    g = np.array([ref.is_free(q) for q in qs])
+    free_q, hit_q = qs[g], qs[~g]
+    near = []
+    for k in range(min(60, len(free_q), len(hit_q))):
+        lo, hi = 0.0, 1.0                              # lo free, hi colliding (FCL)
+        qa, qb = free_q[k], hit_q[k]
+        for _ in range(18):
+            mid = 0.5 * (lo + hi)
+            if ref.is_free(qa + mid * (qb - qa)):
+                lo = mid
+            else:
+                hi = mid
+        for t in np.linspace(lo - 0.002, hi + 0.002, 9):
+            near.append(qa + np.clip(t, 0.0, 1.0) * (qb - qa))
+    near = np.array(near)
+    f = fast.check_batch(near)
+    g = np.array([ref.is_free(q) for q in near])
+    assert (~g).sum() > 100 and g.sum() > 100       # both sides of the boundary are sampled
+    assert np.sum(f & ~g) == 0
+
+
+def _plain_descent_source():
+    """Bac 2015's descent as it was first written (world frame, spheres only): the reference for the pruned one."""
+    import numba
+
+    @numba.njit
+    def plain(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn):
+        sa = np.empty(100000, np.int64)
+        sb = np.empty(100000, np.int64)
+        sa[0], sb[0], top = root_a, root_b, 1
+        while top > 0:
+            top -= 1
+            a, b = sa[top], sb[top]
+            pa = np.ascontiguousarray(pose_a[:3, :3]) @ nc[a] + pose_a[:3, 3]
+            pb = np.ascontiguousarray(pose_b[:3, :3]) @ nc[b] + pose_b[:3, 3]
+            if np.sum((pa - pb) ** 2) <= (nr[a] + nr[b]) ** 2:
+                if nn[a] == 0 and nn[b] == 0:
+                    return True
+                if nn[b] == 0 or (nn[a] > 0 and nr[a] >= nr[b]):
+                    for c in range(nf[a], nf[a] + nn[a]):
+                        sa[top], sb[top], top = c, b, top + 1
+                else:
+                    for c in range(nf[b], nf[b] + nn[b]):
+                        sa[top], sb[top], top = a, c, top + 1
+        return False
+
+    return plain
+
+
+def test_pruned_self_descent_equals_bac_sphere_descent(arm, rng):
+    """The node-box pruning of the self-collision descent never changes its verdict (no work cap)."""
+    from planning.chain import joint_poses, _mul
+    from planning.fast_collision import _EPS, _boxes_touch, _obb_separated
+
+    fa = FastArm.build(arm)
+    ch = fa.chain
+    plain = _plain_descent_source()
+    zone = fa.safety_zone + _EPS
+    poses = np.empty((9, 4, 4))
+    boxes = np.empty((9, 4, 4))
+    s1, s2 = np.empty(4096, np.int64), np.empty(4096, np.int64)
+    r, ar, t = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    band = hits = 0
+    for q in rng.uniform(arm.lower, arm.upper, (4000, 9)):
+        joint_poses(ch.parent, ch.placement, ch.axis, ch.prismatic, np.eye(4), q, poses)
+        for b in range(9):
+            _mul(poses[ch.box_joint[b]], ch.joint_T_box[b], boxes[b])
+        for i, j in zip(fa.pair_i, fa.pair_j):
+            if (_obb_separated(boxes[i], fa.box_half[i], boxes[j], fa.box_half[j], zone, r, ar, t)
+                    or not _obb_separated(boxes[i], fa.box_half[i], boxes[j], fa.box_half[j], 0.0, r, ar, t)):
+                continue              # only the band between the boxes and their safety zones is descended
+            band += 1
+            want = plain(boxes[i], fa.box_root[i], boxes[j], fa.box_root[j], fa.node_centre, fa.node_radius,
+                         fa.node_first, fa.node_count)
+            got = _boxes_touch(boxes[i], fa.box_root[i], boxes[j], fa.box_root[j], fa.node_centre, fa.node_radius,
+                               fa.node_first, fa.node_count, fa.node_half, zone, s1, s2, r, ar, 10**9)
+            assert got == want
+            hits += want
+    assert band > 50 and 0 < hits < band
+
+
+def test_grid_broad_phase_finds_what_a_full_scan_finds(arm, dense_scene, rng):
+    """Environment verdicts with the grid equal those with one cell holding every cylinder."""
+    import dataclasses
+
+    row, scene = dense_scene
+    rail = 0.5 * sum(row.x_range)
+    fa = FastArm.build(arm)
+    fs = FastScene.from_scene(scene)
+    n = len(fs.cylinders.radius)
+    one = dataclasses.replace(fs, grid_dims=np.ones(3, np.int64), grid_cell=1e3,
+                              grid_origin=fs.aabb_lo.min(axis=0) - 1.0,
+                              cell_start=np.array([0, n], np.int64), cell_items=np.arange(n, dtype=np.int64))
+    qs = rng.uniform(arm.lower, arm.upper, (3000, 9))
+    k1 = check_many(fa, fs, qs, world_T_base(rail), None, False)[0]
+    k2 = check_many(fa, one, qs, world_T_base(rail), None, False)[0]
+    np.testing.assert_array_equal(k1, k2)
+    assert 0 < np.sum(k1 == HitKind.ENVIRONMENT) < len(qs)
