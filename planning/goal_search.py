@@ -141,8 +141,25 @@ class GoalSearch:
         mounts = np.repeat(np.array([world_T_base(r) for r in rails]), n_a, axis=0)     # (P·A, 4, 4)
         seeds = rng.uniform(self.arm.lower, self.arm.upper, size=(n_p * n_a, cfg.n_seeds, n))
         seeds[:, 0] = q_start
-        ik = ik_batch(self.fast_arm.chain, targets, seeds, mounts, cfg.ik)
-        q, ok = ik.q, ik.converged.copy()
+        chain = self.fast_arm.chain
+        skip = np.full(n_p * n_a, fruit.instance)
+        # Seed 0 (the start configuration) for every pose first; the other seeds only where it gave no
+        # collision-free solution. Every (pose, seed) IK run is independent, so `free` is exactly what
+        # running all seeds everywhere gives; only solutions nobody needs are skipped.
+        ik0 = ik_batch(chain, targets, seeds[:, :1], mounts, cfg.ik)
+        q = np.empty_like(seeds)
+        ok = np.zeros(seeds.shape[:2], bool)
+        perr = np.full(seeds.shape[:2], np.inf)
+        q[:, 0], ok[:, 0], perr[:, 0] = ik0.q[:, 0], ik0.converged[:, 0], ik0.position_error[:, 0]
+        c0 = np.flatnonzero(ok[:, 0])
+        kind0 = check_many(self.fast_arm, self.fast_scene, q[c0, 0], mounts[c0], skip[c0],
+                           cfg.checker.self_collision, cfg.checker.self_budget)[0]
+        done = np.zeros(n_p * n_a, bool)
+        done[c0[kind0 == HitKind.FREE]] = True
+        rest = np.flatnonzero(~done)
+        if cfg.n_seeds > 1 and len(rest):
+            ik1 = ik_batch(chain, targets[rest], seeds[rest, 1:], mounts[rest], cfg.ik)
+            q[rest, 1:], ok[rest, 1:], perr[rest, 1:] = ik1.q, ik1.converged, ik1.position_error
         # Retry unsolved poses from a neighbouring pose's solution (same position, next azimuth; next position).
         miss = ~ok.any(axis=1)
         if miss.any() and ok.any():
@@ -159,14 +176,20 @@ class GoalSearch:
                         break
             if retry_idx:
                 ridx = np.array(retry_idx)
-                r2 = ik_batch(self.fast_arm.chain, targets[ridx], np.array(retry_seed)[:, None, :], mounts[ridx], cfg.ik)
+                r2 = ik_batch(chain, targets[ridx], np.array(retry_seed)[:, None, :], mounts[ridx], cfg.ik)
                 q[ridx, 0] = r2.q[:, 0]
                 ok[ridx, 0] = r2.converged[:, 0]
-        # Collision check of every converged solution, target fruit excluded.
-        prob, seed = np.nonzero(ok)
-        kind, box, obst = check_many(self.fast_arm, self.fast_scene, q[prob, seed], mounts[prob],
-                                     np.full(len(prob), fruit.instance), cfg.checker.self_collision,
-                                     cfg.checker.self_budget)
+
+        def check_pending(ok_mask: np.ndarray):
+            prob, seed = np.nonzero(ok_mask)
+            kind, _, obst = check_many(self.fast_arm, self.fast_scene, q[prob, seed], mounts[prob], skip[prob],
+                                       cfg.checker.self_collision, cfg.checker.self_budget)
+            return prob, seed, kind, obst
+
+        # Collision check of every converged solution, target fruit excluded (poses done by seed 0: only it).
+        pending = ok.copy()
+        pending[done, 1:] = False
+        prob, seed, kind, obst = check_pending(pending)
         free_sol = kind == HitKind.FREE
         free = np.zeros(n_p * n_a, bool)
         free[prob[free_sol]] = True
@@ -187,7 +210,7 @@ class GoalSearch:
         if counts.max() == 0:
             if not reachable.any():
                 reason = (f"fruit {fruit.instance} out of reach: no IK solution at any of {n_a} azimuths × {n_p} "
-                          f"robot positions (closest {np.min(ik.position_error) * 1000:.0f} mm off)")
+                          f"robot positions (closest {np.min(perr) * 1000:.0f} mm off)")
                 status = GoalStatus.OUT_OF_REACH
             else:
                 tally = ", ".join(f"{k} {v}" for k, v in hits.most_common())
@@ -204,6 +227,15 @@ class GoalSearch:
         cand = np.flatnonzero(free[pidx])
         aidx = int(cand[np.argmin(dev[cand])])
         k = pidx * n_a + aidx
+        if done[k] and cfg.n_seeds > 1:
+            # the chosen pose's other seeds, skipped above: the goal is the free solution nearest the start
+            ikk = ik_batch(chain, targets[k:k + 1], seeds[k:k + 1, 1:], mounts[k:k + 1], cfg.ik)
+            q[k, 1:], ok[k, 1:] = ikk.q[0], ikk.converged[0]
+            extra = np.zeros_like(ok)
+            extra[k, 1:] = ok[k, 1:]
+            p2, s2, k2, o2 = check_pending(extra)
+            prob, seed = np.concatenate([prob, p2]), np.concatenate([seed, s2])
+            kind, free_sol = np.concatenate([kind, k2]), np.concatenate([free_sol, k2 == HitKind.FREE])
         sols = [q[k, s] for s in range(cfg.n_seeds) if ok[k, s]]
         sel = (prob == k) & free_sol
         free_q = q[prob[sel], seed[sel]]
