@@ -4,11 +4,9 @@ Constrained azimuth (13 angles) and full azimuth (36 angles) over eight robot po
 seeded row with the ground-truth primitives as the map; Suc_Goal overall and by side, mean φ_Dev by side,
 beside the paper's Table 3, Fig. 10 and Fig. 12.
 
-Crop density (ASSUMPTION, see ``FRUIT_PER_METRE``): Bac's row held 165 fruit on 60 stems (30 plants 0.4 m
-apart, §2.2.1, §4), i.e. 2.75 fruit per stem and ≈ 13.75 fruit per metre of row. ``CropRowConfig`` has no
-fruit-per-stem field (its generator puts two fruit per plant), so the study sets ``plant_spacing_m`` such
-that fruit per metre matches the paper: 0.4 · 5 / 13.75 ≈ 0.145 m. Stems are then denser than in the
-paper; a ``fruit_per_stem`` field in ``CropRowConfig`` would let the row match both statistics.
+Crop density: Bac's row held 165 fruit on 60 stems of 30 plants 0.4 m apart (§2.2.1, §4), 2.75 fruit per
+stem; the generated row uses the same (``CropRowConfig.fruit_per_stem``, ``plant_spacing_m``), so both the
+fruit per stem and the fruit per metre of row match the paper.
 """
 from __future__ import annotations
 
@@ -26,8 +24,6 @@ PAPER = {
     "phi_dev_deg": {"front": "< 30", "left_right": "55–75", "back": "> 110"},
     "wide_small_suc_goal": 0.84,
 }
-#: Bac 2015 §2.2.1, §4: 165 fruit on 30 plants 0.4 m apart.
-FRUIT_PER_METRE = 165 / (30 * 0.4)
 SIDES = ("front", "left_right", "back")
 
 
@@ -45,9 +41,8 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None) -> 
 
     t0 = time.perf_counter()
     row_rng, search_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    plant_spacing = 0.4 * (2 / 0.4) / FRUIT_PER_METRE
-    row = generate_crop_row(CropRowConfig(n_fruit=n_fruit, plant_spacing_m=plant_spacing,
-                                          spacing_scale=1.5 if spacing == "wide" else 1.0), row_rng)
+    preset = CropRowConfig.sweet_pepper_wide if spacing == "wide" else CropRowConfig.sweet_pepper
+    row = generate_crop_row(preset(n_fruit=n_fruit), row_rng)
     base = ArmConfig()
     scale = 0.75 if ee == "small" else 1.0      # Bac 2015 §4, Table 2: D_EE = −25 %
     arm = build_crops_arm(ArmConfig(ee_width=base.ee_width * scale, ee_length=base.ee_length * scale,

@@ -79,6 +79,7 @@ class CropRowConfig:
                                                              FruitSide.BACK, FruitSide.LEFT))
     # ---- fields added for perception (issue 3); defaults keep the hard obstacles above unchanged ----
     stems_per_plant: int = 2                # §4: plants pruned to two stems
+    fruit_per_stem: float = 2.75            # §2.2.1: 165 fruit recorded on 60 stems
     fruit_colour_weights: tuple[float, float, float] = (0.5, 0.3, 0.2)  # red, yellow, green (assumed)
     leaves_per_stem: int = 5                # assumed: a lightly de-leafed canopy round the working height
     leaf_length_range_m: tuple[float, float] = (0.08, 0.15)   # assumed blade length
@@ -169,10 +170,10 @@ def _wire_chain(rng: np.random.Generator, cfg: CropRowConfig, stem: CylinderChai
 
 
 def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRow:
-    """Generate a row holding ``config.n_fruit`` fruit on as many two-stem plants as needed."""
+    """Generate a row holding ``config.n_fruit`` fruit, ``fruit_per_stem`` on average, on as many plants as needed."""
     cfg = config
     per_plant = max(1, int(cfg.stems_per_plant))
-    n_plants = max(1, int(np.ceil(cfg.n_fruit / 2.0)))
+    n_plants = max(1, int(np.ceil(cfg.n_fruit / (per_plant * cfg.fruit_per_stem))))
     stems: list[CylinderChain] = []
     lo, hi = cfg.stem_spacing_range_m
     for p in range(n_plants):

@@ -24,10 +24,14 @@ def test_sweet_pepper_is_the_default_and_keeps_every_field():
 
 @pytest.mark.parametrize("preset,mean_gap", [("sweet_pepper", 0.2), ("sweet_pepper_wide", 0.3)])
 def test_stem_spacing_and_plant_spacing_follow_bac_2015(preset, mean_gap):
-    row = generate_crop_row(PRESETS[preset](n_fruit=400, leaves_per_stem=0), np.random.default_rng(1))
+    row = generate_crop_row(PRESETS[preset](n_fruit=1200, leaves_per_stem=0), np.random.default_rng(1))
     gaps = _pair_gaps(row)                        # two stems per plant (§4)
     scale = row.config.spacing_scale
-    assert len(row.stems) == 400 and gaps.min() >= 0.1 * scale - 1e-9 and gaps.max() <= 0.3 * scale + 1e-9
+    # §2.2.1: 165 fruit on 60 stems, 2.75 per stem.
+    assert len(row.stems) == 2 * int(np.ceil(1200 / (2 * 2.75)))
+    per_stem = np.bincount([f.stem_instance for f in row.fruit], minlength=len(row.stems))
+    assert abs(per_stem.mean() - 2.75) < 0.02 and per_stem.max() <= 6
+    assert gaps.min() >= 0.1 * scale - 1e-9 and gaps.max() <= 0.3 * scale + 1e-9
     assert abs(gaps.mean() - mean_gap) < 0.01
     centres = 0.5 * (np.array([s.points[0, 0] for s in row.stems])[0::2] + np.array([s.points[0, 0] for s in row.stems])[1::2])
     np.testing.assert_allclose(np.diff(centres), 0.4 * scale, atol=1e-9)
