@@ -33,7 +33,7 @@ def ransac_line(points: np.ndarray, rng: np.random.Generator, tolerance: float, 
     n = len(points)
     if n < 10:
         return None
-    sub = points if n <= sample else points[rng.choice(n, sample, replace=False)]
+    sub = points if n <= sample else points[rng.integers(n, size=sample)]   # scoring subsample (with replacement: cheap)
     a = sub[rng.integers(len(sub), size=hypotheses)]
     b = sub[rng.integers(len(sub), size=hypotheses)]
     d = b - a
@@ -42,9 +42,11 @@ def ransac_line(points: np.ndarray, rng: np.random.Generator, tolerance: float, 
     if not ok.any():
         return None
     a, d = a[ok], d[ok] / length[ok, None]
-    rel = sub[None] - a[:, None]                                   # (H, M, 3)
-    along = np.einsum("hmk,hk->hm", rel, d)
-    dist2 = np.einsum("hmk,hmk->hm", rel, rel) - along ** 2
+    # |p − a|² − ((p − a)·d)² for every hypothesis (H) and point (M), as matrix products (no H×M×3 tensor).
+    sq = np.sum(sub * sub, axis=1)
+    rel2 = sq[None] + np.sum(a * a, axis=1)[:, None] - 2.0 * (a @ sub.T)
+    along = d @ sub.T - np.sum(a * d, axis=1)[:, None]
+    dist2 = rel2 - along ** 2
     best = int(np.argmax((dist2 <= tolerance ** 2).sum(axis=1)))
     fit = _line_from(points, a[best], d[best], tolerance)
     for _ in range(2):   # refine: PCA on inliers, then re-select
@@ -75,7 +77,7 @@ def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tuple[float, float],
-                  tolerance: float, *, hypotheses: int = 48, sample: int = 600,
+                  tolerance: float, *, hypotheses: int = 32, sample: int = 350,
                   neighbourhood: float = 0.05) -> SphereFit | None:
     """Sphere with radius in ``radius_range`` and most points within ``tolerance`` of its surface.
 
@@ -85,7 +87,7 @@ def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tu
     n = len(points)
     if n < 12:
         return None
-    sub = points if n <= sample else points[rng.choice(n, sample, replace=False)]
+    sub = points if n <= sample else points[rng.integers(n, size=sample)]   # scoring subsample (with replacement: cheap)
     m = len(sub)
     seeds = rng.integers(m, size=hypotheses)
     sq = np.einsum("mk,mk->m", sub, sub)
@@ -93,7 +95,7 @@ def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tu
     near = d2 <= neighbourhood ** 2                                # (H, M)
     keys = np.where(near, rng.random((hypotheses, m)), 2.0)
     keys[np.arange(hypotheses), seeds] = -1.0
-    pick = np.argsort(keys, axis=1)[:, :4]                       # the seed and 3 random neighbours
+    pick = np.argpartition(keys, 3, axis=1)[:, :4]               # the seed and 3 random neighbours
     enough = np.take_along_axis(keys, pick, axis=1).max(axis=1) < 1.5
     if not enough.any():
         return None
