@@ -33,7 +33,7 @@ def ransac_line(points: np.ndarray, rng: np.random.Generator, tolerance: float, 
     n = len(points)
     if n < 10:
         return None
-    sub = points if n <= sample else points[rng.integers(n, size=sample)]   # scoring subsample (with replacement: cheap)
+    sub = points if n <= sample else points[rng.choice(n, sample, replace=False)]
     a = sub[rng.integers(len(sub), size=hypotheses)]
     b = sub[rng.integers(len(sub), size=hypotheses)]
     d = b - a
@@ -77,7 +77,7 @@ def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tuple[float, float],
-                  tolerance: float, *, hypotheses: int = 32, sample: int = 350,
+                  tolerance: float, *, hypotheses: int = 40, sample: int = 350,
                   neighbourhood: float = 0.05) -> SphereFit | None:
     """Sphere with radius in ``radius_range`` and most points within ``tolerance`` of its surface.
 
@@ -87,7 +87,7 @@ def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tu
     n = len(points)
     if n < 12:
         return None
-    sub = points if n <= sample else points[rng.integers(n, size=sample)]   # scoring subsample (with replacement: cheap)
+    sub = points if n <= sample else points[rng.choice(n, sample, replace=False)]
     m = len(sub)
     seeds = rng.integers(m, size=hypotheses)
     sq = np.einsum("mk,mk->m", sub, sub)
