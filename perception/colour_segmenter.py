@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from perception.clustering import voxel_dbscan
 from perception.geometry_fits import SphereFit, ransac_line, ransac_sphere
@@ -176,14 +177,20 @@ class ColourSegmenter:
                     labels[members[sel]] = Label.FRUIT
         # Pieces of a green fruit cut off by an occluder: leaf-coloured points inside a found ball join it.
         leaf_idx = np.flatnonzero(labels == Label.LEAF)
-        for k, sph in enumerate(spheres):
-            if sph.radius <= 0 or not len(leaf_idx):
-                continue
-            inside = np.linalg.norm(pts[leaf_idx] - sph.centre, axis=1) <= sph.radius + c.fruit_absorb_margin_m
-            if inside.any():
-                pieces[k] = np.concatenate([pieces[k], leaf_idx[inside]])
-                labels[leaf_idx[inside]] = Label.FRUIT
-                leaf_idx = leaf_idx[~inside]
+        balls = [k for k, sph in enumerate(spheres) if sph.radius > 0]
+        if balls and len(leaf_idx):
+            # One KD-tree query for every ball; a leaf point joins the first ball that holds it.
+            tree = cKDTree(pts[leaf_idx])
+            taken = np.zeros(len(leaf_idx), bool)
+            hits = tree.query_ball_point(np.array([spheres[k].centre for k in balls]),
+                                         np.array([spheres[k].radius + c.fruit_absorb_margin_m for k in balls]))
+            for k, hit in zip(balls, hits):
+                hit = np.asarray(hit, np.int64)
+                hit = hit[~taken[hit]]
+                if len(hit):
+                    taken[hit] = True
+                    pieces[k] = np.concatenate([pieces[k], leaf_idx[hit]])
+                    labels[leaf_idx[hit]] = Label.FRUIT
         fruit_id = _merge_pieces(spheres, c.fruit_merge_fraction)
         fruit_id = _absorb_fragments(pts, pieces, spheres, fruit_id, c.fruit_fragment_points,
                                      c.fruit_fragment_reach_m)

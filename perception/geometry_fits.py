@@ -69,11 +69,21 @@ def _line_from(points: np.ndarray, p: np.ndarray, d: np.ndarray, tol: float) -> 
 
 
 def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic least-squares sphere: |p|² = 2 c·p + k, r² = k + |c|²."""
-    a = np.column_stack([2 * points, np.ones(len(points))])
-    sol, *_ = np.linalg.lstsq(a, np.sum(points ** 2, axis=1), rcond=None)
+    """Algebraic least-squares sphere: |p|² = 2 c·p + k, r² = k + |c|².
+
+    Solved by the 4×4 normal equations on points centred at their mean (well conditioned, and ~10×
+    cheaper than an SVD-based lstsq on thousands of points).
+    """
+    mean = points.mean(axis=0)
+    q = points - mean
+    a = np.column_stack([2 * q, np.ones(len(q))])
+    b = np.einsum("ij,ij->i", q, q)
+    try:
+        sol = np.linalg.solve(a.T @ a, a.T @ b)
+    except np.linalg.LinAlgError:
+        sol, *_ = np.linalg.lstsq(a, b, rcond=None)
     c = sol[:3]
-    return c, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+    return c + mean, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
 
 
 def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tuple[float, float],
@@ -118,12 +128,17 @@ def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tu
     best = int(np.argmax((resid <= tolerance).sum(axis=1)))
     c, r = centres[best], float(radii[best])
     for _ in range(2):
-        inl = np.abs(np.linalg.norm(points - c, axis=1) - r) <= tolerance
+        inl = np.abs(_dist(points, c) - r) <= tolerance
         if inl.sum() < 8:
             return None
         c2, r2 = fit_sphere_lsq(points[inl])
         if not (radius_range[0] <= r2 <= radius_range[1]):
             break
         c, r = c2, r2
-    inl = np.abs(np.linalg.norm(points - c, axis=1) - r) <= tolerance
+    inl = np.abs(_dist(points, c) - r) <= tolerance
     return SphereFit(c, r, inl)
+
+
+def _dist(points: np.ndarray, c: np.ndarray) -> np.ndarray:
+    d = points - c
+    return np.sqrt(np.einsum("ij,ij->i", d, d))
