@@ -126,6 +126,10 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
 def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
                 progress: Callable[[str], None]) -> tuple[ScanOutcome, list[FruitOutcome]]:
     """Scan the row segment, then harvest up to ``fruit_limit`` mapped fruit (0 = all) in rail order."""
+    from planning.warmup import warm_up
+
+    # Load the compiled planning kernels first, so the per-fruit times below are the planners' own.
+    progress(f"planning kernels loaded ({warm_up():.1f} s)")
     progress(f"scanning the row ({x_range[0]:.2f}..{x_range[1]:.2f} m)")
     scan = pipeline.scan(x_range)
     progress(f"scan: {scan.frames} frames, {scan.points} points, perception {scan.perception_ms:.0f} ms/frame, "

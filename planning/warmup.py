@@ -1,0 +1,38 @@
+"""Compile the numba kernels once (they are cached on disk next to their modules), so the first goal
+search or plan of a session does not pay tens of seconds of JIT compilation. Run by ``./dev`` after
+installing: ``python -m planning.warmup``."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def warm_up() -> float:
+    """Exercise IK, FK and both checker entry points on a tiny scene; returns the seconds it took."""
+    from mapping.collision_scene import CollisionScene
+    from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+    from perception.header import Header
+    from perception.types import Label
+    from planning.crops_arm import build_crops_arm
+    from planning.fast_collision import FastChecker
+    from planning.goal_configuration import home_configuration
+    from planning.goal_search import GoalSearch
+
+    t0 = time.perf_counter()
+    arm = build_crops_arm()
+    stem = CylinderChain(Label.STEM, 0, np.array([[0.5, 0.65, 0.2], [0.5, 0.65, 1.6]]), 0.006)
+    fruit = FruitPrimitive(0, np.array([0.5, 0.58, 0.9]), 0.08, 0.1, 0.0, FruitSide.FRONT, 0)
+    omap = ObstacleMap(Header(0, "world"), b"", 0.01, (stem,), (), (fruit,))
+    scene = CollisionScene(omap)
+    GoalSearch(arm, scene).search(fruit, np.random.default_rng(0))
+    checker = FastChecker(arm, scene, 0.0)
+    home = home_configuration(arm)
+    checker.is_free(home)
+    checker.check_batch(np.stack([home, home]))
+    checker.check(home)
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"[dev] numba kernels ready ({warm_up():.1f} s)")
