@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import time
+import dataclasses
 import itertools
 from dataclasses import dataclass, field
 from typing import Callable
@@ -50,6 +51,7 @@ class PipelineConfig:
     scene: CollisionSceneConfig = field(default_factory=lambda: CollisionSceneConfig(inflation=0.01))
     goal_search: GoalSearchConfig = field(default_factory=GoalSearchConfig)   # Bac 2015 §2.3.2, §4, §5.1
     planner: str = "region_guided"          # "region_guided" (Chen 2023, the default) or "rrt_connect"
+    fallback_planner: str = "rrt_connect"   # tried when the planner times out; "" = none
     region_guided: RegionGuidedConfig = field(default_factory=RegionGuidedConfig)
     rrt_connect: PlannerConfig = field(default_factory=PlannerConfig)
     timing: TimeParameterisationConfig = field(default_factory=TimeParameterisationConfig)
@@ -173,15 +175,25 @@ class HarvestPipeline:
             self._search_for = omap
         return self._search
 
-    def plan(self, checker: FclChecker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
+    def _plan_with(self, planner: str, checker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         c = self.config
-        if c.planner == "region_guided":
+        if planner == "region_guided":
             return plan_region_guided(self.arm, checker, start, goal, self.rng, c.region_guided,
                                       stamp_ns=time.time_ns())
-        if c.planner == "rrt_connect":
+        if planner == "rrt_connect":
             return plan_rrt_connect(self.arm, checker, start, goal, int(self.rng.integers(1, 2**31)),
                                     c.rrt_connect, stamp_ns=time.time_ns())
-        raise ValueError(f"PipelineConfig.planner: 'region_guided' or 'rrt_connect', got {c.planner!r}")
+        raise ValueError(f"PipelineConfig.planner: 'region_guided' or 'rrt_connect', got {planner!r}")
+
+    def plan(self, checker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
+        """The configured planner; on a time-out, the fallback planner (its result says so)."""
+        c = self.config
+        first = self._plan_with(c.planner, checker, start, goal)
+        if first.status is not PlanStatus.TIMEOUT or not c.fallback_planner or c.fallback_planner == c.planner:
+            return first
+        second = self._plan_with(c.fallback_planner, checker, start, goal)
+        return dataclasses.replace(second, planning_time_s=first.planning_time_s + second.planning_time_s,
+                                   reason=f"{c.planner}: {first.reason}; then {c.fallback_planner}: {second.reason}")
 
     def harvest(self, omap: ObstacleMap, fruit: FruitPrimitive) -> FruitOutcome:
         c = self.config

@@ -110,3 +110,33 @@ def test_same_seed_same_map_and_goals(demo, tmp_path):
             np.testing.assert_array_equal(fa.goal.q, fb.goal.q)
         if fa.path_found:
             np.testing.assert_array_equal(fa.trajectory.q, fb.trajectory.q)
+
+
+def test_fallback_planner_runs_after_a_time_out_and_says_so():
+    """A region-guided planner that cannot finish in its budget hands over to RRT-Connect."""
+    import dataclasses
+
+    from bridge.pipeline import HarvestPipeline, PipelineConfig
+    from planning.fast_collision import FastChecker
+    from planning.goal_configuration import find_goal, home_configuration
+    from planning.region_guided import RegionGuidedConfig
+    from planning.types import PlanStatus
+    from sim.crop_row import CropRowConfig, generate_crop_row
+
+    arm = build_crops_arm()
+    home = home_configuration(arm)
+    row = generate_crop_row(CropRowConfig(n_fruit=6), np.random.default_rng(0))
+    fruit = row.fruit[3]
+    scene = CollisionScene(row.as_obstacle_map(), CollisionSceneConfig(inflation=0.01), exclude_fruit=fruit.instance)
+    rail = float(fruit.centre[0] - 0.55)
+    checker = FastChecker(arm, scene, rail)
+    goal = find_goal(arm, checker, fruit, rail, np.random.default_rng(0), start=home)
+    assert goal.q.size and not checker.segment_free(home, goal.q, 0.01)      # a real planning problem
+    cfg = PipelineConfig(region_guided=RegionGuidedConfig(timeout_s=1e-3, n_max=1))
+    pipe = HarvestPipeline.__new__(HarvestPipeline)      # planning only: no bus, no controllers
+    pipe.config, pipe.arm, pipe.rng = cfg, arm, np.random.default_rng(0)
+    res = pipe.plan(checker, home, goal.q)
+    assert res.status is PlanStatus.SUCCESS, res.reason
+    assert res.reason.startswith("region_guided:") and "then rrt_connect" in res.reason
+    pipe.config = dataclasses.replace(cfg, fallback_planner="")
+    assert pipe.plan(checker, home, goal.q).status is PlanStatus.TIMEOUT
