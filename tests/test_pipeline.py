@@ -118,25 +118,17 @@ def test_fallback_planner_runs_after_a_time_out_and_says_so():
 
     from bridge.pipeline import HarvestPipeline, PipelineConfig
     from planning.fast_collision import FastChecker
-    from planning.goal_configuration import find_goal, home_configuration
     from planning.region_guided import RegionGuidedConfig
     from planning.types import PlanStatus
-    from sim.crop_row import CropRowConfig, generate_crop_row
+    from planning_problems import blocked_problem
 
-    arm = build_crops_arm()
-    home = home_configuration(arm)
-    row = generate_crop_row(CropRowConfig(n_fruit=6), np.random.default_rng(0))
-    fruit = row.fruit[3]
-    scene = CollisionScene(row.as_obstacle_map(), CollisionSceneConfig(inflation=0.01), exclude_fruit=fruit.instance)
-    rail = float(fruit.centre[0] - 0.55)
+    arm, scene, rail, home, q_goal = blocked_problem()
     checker = FastChecker(arm, scene, rail)
-    goal = find_goal(arm, checker, fruit, rail, np.random.default_rng(0), start=home)
-    assert goal.q.size and not checker.segment_free(home, goal.q, 0.01)      # a real planning problem
     cfg = PipelineConfig(region_guided=RegionGuidedConfig(timeout_s=1e-3, n_max=1))
     pipe = HarvestPipeline.__new__(HarvestPipeline)      # planning only: no bus, no controllers
     pipe.config, pipe.arm, pipe.rng = cfg, arm, np.random.default_rng(0)
-    res = pipe.plan(checker, home, goal.q)
+    res = pipe.plan(checker, home, q_goal)
     assert res.status is PlanStatus.SUCCESS, res.reason
     assert res.reason.startswith("region_guided:") and "then rrt_connect" in res.reason
     pipe.config = dataclasses.replace(cfg, fallback_planner="")
-    assert pipe.plan(checker, home, goal.q).status is PlanStatus.TIMEOUT
+    assert pipe.plan(checker, home, q_goal).status is PlanStatus.TIMEOUT

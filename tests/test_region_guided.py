@@ -2,14 +2,11 @@
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene, CollisionSceneConfig
 from planning.collision import FclChecker
-from planning.crops_arm import build_crops_arm
 from planning.fast_collision import FastChecker
-from planning.goal_configuration import find_goal, home_configuration
 from planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided, tcp_path_length
 from planning.types import PlanStatus
-from sim.crop_row import CropRowConfig, generate_crop_row
+from planning_problems import blocked_problem
 
 
 def test_grid_locates_points_and_knows_neighbours():
@@ -44,17 +41,7 @@ def test_exploration_order_is_shortest_and_goes_round_blocked_and_costly_regions
 
 @pytest.fixture(scope="module")
 def problem():
-    """A fruit whose goal is not reachable in a straight joint-space line from home."""
-    arm = build_crops_arm()
-    home = home_configuration(arm)
-    row = generate_crop_row(CropRowConfig(n_fruit=6), np.random.default_rng(0))
-    fruit = row.fruit[3]
-    scene = CollisionScene(row.as_obstacle_map(), CollisionSceneConfig(inflation=0.01), exclude_fruit=fruit.instance)
-    rail = float(fruit.centre[0] - 0.55)
-    fast = FastChecker(arm, scene, rail)
-    goal = find_goal(arm, fast, fruit, rail, np.random.default_rng(0), start=home)
-    assert goal.q.size and not fast.segment_free(home, goal.q, 0.01)
-    return arm, scene, rail, home, goal.q
+    return blocked_problem()
 
 
 def test_plans_a_collision_free_path_round_the_obstacles(problem):
