@@ -26,10 +26,13 @@ def test_demo_json_then_replay(tmp_path):
 
 
 def test_demo_text_prints_a_line_per_fruit(tmp_path):
-    out = _harvest("demo", "--fruit", "1", "--seed", "3", "--record", str(tmp_path / "t.mcap"))
+    """Text output, with the simulated controllers in a child process reached over Zenoh."""
+    out = _harvest("demo", "--fruit", "1", "--seed", "3", "--controllers", "process",
+                   "--record", str(tmp_path / "t.mcap"))
     lines = out.stdout.splitlines()
     assert sum(line.startswith("fruit 1/1") for line in lines) == 1
     assert any(line.startswith("recorded: ") for line in lines)
+    assert "controllers in a process" in lines[0] and lines[-2].startswith("1/1 fruit executed")
 
 
 def test_bad_arguments_are_refused_clearly(tmp_path):
