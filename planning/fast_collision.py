@@ -238,12 +238,9 @@ def _box_hits_cylinder(pose, root, nc, nr, nf, nn, oc, oa, oh, orad, k, stack, p
     return False
 
 
-@numba.njit(cache=True)
-def _obb_separated(pa, ha, pb, hb, grow, r, ar, t):
-    """Separating-axis test of two boxes (poses (4,4), half extents (3,)) each grown by ``grow`` (m).
-
-    ``r``, ``ar`` (3, 3) and ``t`` (3,) are scratch arrays (no allocation on the hot path).
-    """
+@numba.njit(cache=True, inline="always")
+def _relative_pose(pa, pb, r, ar):
+    """B's pose in A's frame: rotation into ``r`` (3, 3), |r| + ε into ``ar``; returns the translation."""
     for i in range(3):
         for j in range(3):
             r[i, j] = pa[0, i] * pb[0, j] + pa[1, i] * pb[1, j] + pa[2, i] * pb[2, j]
@@ -251,8 +248,18 @@ def _obb_separated(pa, ha, pb, hb, grow, r, ar, t):
     d0 = pb[0, 3] - pa[0, 3]
     d1 = pb[1, 3] - pa[1, 3]
     d2 = pb[2, 3] - pa[2, 3]
-    for i in range(3):
-        t[i] = pa[0, i] * d0 + pa[1, i] * d1 + pa[2, i] * d2
+    return (pa[0, 0] * d0 + pa[1, 0] * d1 + pa[2, 0] * d2,
+            pa[0, 1] * d0 + pa[1, 1] * d1 + pa[2, 1] * d2,
+            pa[0, 2] * d0 + pa[1, 2] * d1 + pa[2, 2] * d2)
+
+
+@numba.njit(cache=True)
+def _obb_separated(pa, ha, pb, hb, grow, r, ar, t):
+    """Separating-axis test of two boxes (poses (4,4), half extents (3,)) each grown by ``grow`` (m).
+
+    ``r``, ``ar`` (3, 3) and ``t`` (3,) are scratch arrays (no allocation on the hot path).
+    """
+    t[0], t[1], t[2] = _relative_pose(pa, pb, r, ar)
     a0, a1, a2 = ha[0] + grow, ha[1] + grow, ha[2] + grow
     b0, b1, b2 = hb[0] + grow, hb[1] + grow, hb[2] + grow
     a = (a0, a1, a2)
@@ -345,16 +352,7 @@ def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, nh, zone, stack
     test never prunes a pair with overlapping leaves below it; it only cuts the spheres' slack.
     Conservative work cap: after ``budget`` node-pair tests the pair is reported as touching.
     """
-    for i in range(3):
-        for j in range(3):
-            r[i, j] = pose_a[0, i] * pose_b[0, j] + pose_a[1, i] * pose_b[1, j] + pose_a[2, i] * pose_b[2, j]
-            ar[i, j] = abs(r[i, j]) + 1e-9
-    d0 = pose_b[0, 3] - pose_a[0, 3]
-    d1 = pose_b[1, 3] - pose_a[1, 3]
-    d2 = pose_b[2, 3] - pose_a[2, 3]
-    t0x = pose_a[0, 0] * d0 + pose_a[1, 0] * d1 + pose_a[2, 0] * d2
-    t0y = pose_a[0, 1] * d0 + pose_a[1, 1] * d1 + pose_a[2, 1] * d2
-    t0z = pose_a[0, 2] * d0 + pose_a[1, 2] * d1 + pose_a[2, 2] * d2
+    t0x, t0y, t0z = _relative_pose(pose_a, pose_b, r, ar)
     stack_a[0] = root_a
     stack_b[0] = root_b
     top = 1
