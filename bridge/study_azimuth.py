@@ -7,6 +7,15 @@ beside the paper's Table 3, Fig. 10 and Fig. 12.
 Crop density: Bac's row held 165 fruit on 60 stems of 30 plants 0.4 m apart (§2.2.1, §4), 2.75 fruit per
 stem; the generated row uses the same (``CropRowConfig.fruit_per_stem``, ``plant_spacing_m``), so both the
 fruit per stem and the fruit per metre of row match the paper.
+
+Known gap (measured with the what-ifs in ``configs/study/`` on seeds 101 and 202): the paper's orderings
+hold but the generated row is easier than Bac's measured one. Front fruit are always reached (100 % against
+93 %), the full method reaches 82–100 % (66 %), and every variant that brings back-side fruit near 41 %
+(grasp at the surface, thick stems) leaves left+right at 91–98 % (59 %). Reaching the paper needs frontal
+approaches to side fruit blocked about as often as oblique approaches round the stem to back fruit, i.e.
+hard obstacles 2–26 cm in front of the stem line at side fruit. Which ones Bac's row had is not in the
+paper: it gives each fruit's side, height and stem offset only as statistics, not the 3-D layout of its
+165 fruit and 60 stems (Fig. 4), nor the fruit's depth relative to the stem line or fruit-to-fruit spacing.
 """
 from __future__ import annotations
 
@@ -33,23 +42,27 @@ def _side_group(side) -> str:
     return {FruitSide.FRONT: "front", FruitSide.BACK: "back"}.get(side, "left_right")
 
 
-def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None) -> dict:
-    from mapping.collision_scene import CollisionScene
-    from planning.crops_arm import ArmConfig, build_crops_arm
-    from planning.goal_search import FULL_AZIMUTHS_DEG, GoalSearch, GoalSearchConfig
-    from sim.crop_row import CropRowConfig, generate_crop_row
+def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, config=None) -> dict:
+    """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings."""
+    from dataclasses import replace
 
+    from bridge.study_azimuth_config import SMALL_EE_SCALE, WIDE_SPACING_SCALE, AzimuthStudyConfig
+    from mapping.collision_scene import CollisionScene
+    from planning.crops_arm import build_crops_arm
+    from planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch
+    from sim.crop_row import generate_crop_row
+
+    cfg = config if config is not None else AzimuthStudyConfig()
     t0 = time.perf_counter()
     row_rng, search_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    preset = CropRowConfig.sweet_pepper_wide if spacing == "wide" else CropRowConfig.sweet_pepper
-    row = generate_crop_row(preset(n_fruit=n_fruit), row_rng)
-    base = ArmConfig()
-    scale = 0.75 if ee == "small" else 1.0      # Bac 2015 §4, Table 2: D_EE = −25 %
-    arm = build_crops_arm(ArmConfig(ee_width=base.ee_width * scale, ee_length=base.ee_length * scale,
-                                    ee_height=base.ee_height * scale))
+    scale = WIDE_SPACING_SCALE if spacing == "wide" else 1.0
+    row = generate_crop_row(replace(cfg.row, n_fruit=n_fruit, spacing_scale=cfg.row.spacing_scale * scale), row_rng)
+    k = SMALL_EE_SCALE if ee == "small" else 1.0
+    arm = build_crops_arm(replace(cfg.arm, ee_width=cfg.arm.ee_width * k, ee_length=cfg.arm.ee_length * k,
+                                  ee_height=cfg.arm.ee_height * k))
     scene = CollisionScene(row.as_obstacle_map())
-    searches = {"constrained": GoalSearch(arm, scene, GoalSearchConfig())}
-    searches["full"] = GoalSearch(arm, scene, GoalSearchConfig(azimuths_deg=FULL_AZIMUTHS_DEG),
+    searches = {"constrained": GoalSearch(arm, scene, replace(cfg.goal, azimuths_deg=CONSTRAINED_AZIMUTHS_DEG))}
+    searches["full"] = GoalSearch(arm, scene, replace(cfg.goal, azimuths_deg=FULL_AZIMUTHS_DEG),
                                   fast_arm=searches["constrained"].fast_arm)
     groups = [_side_group(f.side) for f in row.fruit]
     out: dict = {"seed": seed, "fruit": n_fruit, "spacing": spacing, "ee": ee,
@@ -95,7 +108,8 @@ def _human(r: dict) -> str:
     c, f = r["constrained"], r["full"]
     lines = [f"Bac 2015 goal-configuration study: seed {r['seed']}, {r['fruit']} fruit "
              f"(front {r['n_by_side']['front']}, left+right {r['n_by_side']['left_right']}, back {r['n_by_side']['back']}), "
-             f"{r['spacing']} stem spacing, {r['ee']} end effector",
+             f"{r['spacing']} stem spacing, {r['ee']} end effector"
+             + (f", what-if settings from {r['config']}" if "config" in r else ""),
              "",
              "Suc_Goal                 ours     paper (narrow, big)",
              f"  constrained, all     {c['suc_goal'] * 100:5.0f} %   {p['constrained']['suc_goal'] * 100:3.0f} %  (Table 3, Fig. 10)",
@@ -119,7 +133,15 @@ def run(args: argparse.Namespace) -> int:
     if args.fruit < 1:
         print("harvest study azimuth: --fruit must be >= 1", file=sys.stderr)
         return 2
-    r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar)
+    config = None
+    if args.config:
+        from bridge.config_file import load_config_file
+        from bridge.study_azimuth_config import AzimuthStudyConfig
+
+        config = load_config_file(AzimuthStudyConfig, args.config)
+    r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config)
+    if args.config:
+        r["config"] = str(args.config)
     print(json.dumps(r) if args.json else _human(r))
     return 0
 
@@ -133,5 +155,8 @@ def register(subparsers) -> None:
     p.add_argument("--fruit", type=int, default=158, help="fruit in the row (default 158, Bac 2015)")
     p.add_argument("--spacing", choices=("narrow", "wide"), default="narrow", help="stem spacing (wide = +50 %%)")
     p.add_argument("--ee", choices=("big", "small"), default="big", help="end-effector box (small = −25 %%)")
+    p.add_argument("--config", metavar="FILE",
+                   help="YAML or TOML what-if file with 'row' (CropRowConfig), 'goal' (GoalSearchConfig) and 'arm' "
+                        "(ArmConfig) tables; the flags above still apply on top")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

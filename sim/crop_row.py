@@ -88,6 +88,22 @@ class CropRowConfig:
     leaf_z_range_m: tuple[float, float] = (0.35, 1.5)
     leaf_fruit_clearance_m: float = 0.02    # leaf centres this far outside a fruit's bounding sphere
     leaf_free_band_m: float = 0.0           # no leaves within ± this height of a fruit (cucumber practice)
+    # ---- what-if statistics for the goal study (not in Bac 2015); 0 keeps the row above unchanged ----
+    fruit_cluster_sd_m: float = 0.0         # >0: a stem's fruit set in one flush, heights N(stem's flush, sd)
+    stem_depth_offset_max_m: float = 0.0    # >0: each stem shifted U(±this) across the row (not in one line)
+
+    def __post_init__(self):
+        for name in ("plant_spacing_m", "spacing_scale", "stem_radius_m", "fruit_per_stem"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"CropRowConfig.{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("fruit_cluster_sd_m", "stem_depth_offset_max_m", "stem_lean_max_m", "fruit_min_separation_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"CropRowConfig.{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("stem_spacing_range_m", "fruit_width_range_m", "fruit_height_range_m", "fruit_z_range_m",
+                     "fruit_stem_offset_range_m"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"CropRowConfig.{name}: need low <= high, got ({lo}, {hi})")
 
     @classmethod
     def sweet_pepper(cls, **overrides) -> "CropRowConfig":
@@ -153,8 +169,9 @@ class CropRow:
 def _stem_chain(rng: np.random.Generator, cfg: CropRowConfig, x: float, instance: int) -> CylinderChain:
     z = np.linspace(cfg.stem_bottom_z_m, cfg.stem_top_z_m, 8)
     lean = rng.uniform(-cfg.stem_lean_max_m, cfg.stem_lean_max_m, size=2)
+    depth = rng.uniform(-cfg.stem_depth_offset_max_m, cfg.stem_depth_offset_max_m) if cfg.stem_depth_offset_max_m > 0 else 0.0
     frac = (z - z[0]) / (z[-1] - z[0])
-    pts = np.stack([x + lean[0] * frac, cfg.row_y_m + lean[1] * frac, z], axis=1)
+    pts = np.stack([x + lean[0] * frac, np.full_like(z, cfg.row_y_m + depth) + lean[1] * frac, z], axis=1)
     return CylinderChain(Label.STEM, instance, pts, cfg.stem_radius_m)
 
 
@@ -187,6 +204,8 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
             stems.append(_stem_chain(rng, cfg, centre + side * gap, len(stems)))
     wires = tuple(_wire_chain(rng, cfg, s, s.instance) for s in stems)
 
+    # Drawn only when asked for, so that the default row keeps its random stream.
+    flush_z = rng.uniform(*cfg.fruit_z_range_m, size=len(stems)) if cfg.fruit_cluster_sd_m > 0 else None
     side_order = (FruitSide.FRONT, FruitSide.RIGHT, FruitSide.BACK, FruitSide.LEFT)
     weights = np.asarray(cfg.side_weights, float)
     weights = weights / weights.sum()
@@ -202,7 +221,10 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
         azimuth = float(np.radians(rng.uniform(a_lo, a_hi)))
         width = float(rng.uniform(*cfg.fruit_width_range_m))
         height = float(rng.uniform(*cfg.fruit_height_range_m))
-        zc = float(rng.uniform(*cfg.fruit_z_range_m))
+        if flush_z is None:
+            zc = float(rng.uniform(*cfg.fruit_z_range_m))
+        else:
+            zc = float(np.clip(flush_z[stem.instance] + rng.normal(0.0, cfg.fruit_cluster_sd_m), *cfg.fruit_z_range_m))
         axis_xy = np.array([np.interp(zc, stem.points[:, 2], stem.points[:, k]) for k in (0, 1)])
         dist = stem.radius + cfg.wire_radius_m * 2 + float(rng.uniform(*cfg.fruit_stem_offset_range_m)) + width / 2
         centre = np.array([*axis_xy, zc]) + dist * azimuth_direction(azimuth)

@@ -109,3 +109,26 @@ def test_depth_noise_grows_with_distance():
         ok = r.frame.depth > 0
         sig.append(np.std(r.frame.depth[ok] - r.true_depth[ok]))
     assert 0.0008 < sig[0] < 0.0025 and 0.0025 < sig[1] < 0.0055 and sig[1] > 2 * sig[0]
+
+
+def test_what_if_statistics_flush_heights_and_stem_depth():
+    """Flush-set fruit sit near their stem's flush height; shifted stems leave the straight line."""
+    rng = np.random.default_rng(5)
+    base = generate_crop_row(CropRowConfig(n_fruit=60), np.random.default_rng(5))
+    flush = generate_crop_row(CropRowConfig(n_fruit=60, fruit_cluster_sd_m=0.04), rng)
+    def spread(row):
+        by_stem = {}
+        for f in row.fruit:
+            by_stem.setdefault(f.stem_instance, []).append(f.centre[2])
+        return np.median([np.ptp(z) for z in by_stem.values() if len(z) > 1])
+    assert spread(flush) < 0.5 * spread(base)
+    deep = generate_crop_row(CropRowConfig(n_fruit=60, stem_depth_offset_max_m=0.05), np.random.default_rng(5))
+    y0 = np.array([s.points[0, 1] for s in deep.stems]) - deep.config.row_y_m
+    assert np.all(np.abs(y0) <= 0.05 + 1e-12) and np.std(y0) > 0.01
+    assert np.ptp([s.points[0, 1] for s in base.stems]) == 0.0
+
+
+@pytest.mark.parametrize("bad", [{"fruit_cluster_sd_m": -0.1}, {"fruit_z_range_m": (1.2, 0.6)}, {"plant_spacing_m": 0.0}])
+def test_crop_row_config_refuses_bad_values(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        CropRowConfig(**bad)

@@ -14,3 +14,28 @@ def test_study_json_keys(capsys):
         assert set(m["phi_dev_mean_deg"]) == {"front", "left_right", "back"}
         assert all(0.0 <= v <= 1.0 for v in m["by_side"].values())
         assert all(0.0 <= v <= 180.0 for v in m["phi_dev_mean_deg"].values())
+
+
+def test_study_config_file_changes_the_study(tmp_path, capsys):
+    """A what-if file is loaded into the row and goal-search settings, and the study runs on them."""
+    path = tmp_path / "whatif.yaml"
+    path.write_text("row: {fruit_z_range_m: [0.90, 0.95]}\ngoal: {standoff: 0.0, n_seeds: 1}\n")
+    assert main(["study", "azimuth", "--json", "--fruit", "4", "--seed", "3", "--config", str(path)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["config"] == str(path)
+    from bridge.study_azimuth import run_study
+    from bridge.study_azimuth_config import AzimuthStudyConfig
+    from bridge.config_file import load_config_file
+
+    cfg = load_config_file(AzimuthStudyConfig, path)
+    assert cfg.row.fruit_z_range_m == (0.90, 0.95) and cfg.goal.standoff == 0.0
+    assert r["constrained"] == run_study(3, 4, "narrow", "big", config=cfg)["constrained"] | {
+        "search_ms_median": r["constrained"]["search_ms_median"]}
+
+
+def test_study_config_unknown_key_is_refused(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text("[row]\nfruit_z_rnage_m = [0.9, 1.0]\n")
+    assert main(["study", "azimuth", "--fruit", "2", "--config", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert "row.fruit_z_rnage_m" in err

@@ -1,0 +1,2 @@
+# The end-effector box reaches 2 cm past the fruit surface (the lip cutter closes round the fruit).
+goal: {standoff: -0.02}
