@@ -24,7 +24,8 @@ def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: in
     from sim.crop_row import CropRowConfig, generate_crop_row
 
     row_rng, q_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    # Dense: fruit per metre of row as in Bac 2015 (see bridge/study_azimuth.py), narrow stem spacing.
+    # Dense: plants 0.145 m apart instead of Bac's 0.4 m (2.75 fruit per stem as in Bac 2015), so about
+    # 2.8× the stems and fruit per metre of the study's row: a harder scene than the paper's.
     row = generate_crop_row(CropRowConfig(n_fruit=fruit, plant_spacing_m=0.145), row_rng)
     arm = build_crops_arm()
     scene = CollisionScene(row.as_obstacle_map())

@@ -230,6 +230,11 @@ class IkBatchConfig:
     """
 
     max_iterations: int = 60
+    #: Give up on a start whose pose error (m + weighted rad) has not fallen below ``stall_ratio`` of
+    #: what it was ``stall_window`` iterations before: an out-of-reach pose stalls far from its target,
+    #: and running it to ``max_iterations`` was most of the goal search's time. 0 disables.
+    stall_window: int = 10
+    stall_ratio: float = 0.9
     damping: float = 1e-3
     max_step: float = 0.35
     position_tolerance: float = 1e-3   # m
@@ -239,6 +244,8 @@ class IkBatchConfig:
     def __post_init__(self):
         if self.max_iterations < 1:
             raise ValueError("IkBatchConfig.max_iterations: must be >= 1")
+        if self.stall_window < 0 or not 0.0 < self.stall_ratio <= 1.0:
+            raise ValueError("IkBatchConfig.stall_window: must be >= 0, stall_ratio in (0, 1]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -281,11 +288,13 @@ def _solve_spd6(a, err, low, y):
 
 @numba.njit(cache=True)
 def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, world_T_base, target,
-            q, max_iter, damping, max_step, ptol, rtol, wrot, poses, tcp, jac, err, a, low, y, dq, r):
+            q, max_iter, damping, max_step, ptol, rtol, wrot, stall_window, stall_ratio,
+            poses, tcp, jac, err, a, low, y, dq, r):
     """Damped least squares from q (updated in place); scratch arrays are the caller's. Returns (dp, dr)."""
     n = len(parent)
     dp = 1e9
     dr = 1e9
+    ref = 1e18
     for it in range(max_iter + 1):
         joint_poses(parent, placement, axis, prismatic, world_T_base, q, poses)
         _mul(poses[tcp_joint], joint_T_tcp, tcp)
@@ -318,6 +327,11 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
             return dp, dr
         if it == max_iter:
             break
+        if stall_window > 0 and it % stall_window == 0:
+            e = dp + wrot * dr
+            if e > stall_ratio * ref:
+                break
+            ref = e
         # geometric Jacobian in the world frame at the tcp origin
         for j in range(n):
             ax = poses[j, 0, 0] * axis[j, 0] + poses[j, 0, 1] * axis[j, 1] + poses[j, 0, 2] * axis[j, 2]
@@ -361,7 +375,7 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
 
 @numba.njit(cache=True)
 def _ik_batch(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts, targets, seeds,
-              max_iter, damping, max_step, ptol, rtol, wrot, q_out, pe, re):
+              max_iter, damping, max_step, ptol, rtol, wrot, stall_window, stall_ratio, q_out, pe, re):
     n = len(parent)
     poses = np.empty((n, 4, 4))
     tcp = np.empty((4, 4))
@@ -378,8 +392,8 @@ def _ik_batch(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint
             for k in range(n):
                 q[k] = min(upper[k], max(lower[k], seeds[p, s, k]))
             dp, dr = _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts[p],
-                             targets[p], q, max_iter, damping, max_step, ptol, rtol, wrot, poses, tcp, jac, err, a,
-                             low, y, dq, r)
+                             targets[p], q, max_iter, damping, max_step, ptol, rtol, wrot, stall_window,
+                             stall_ratio, poses, tcp, jac, err, a, low, y, dq, r)
             pe[p, s] = dp
             re[p, s] = dr
 
@@ -402,6 +416,7 @@ def ik_batch(chain: Chain, world_T_targets: np.ndarray, seeds: np.ndarray, world
     re = np.empty(seeds.shape[:2])
     _ik_batch(chain.parent, chain.placement, chain.axis, chain.prismatic, chain.lower, chain.upper, chain.tcp_joint,
               chain.joint_T_tcp, mounts, targets, seeds, cfg.max_iterations, cfg.damping, cfg.max_step,
-              cfg.position_tolerance, cfg.rotation_tolerance, cfg.orientation_weight, q, pe, re)
+              cfg.position_tolerance, cfg.rotation_tolerance, cfg.orientation_weight, cfg.stall_window,
+              cfg.stall_ratio, q, pe, re)
     ok = (pe < cfg.position_tolerance) & (re < cfg.rotation_tolerance)
     return IkBatchResult(q, ok, pe, re)
