@@ -26,12 +26,14 @@ import time
 
 import numpy as np
 
-#: Bac 2015 Table 3 (Suc_Goal %), Fig. 10 (narrow spacing, big end effector) and Fig. 12 (mean φ_Dev).
+#: Bac 2015 Table 3 (Suc_Goal %), Fig. 10 (narrow spacing, big end effector), Fig. 11 (one robot position)
+#: and Fig. 12 (mean φ_Dev).
 PAPER = {
     "constrained": {"suc_goal": 0.63, "by_side": {"front": 0.93, "left_right": 0.59, "back": 0.41}},
     "full": {"suc_goal": 0.66},
     "phi_dev_deg": {"front": "< 30", "left_right": "55–75", "back": "> 110"},
     "wide_small_suc_goal": 0.84,
+    "fixed_position_suc_goal": 0.61,      # §6.2.2, Fig. 11: P_Robot = 0.3 m only
 }
 SIDES = ("front", "left_right", "back")
 
@@ -71,9 +73,11 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
     done = 0
     for method, gs in searches.items():
         found, dev, ms, reasons = [], [], [], {"out_of_reach": 0, "all_collide": 0}
+        at_position = []          # per fruit: a free azimuth exists at each robot position (Fig. 11)
         for f in row.fruit:
             r = gs.search(f, search_rng)
             found.append(r.found)
+            at_position.append(r.free_counts > 0)
             dev.append(np.degrees(r.goal.phi_dev))
             ms.append(r.elapsed_s * 1000)
             if not r.found:
@@ -87,6 +91,8 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
             "by_side": {s: float(found_a[g == s].mean()) if np.any(g == s) else 0.0 for s in SIDES},
             "phi_dev_mean_deg": {s: float(dev_a[(g == s) & found_a].mean()) if np.any((g == s) & found_a) else 0.0
                                  for s in SIDES},
+            "by_position": {f"{p:.1f}": float(v) for p, v in
+                            zip(gs.config.robot_positions_m, np.mean(at_position, axis=0))},
             "failures": reasons,
             "search_ms_median": float(np.median(ms)),
         }
@@ -111,14 +117,22 @@ def _human(r: dict) -> str:
              f"{r['spacing']} stem spacing, {r['ee']} end effector"
              + (f", what-if settings from {r['config']}" if "config" in r else ""),
              "",
-             "Suc_Goal                 ours     paper (narrow, big)",
-             f"  constrained, all     {c['suc_goal'] * 100:5.0f} %   {p['constrained']['suc_goal'] * 100:3.0f} %  (Table 3, Fig. 10)",
-             f"  full, all            {f['suc_goal'] * 100:5.0f} %   {p['full']['suc_goal'] * 100:3.0f} %  (Table 3)"]
+             "Suc_Goal                            ours   paper (narrow, big)"]
+
+    def row(label: str, ours: float, paper: float | None = None, ref: str = "") -> None:
+        theirs = f"{paper * 100:5.0f} %  {ref}" if paper is not None else ""
+        lines.append(f"  {label:<32} {ours * 100:4.0f} %  {theirs}".rstrip())
+
+    row("constrained, all", c["suc_goal"], p["constrained"]["suc_goal"], "(Table 3, Fig. 10)")
+    row("full, all", f["suc_goal"], p["full"]["suc_goal"], "(Table 3)")
     for s in SIDES:
-        lines.append(f"  constrained, {s:<10} {c['by_side'][s] * 100:3.0f} %   "
-                     f"{p['constrained']['by_side'][s] * 100:3.0f} %  (Fig. 10)")
+        row(f"constrained, {s}", c["by_side"][s], p["constrained"]["by_side"][s], "(Fig. 10)")
     for s in SIDES:
-        lines.append(f"  full, {s:<17} {f['by_side'][s] * 100:3.0f} %")
+        row(f"full, {s}", f["by_side"][s])
+    if "0.3" in c["by_position"]:
+        spread = c["by_position"].values()
+        row("constrained, P_Robot 0.3 m only", c["by_position"]["0.3"], p["fixed_position_suc_goal"],
+            f"(Fig. 11; ours over single positions: {min(spread) * 100:.0f}–{max(spread) * 100:.0f} %)")
     lines += ["", "mean φ_Dev (deg)       constrained   full   paper (Fig. 12)"]
     for s in SIDES:
         lines.append(f"  {s:<20} {c['phi_dev_mean_deg'][s]:8.0f}   {f['phi_dev_mean_deg'][s]:6.0f}   {p['phi_dev_deg'][s]}")

@@ -14,6 +14,9 @@ def test_study_json_keys(capsys):
         assert set(m["phi_dev_mean_deg"]) == {"front", "left_right", "back"}
         assert all(0.0 <= v <= 1.0 for v in m["by_side"].values())
         assert all(0.0 <= v <= 180.0 for v in m["phi_dev_mean_deg"].values())
+        # a fruit with a free azimuth at some robot position has a goal, and no better than that
+        assert set(m["by_position"]) == {f"{0.1 * k:.1f}" for k in range(8)}
+        assert max(m["by_position"].values()) <= m["suc_goal"]
 
 
 def test_study_config_file_changes_the_study(tmp_path, capsys):
