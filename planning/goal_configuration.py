@@ -3,8 +3,8 @@
 The goal is an IK solution of the harvest pose at end-effector azimuth φ_EE that is collision-free;
 among the free solutions the one nearest the start configuration is kept (the shortest joint move).
 Bac 2015 also uses a fixed start configuration, collision-free for all fruit: :func:`home_configuration`.
-Only φ_EE = 0 (straight into the row) is tried for now; the azimuth sweep that minimises φ_Dev
-(Bac 2015 Eq. 1) is the next step.
+:func:`find_goal` tries one azimuth at one rail position (any CollisionChecker, e.g. FCL); Bac's search
+over 13 or 36 azimuths × 8 robot positions, minimising φ_Dev (Eq. 1), is :mod:`planning.goal_search`.
 """
 from __future__ import annotations
 
