@@ -34,7 +34,7 @@ from planning.chain import IkBatchConfig, ik_batch
 from planning.crops_arm import ArmModel, world_T_base
 from planning.fast_collision import FastArm, FastCheckerConfig, FastScene, HitKind, check_many
 from planning.goal_configuration import home_configuration
-from planning.kinematics import harvest_pose
+from planning.kinematics import harvest_poses
 from planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",
@@ -136,7 +136,7 @@ class GoalSearch:
         pos = np.asarray(cfg.robot_positions_m, float)
         n_p, n_a, n = len(pos), len(az), self.arm.nq
         rails = np.array([cfg.rail_position(fruit.centre[0], p) for p in pos])
-        poses = np.array([harvest_pose(fruit, a, cfg.standoff) for a in az])           # (A, 4, 4)
+        poses = harvest_poses(fruit, az, cfg.standoff)                                   # (A, 4, 4)
         targets = np.broadcast_to(poses, (n_p, n_a, 4, 4)).reshape(-1, 4, 4)
         mounts = np.repeat(np.array([world_T_base(r) for r in rails]), n_a, axis=0)     # (P·A, 4, 4)
         seeds = rng.uniform(self.arm.lower, self.arm.upper, size=(n_p * n_a, cfg.n_seeds, n))
@@ -197,9 +197,13 @@ class GoalSearch:
         reachable = ok.any(axis=1).reshape(n_p, n_a)
         counts = free.sum(axis=1)
         hits: Counter[str] = Counter()
-        labels = self.fast_scene.cylinders.label
-        for k, o in zip(kind[~free_sol], obst[~free_sol]):
-            hits["SELF" if k == HitKind.SELF else Label(int(labels[o])).name] += 1
+        hit_kind, hit_obst = kind[~free_sol], obst[~free_sol]
+        n_self = int(np.count_nonzero(hit_kind == HitKind.SELF))
+        if n_self:
+            hits["SELF"] = n_self
+        env_labels = self.fast_scene.cylinders.label[hit_obst[hit_kind != HitKind.SELF]]
+        for code, count in zip(*np.unique(env_labels, return_counts=True)):
+            hits[Label(int(code)).name] += int(count)
         header = Header(stamp_ns, "world")
         elapsed = time.perf_counter() - t0
 

@@ -16,7 +16,7 @@ import pinocchio as pin
 from mapping.types import FruitPrimitive
 from planning.crops_arm import ArmModel, ArmWorkspace, world_T_base
 
-__all__ = ["IkConfig", "IkResult", "jacobian", "approach_axis", "harvest_pose", "solve_ik", "pose_error"]
+__all__ = ["IkConfig", "IkResult", "jacobian", "approach_axis", "harvest_pose", "harvest_poses", "solve_ik", "pose_error"]
 
 log = logging.getLogger(__name__)
 
@@ -42,12 +42,23 @@ def harvest_pose(fruit: FruitPrimitive, phi_ee: float, standoff: float = 0.02) -
     straight down, as it does at q = 0; the TCP sits ``standoff`` (m) before the fruit surface:
     centre − a·(radius + standoff).
     """
-    a = approach_axis(phi_ee)
-    y = np.array([0.0, 0.0, -1.0])
-    x = np.cross(y, a)
-    t = np.eye(4)
-    t[:3, :3] = np.column_stack((x, y, a))
-    t[:3, 3] = fruit.centre - a * (fruit.radius + standoff)
+    return harvest_poses(fruit, np.array([phi_ee], float), standoff)[0]
+
+
+def harvest_poses(fruit: FruitPrimitive, phi_ee: np.ndarray, standoff: float = 0.02) -> np.ndarray:
+    """(A, 4, 4) :func:`harvest_pose` for A azimuths at once (the goal search's 13 or 36)."""
+    phi = np.asarray(phi_ee, float).reshape(-1)
+    s, c = np.sin(phi), np.cos(phi)
+    t = np.zeros((len(phi), 4, 4))
+    # columns x = y × a = (cos φ, sin φ, 0), y = (0, 0, −1), a = (−sin φ, cos φ, 0)
+    t[:, 0, 0], t[:, 1, 0] = c, s
+    t[:, 2, 1] = -1.0
+    t[:, 0, 2], t[:, 1, 2] = -s, c
+    reach = fruit.radius + standoff
+    t[:, 0, 3] = fruit.centre[0] + s * reach
+    t[:, 1, 3] = fruit.centre[1] - c * reach
+    t[:, 2, 3] = fruit.centre[2]
+    t[:, 3, 3] = 1.0
     return t
 
 

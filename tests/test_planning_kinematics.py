@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
-from planning.kinematics import IkConfig, approach_axis, harvest_pose, jacobian, pose_error, solve_ik
+from planning.kinematics import IkConfig, approach_axis, harvest_pose, harvest_poses, jacobian, pose_error, solve_ik
 from test_planning_scenes import make_row
 
 RAIL = 0.0
@@ -24,6 +24,17 @@ def test_harvest_pose_geometry():
     t30 = harvest_pose(fruit, np.deg2rad(30.0))
     np.testing.assert_allclose(t30[:3, 2], approach_axis(np.deg2rad(30.0)), atol=1e-12)
     assert t30[2, 2] == 0.0
+
+
+def test_harvest_poses_batch_is_the_right_handed_frame_of_each_azimuth():
+    fruit = make_row().fruit[0]
+    phis = np.deg2rad(np.arange(0.0, 360.0, 10.0))
+    ts = harvest_poses(fruit, phis, standoff=0.01)
+    for phi, t in zip(phis, ts):
+        a, y = approach_axis(phi), np.array([0.0, 0.0, -1.0])
+        np.testing.assert_allclose(t[:3, :3], np.column_stack((np.cross(y, a), y, a)), atol=1e-12)
+        np.testing.assert_allclose(t[:3, 3], fruit.centre - a * (fruit.radius + 0.01), atol=1e-12)
+        np.testing.assert_allclose(t[3], [0.0, 0.0, 0.0, 1.0])
 
 
 def test_jacobian_matches_finite_differences(arm, rng):
