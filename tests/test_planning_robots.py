@@ -40,3 +40,25 @@ def test_ik_batch_recovers_reachable_poses(rng):
     assert res.converged.any(axis=1).mean() >= 0.8
     solved = fk_batch(ch, res.q[res.converged])
     np.testing.assert_allclose(solved[:, :3, 3], targets[np.nonzero(res.converged)[0], :3, 3], atol=2e-3)
+
+
+def test_ik_stall_rule_gives_up_only_on_what_would_not_converge(rng):
+    """Stopping stalled starts keeps the reachable poses solved and leaves out-of-reach ones unsolved."""
+    from planning.chain import IkBatchConfig
+
+    arm = build_robot("crops")
+    ch = chain_of(arm)
+    q_true = rng.uniform(arm.lower * 0.5, arm.upper * 0.5, (30, 9))
+    targets = fk_batch(ch, q_true)
+    far = targets[:10].copy()
+    far[:, 0, 3] += 5.0                                   # 5 m beyond any reach
+    seeds = rng.uniform(arm.lower, arm.upper, (40, 4, 9))
+    all_targets = np.concatenate([targets, far])
+    full = ik_batch(ch, all_targets, seeds, config=IkBatchConfig(stall_window=0))
+    stall = ik_batch(ch, all_targets, seeds, config=IkBatchConfig(stall_window=10))
+    assert not stall.converged[30:].any() and not full.converged[30:].any()
+    # a stalled start is one that was going nowhere: (almost) every start full iteration solves, stall solves
+    assert stall.converged[:30].sum() >= 0.9 * full.converged[:30].sum()
+    assert stall.converged[:30].any(axis=1).sum() >= full.converged[:30].any(axis=1).sum() - 1
+    with pytest.raises(ValueError, match="stall"):
+        IkBatchConfig(stall_ratio=0.0)
