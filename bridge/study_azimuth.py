@@ -153,7 +153,13 @@ def run(args: argparse.Namespace) -> int:
         from bridge.study_azimuth_config import AzimuthStudyConfig
 
         config = load_config_file(AzimuthStudyConfig, args.config)
-    r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config)
+    from sim.crop_row import CropRowError
+
+    try:
+        r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config)
+    except CropRowError as exc:
+        print(f"harvest study azimuth: {exc}", file=sys.stderr)
+        return 1
     if args.config:
         r["config"] = str(args.config)
     print(json.dumps(r) if args.json else _human(r))

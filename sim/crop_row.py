@@ -25,6 +25,10 @@ from perception.types import Label
 SIDE_COUNTS = {FruitSide.FRONT: 46, FruitSide.LEFT: 31, FruitSide.RIGHT: 32, FruitSide.BACK: 48}
 
 
+class CropRowError(ValueError):
+    """The settings ask for a row that cannot be built (e.g. more fruit than fit without overlapping)."""
+
+
 class FruitColour(str, Enum):
     """Ripeness colour of a fruit; green fruit share the hue of leaves and stems."""
 
@@ -214,7 +218,9 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
     while len(fruit) < cfg.n_fruit:
         attempts += 1
         if attempts > 200 * cfg.n_fruit:
-            raise RuntimeError(f"could not place {cfg.n_fruit} non-overlapping fruit on {len(stems)} stems")
+            raise CropRowError(f"could not place {cfg.n_fruit} non-overlapping fruit on {len(stems)} stems "
+                               f"(fruit_per_stem {cfg.fruit_per_stem}, fruit_z_range_m {cfg.fruit_z_range_m}, "
+                               f"fruit_cluster_sd_m {cfg.fruit_cluster_sd_m}): the row is too crowded")
         stem = stems[len(fruit) % len(stems)] if attempts <= cfg.n_fruit else stems[rng.integers(len(stems))]
         side = side_order[rng.choice(4, p=weights)]
         a_lo, a_hi = SIDE_AZIMUTH_DEG[side]

@@ -42,3 +42,10 @@ def test_study_config_unknown_key_is_refused(tmp_path, capsys):
     assert main(["study", "azimuth", "--fruit", "2", "--config", str(path)]) == 1
     err = capsys.readouterr().err
     assert "row.fruit_z_rnage_m" in err
+
+
+def test_study_too_crowded_row_is_a_clear_error(tmp_path, capsys):
+    path = tmp_path / "crowded.yaml"
+    path.write_text("row: {fruit_z_range_m: [0.90, 0.91], fruit_per_stem: 12.0}\n")
+    assert main(["study", "azimuth", "--fruit", "40", "--config", str(path)]) == 1
+    assert "too crowded" in capsys.readouterr().err
