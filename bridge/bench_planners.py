@@ -1,8 +1,9 @@
-"""`harvest bench planners`: the region-guided planner against OMPL's RRT, RRT-Connect and KPIECE.
+"""`harvest bench planners`: the region-guided planner against RRT, RRT-Connect, TSRRT and KPIECE.
 
 After Chen 2023 §3.2: every planner gets the same problems, the same fast collision checker, the same
-time-out (2 s), and OMPL's simplifier on its result; quality is the end effector's Cartesian path
-length (m). A problem is a fruit of a seeded sweet-pepper row with its Bac 2015 goal configuration,
+time-out (2 s), and the same shortcut smoother on its result (RRT, RRT-Connect and KPIECE are OMPL's;
+TSRRT, which OMPL's Python bindings lack, is ours in planning/tsrrt.py); quality is the end effector's
+Cartesian path length (m). A problem is a fruit of a seeded sweet-pepper row with its Bac 2015 goal configuration,
 planned from the fixed start; problems whose straight joint-space line is already free are skipped
 (there is nothing to plan). Each problem is planned once per planner with the same seed.
 """
@@ -13,7 +14,7 @@ import sys
 
 import numpy as np
 
-PLANNERS = ("region_guided", "rrt_connect", "rrt", "kpiece")
+PLANNERS = ("region_guided", "rrt_connect", "rrt", "tsrrt", "kpiece")
 
 
 def _problems(seed: int, runs: int):
@@ -51,6 +52,7 @@ def _problems(seed: int, runs: int):
 def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None) -> dict:
     from planning.region_guided import RegionGuidedConfig, plan_region_guided, tcp_path_length
     from planning.rrt_connect import PlannerConfig, plan_rrt_connect
+    from planning.tsrrt import TsrrtConfig, plan_tsrrt
     from planning.types import PlanStatus
 
     results = {p: {"ok": [], "time": [], "tcp": [], "jaic": []} for p in planners}
@@ -60,6 +62,8 @@ def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progres
             if name == "region_guided":
                 res = plan_region_guided(arm, checker, start, goal, np.random.default_rng(plan_seed),
                                          RegionGuidedConfig(timeout_s=timeout_s))
+            elif name == "tsrrt":
+                res = plan_tsrrt(arm, checker, start, goal, np.random.default_rng(plan_seed), TsrrtConfig(timeout_s=timeout_s))
             else:
                 res = plan_rrt_connect(arm, checker, start, goal, plan_seed,
                                        PlannerConfig(algorithm=name, timeout_s=timeout_s))
@@ -94,7 +98,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"\n{out['runs']} problems, time-out {out['timeout_s']} s, same fast checker, OMPL simplifier on every path")
+    print(f"\n{out['runs']} problems, time-out {out['timeout_s']} s, same fast checker, same shortcut smoother on every path")
     print(f"{'planner':15s} {'success':>8s} {'time median':>12s} {'time p95':>9s} {'EE path median':>15s} {'JAIC':>6s}")
     for name, r in out["planners"].items():
         tcp = r["tcp_path_m"]["median"]
@@ -104,7 +108,7 @@ def run(args) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("planners", help="region-guided planner vs OMPL RRT, RRT-Connect, KPIECE",
+    p = subparsers.add_parser("planners", help="region-guided planner vs RRT, RRT-Connect, TSRRT, KPIECE",
                               description="Chen 2023 §3.2 comparison on generated sweet-pepper problems: success, "
                                           "planning time and end-effector path length, medians.")
     p.add_argument("--seed", type=int, default=0, help="seed of the rows and planners (default 0)")

@@ -14,9 +14,10 @@ import numpy as np
 import pinocchio as pin
 
 from mapping.types import FruitPrimitive
-from planning.crops_arm import ArmModel, ArmWorkspace, world_T_base
+from planning.crops_arm import ArmModel, ArmWorkspace, fk, world_T_base
 
-__all__ = ["IkConfig", "IkResult", "jacobian", "approach_axis", "harvest_pose", "harvest_poses", "solve_ik", "pose_error"]
+__all__ = ["IkConfig", "IkResult", "jacobian", "approach_axis", "harvest_pose", "harvest_poses", "solve_ik", "pose_error",
+           "position_ik_towards"]
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +29,40 @@ def jacobian(arm: ArmModel, ws: ArmWorkspace, q: np.ndarray, frame_id: int | Non
     fid = arm.tcp_frame_id if frame_id is None else frame_id
     q = np.asarray(q, dtype=float)
     return pin.computeFrameJacobian(arm.model, ws.data, q, fid, reference)
+
+
+def position_ik_towards(arm: ArmModel, ws: ArmWorkspace, seed: np.ndarray, target: np.ndarray, q_ref: np.ndarray,
+                        iterations: int, tolerance_m: float, null_space_gain: float, max_move: float) -> np.ndarray:
+    """Position-only damped least squares from ``seed`` towards the TCP position ``target`` (base frame).
+
+    The planners' IK projection of a workspace point: within the joint limits, at most ``max_move``
+    (joint-space distance) from the seed, so the result lies on the way to the target when it is far.
+    The arm's redundancy (null space of the position Jacobian) is pulled towards ``q_ref`` with
+    ``null_space_gain``, so that configurations near the goal's TCP also resemble the goal configuration.
+    """
+    q = np.asarray(seed, float).copy()
+    lam2 = 1e-3
+    for _ in range(iterations):
+        err = target - fk_tcp_position(arm, ws, q)
+        if np.linalg.norm(err) <= tolerance_m:
+            break
+        j = jacobian(arm, ws, q)[:3]
+        j_pinv = j.T @ np.linalg.inv(j @ j.T + lam2 * np.eye(3))
+        dq = j_pinv @ err + null_space_gain * (q_ref - q - j_pinv @ (j @ (q_ref - q)))
+        step = np.max(np.abs(dq))
+        if step > 0.3:
+            dq *= 0.3 / step
+        q = np.clip(q + dq, arm.lower, arm.upper)
+        if np.linalg.norm(q - seed) >= max_move:
+            break
+    delta = q - seed
+    dist = float(np.linalg.norm(delta))
+    return seed + delta * (max_move / dist) if dist > max_move else q
+
+
+def fk_tcp_position(arm: ArmModel, ws: ArmWorkspace, q: np.ndarray) -> np.ndarray:
+    """(3,) TCP position in the base frame."""
+    return fk(arm, ws, q)[:3, 3]
 
 
 def approach_axis(phi_ee: float) -> np.ndarray:

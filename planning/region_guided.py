@@ -27,15 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
-from ompl import util as ou
 
-from perception.header import Header
 from planning.collision import CollisionChecker
 from planning.crops_arm import ArmModel, fk, make_workspace
-from planning.kinematics import jacobian
-from planning.rrt_connect import jaic, joint_space_setup, path_length
-from planning.smoothing import segment_free_batched, shortcut
-from planning.types import PlanResult, PlanStatus
+from planning.kinematics import position_ik_towards
+from planning.python_planner import RunSettings, plan_with, state_of
+from planning.smoothing import segment_free_batched
+from planning.types import PlanResult
 
 __all__ = ["RegionGuidedConfig", "WorkspaceGrid", "RegionGuidedPlanner", "plan_region_guided",
            "tcp_path_length"]
@@ -251,36 +249,17 @@ class RegionGuidedPlanner(ob.Planner):
         return fk(self.arm, self.ws, q)[:3, 3]
 
     def _ik_towards(self, seed: np.ndarray, target: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-        """Position-only damped least squares from ``seed`` towards ``target`` (base frame), within the
-        joint limits and at most ``alpha_max`` from the seed: the IK projection of the workspace sample,
-        cut to the largest joint change of §2.2.1 (the sample then lies on the way to the target).
-        The arm's redundancy (null space of the position Jacobian) is pulled towards ``q_ref`` (the goal),
-        so that vertices near the goal's TCP also resemble the goal configuration and can connect to it."""
+        """The IK projection of the workspace sample, cut to the largest joint change of §2.2.1."""
         c = self.config
-        q = seed.copy()
-        lam2 = 1e-3
-        for _ in range(c.ik_iterations):
-            err = target - self._tcp(q)
-            if np.linalg.norm(err) <= c.ik_tolerance_m:
-                break
-            j = jacobian(self.arm, self.ws, q)[:3]
-            j_pinv = j.T @ np.linalg.inv(j @ j.T + lam2 * np.eye(3))
-            dq = j_pinv @ err + c.null_space_gain * (q_ref - q - j_pinv @ (j @ (q_ref - q)))
-            step = np.max(np.abs(dq))
-            if step > 0.3:
-                dq *= 0.3 / step
-            q = np.clip(q + dq, self.arm.lower, self.arm.upper)
-            if np.linalg.norm(q - seed) >= c.alpha_max:
-                break
-        delta = q - seed
-        dist = float(np.linalg.norm(delta))
-        return seed + delta * (c.alpha_max / dist) if dist > c.alpha_max else q
+        return position_ik_towards(self.arm, self.ws, seed, target, q_ref, c.ik_iterations, c.ik_tolerance_m,
+                                   c.null_space_gain, c.alpha_max)
 
-    def _state(self, q: np.ndarray):
-        s = self.si_.allocState()
-        for i, v in enumerate(q):
-            s[i] = float(v)
-        return s
+    def describe(self, found: bool) -> str:
+        st = self.stats
+        if not found:
+            return f"{st.get('iterations', 0)} samples, {st.get('orders', 0)} orders"
+        return (f"{st['vertices']} roadmap vertices from {st['iterations']} guided samples, "
+                f"{st['orders']} exploration orders")
 
     # -- Algorithm 1 ----------------------------------------------------------------------------------
     def solve(self, ptc) -> ob.PlannerStatus:
@@ -408,13 +387,9 @@ class RegionGuidedPlanner(ob.Planner):
             return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
         path = og.PathGeometric(self.si_)
         for v in rm.path(v_start, v_goal):
-            path.append(self._state(rm.q[v]))
+            path.append(state_of(self.si_, rm.q[v]))
         pdef.addSolutionPath(path)
         return ob.PlannerStatus(ob.PlannerStatus.EXACT_SOLUTION)
-
-
-def _path_array(p: og.PathGeometric, n: int) -> np.ndarray:
-    return np.array([[p.getState(i)[j] for j in range(n)] for i in range(p.getStateCount())])
 
 
 def tcp_path_length(arm: ArmModel, path: np.ndarray, resolution: float = 0.02) -> float:
@@ -435,48 +410,9 @@ def plan_region_guided(arm: ArmModel, checker: CollisionChecker, start: np.ndarr
                        rng: np.random.Generator, config: RegionGuidedConfig = RegionGuidedConfig(),
                        stamp_ns: int = 0) -> PlanResult:
     """A collision-free joint path from ``start`` to ``goal`` by the region-guided planner (same checker,
-    same OMPL simplifier and dense final check as the baselines)."""
+    smoother and dense final check as the baselines)."""
     c = config
-    n = arm.nq
-    names = arm.joint_names
-    header = Header(stamp_ns, "world")
-    rail = float(getattr(checker, "rail_position", 0.0))
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    t0 = time.perf_counter()
-
-    def fail(status: PlanStatus, reason: str) -> PlanResult:
-        return PlanResult(header, status, names, np.empty((0, n)), rail, time.perf_counter() - t0, 0.0, 0.0, reason)
-
-    for label, q in (("start", start), ("goal", goal)):
-        if q.shape != (n,):
-            raise ValueError(f"plan_region_guided: {label} must have shape ({n},), got {q.shape}")
-    if not arm.within_limits(start) or not checker.is_free(start):
-        return fail(PlanStatus.INVALID_START, f"start is invalid: {checker.check(start).reason or 'outside limits'}")
-    if not arm.within_limits(goal) or not checker.is_free(goal):
-        return fail(PlanStatus.NO_GOAL, f"goal is invalid: {checker.check(goal).reason or 'outside limits'}")
-    ss = joint_space_setup(arm, checker, start, goal, c.motion_resolution)
-    planner = RegionGuidedPlanner(ss.getSpaceInformation(), arm, checker, rng, c)
-    planner.set_query(start, goal)
-    ss.setPlanner(planner)
-    level = ou.getLogLevel()
-    ou.setLogLevel(ou.LOG_WARN)
-    try:
-        ss.solve(c.timeout_s)
-        if not ss.haveExactSolutionPath():
-            st = planner.stats
-            return fail(PlanStatus.TIMEOUT, f"region-guided planner found no path in {c.timeout_s:.2f} s "
-                                            f"({st.get('iterations', 0)} samples, {st.get('orders', 0)} orders)")
-        raw = _path_array(ss.getSolutionPath(), n)
-    finally:
-        ou.setLogLevel(level)
-    raw[0], raw[-1] = start, goal
-    # Roadmap edges were checked at the final check's samples and so are the shortcuts: the result
-    # passes the dense check; check anyway, a cheap guard against a checker that is not deterministic.
-    path = shortcut(raw, checker, rng, c.final_check_resolution, c.shortcut_attempts) if c.simplify else raw
-    if not checker.path_free(path, c.final_check_resolution):
-        return fail(PlanStatus.INVALID_PATH, f"path failed the dense check at {c.final_check_resolution}")
-    path.flags.writeable = False
-    st = planner.stats
-    return PlanResult(header, PlanStatus.SUCCESS, names, path, rail, time.perf_counter() - t0, path_length(path),
-                      jaic(path), f"{st['vertices']} roadmap vertices from {st['iterations']} guided samples, "
-                                  f"{st['orders']} exploration orders, {len(path)} waypoints")
+    run = RunSettings("region-guided planner", c.timeout_s, c.motion_resolution, c.final_check_resolution,
+                      c.simplify, c.shortcut_attempts)
+    return plan_with(lambda si: RegionGuidedPlanner(si, arm, checker, rng, c), arm, checker, start, goal, rng, run,
+                     stamp_ns)
