@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 from ompl import base as ob
@@ -17,7 +17,7 @@ from ompl import util as ou
 
 from perception.header import Header
 from planning.collision import CollisionChecker
-from planning.crops_arm import ArmModel
+from planning.crops_arm import ArmModel, make_workspace
 from planning.rrt_connect import jaic, joint_space_setup, path_length
 from planning.smoothing import shortcut
 from planning.types import PlanResult, PlanStatus
@@ -25,14 +25,35 @@ from planning.types import PlanResult, PlanStatus
 __all__ = ["PythonPlanner", "RunSettings", "plan_with", "path_array", "state_of"]
 
 
-class PythonPlanner(Protocol):
-    """What :func:`plan_with` needs of a planner besides ``ob.Planner``."""
+class PythonPlanner(ob.Planner):
+    """Base of the planners written in Python: the arm, checker, seeded rng and config they share, the
+    query as arrays, and ``stats`` of the last solve. Subclasses implement ``solve`` and ``describe``."""
 
-    stats: dict[str, float]
+    def __init__(self, si: ob.SpaceInformation, name: str, arm: ArmModel, checker: CollisionChecker,
+                 rng: np.random.Generator, config):
+        super().__init__(si, name)
+        self.si_ = si
+        self.arm = arm
+        self.checker = checker
+        self.rng = rng
+        self.config = config
+        self.ws = make_workspace(arm)
+        self.stats: dict[str, float] = {}
+        self._query: tuple[np.ndarray, np.ndarray] | None = None
 
-    def set_query(self, q_start: np.ndarray, q_goal: np.ndarray) -> None: ...
+    def set_query(self, q_start: np.ndarray, q_goal: np.ndarray) -> None:
+        """The start and goal as arrays. (Reading them back from OMPL's ProblemDefinition in Python is
+        unsafe with the ompl 2.0.1 bindings: the returned state wrappers free states OMPL still owns.)"""
+        self._query = (np.asarray(q_start, float).copy(), np.asarray(q_goal, float).copy())
 
-    def describe(self, found: bool) -> str: ...
+    def query(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._query is None:
+            raise RuntimeError(f"{type(self).__name__}.solve: call set_query(q_start, q_goal) first")
+        return self._query
+
+    def describe(self, found: bool) -> str:
+        """One line on the last solve, for the PlanResult's reason."""
+        raise NotImplementedError
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +81,7 @@ def path_array(p: og.PathGeometric, n: int) -> np.ndarray:
     return np.array([[p.getState(i)[j] for j in range(n)] for i in range(p.getStateCount())])
 
 
-def plan_with(make_planner: Callable[[ob.SpaceInformation], ob.Planner], arm: ArmModel, checker: CollisionChecker,
+def plan_with(make_planner: Callable[[ob.SpaceInformation], PythonPlanner], arm: ArmModel, checker: CollisionChecker,
               start: np.ndarray, goal: np.ndarray, rng: np.random.Generator, run: RunSettings,
               stamp_ns: int = 0) -> PlanResult:
     """Plan ``start`` → ``goal`` with the planner ``make_planner(si)`` builds; smooth and check the result."""

@@ -30,8 +30,8 @@ from ompl import geometric as og
 
 from planning.collision import CollisionChecker
 from planning.crops_arm import ArmModel, fk, make_workspace
-from planning.kinematics import position_ik_towards
-from planning.python_planner import RunSettings, plan_with, state_of
+from planning.kinematics import fk_tcp_position, position_ik_towards
+from planning.python_planner import PythonPlanner, RunSettings, plan_with, state_of
 from planning.smoothing import segment_free_batched
 from planning.types import PlanResult
 
@@ -224,29 +224,16 @@ class _Roadmap:
         return out[::-1]
 
 
-class RegionGuidedPlanner(ob.Planner):
+class RegionGuidedPlanner(PythonPlanner):
     """Chen 2023 Algorithm 1 over an OMPL RealVectorStateSpace of the arm's joints."""
 
     def __init__(self, si: ob.SpaceInformation, arm: ArmModel, checker: CollisionChecker,
                  rng: np.random.Generator, config: RegionGuidedConfig = RegionGuidedConfig()):
-        super().__init__(si, "RegionGuided")
-        self.si_ = si
-        self.arm = arm
-        self.checker = checker
-        self.rng = rng
-        self.config = config
-        self.ws = make_workspace(arm)
-        self.stats: dict[str, float] = {}
-        self._query: tuple[np.ndarray, np.ndarray] | None = None
-
-    def set_query(self, q_start: np.ndarray, q_goal: np.ndarray) -> None:
-        """The start and goal as arrays. (Reading them back from OMPL's ProblemDefinition in Python is
-        unsafe with the ompl 2.0.1 bindings: the returned state wrappers free states OMPL still owns.)"""
-        self._query = (np.asarray(q_start, float).copy(), np.asarray(q_goal, float).copy())
+        super().__init__(si, "RegionGuided", arm, checker, rng, config)
 
     # -- helpers --------------------------------------------------------------------------------------
     def _tcp(self, q: np.ndarray) -> np.ndarray:
-        return fk(self.arm, self.ws, q)[:3, 3]
+        return fk_tcp_position(self.arm, self.ws, q)
 
     def _ik_towards(self, seed: np.ndarray, target: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """The IK projection of the workspace sample, cut to the largest joint change of §2.2.1."""
@@ -267,9 +254,7 @@ class RegionGuidedPlanner(ob.Planner):
         t0 = time.perf_counter()
         pdef = self.getProblemDefinition()
         n = self.arm.nq
-        if self._query is None:
-            raise RuntimeError("RegionGuidedPlanner.solve: call set_query(q_start, q_goal) first")
-        q_start, q_goal = self._query
+        q_start, q_goal = self.query()
         p_start, p_goal = self._tcp(q_start), self._tcp(q_goal)
         grid = WorkspaceGrid(np.minimum(p_start, p_goal) - c.workspace_margin_m,
                              np.maximum(p_start, p_goal) + c.workspace_margin_m, c.granularity)

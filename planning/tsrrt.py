@@ -20,9 +20,9 @@ from ompl import base as ob
 from ompl import geometric as og
 
 from planning.collision import CollisionChecker
-from planning.crops_arm import ArmModel, make_workspace
+from planning.crops_arm import ArmModel
 from planning.kinematics import fk_tcp_position, position_ik_towards
-from planning.python_planner import RunSettings, plan_with, state_of
+from planning.python_planner import PythonPlanner, RunSettings, plan_with, state_of
 from planning.smoothing import segment_free_batched
 from planning.types import PlanResult
 
@@ -64,24 +64,12 @@ class TsrrtConfig:
                 raise ValueError(f"TsrrtConfig.{f}: must be > 0, got {getattr(self, f)}")
 
 
-class TaskSpaceRRT(ob.Planner):
+class TaskSpaceRRT(PythonPlanner):
     """TSRRT over an OMPL RealVectorStateSpace of the arm's joints; the query is given by ``set_query``."""
 
     def __init__(self, si: ob.SpaceInformation, arm: ArmModel, checker: CollisionChecker,
                  rng: np.random.Generator, config: TsrrtConfig = TsrrtConfig()):
-        super().__init__(si, "TSRRT")
-        self.si_ = si
-        self.arm = arm
-        self.checker = checker
-        self.rng = rng
-        self.config = config
-        self.ws = make_workspace(arm)
-        self.stats: dict[str, float] = {}
-        self._query: tuple[np.ndarray, np.ndarray] | None = None
-
-    def set_query(self, q_start: np.ndarray, q_goal: np.ndarray) -> None:
-        """Start and goal as arrays (reading them back from OMPL's ProblemDefinition is unsafe in ompl 2.0.1)."""
-        self._query = (np.asarray(q_start, float).copy(), np.asarray(q_goal, float).copy())
+        super().__init__(si, "TSRRT", arm, checker, rng, config)
 
     def describe(self, found: bool) -> str:
         st = self.stats
@@ -90,9 +78,7 @@ class TaskSpaceRRT(ob.Planner):
     def solve(self, ptc) -> ob.PlannerStatus:
         c = self.config
         t0 = time.perf_counter()
-        if self._query is None:
-            raise RuntimeError("TaskSpaceRRT.solve: call set_query(q_start, q_goal) first")
-        q_start, q_goal = self._query
+        q_start, q_goal = self.query()
         p_start, p_goal = fk_tcp_position(self.arm, self.ws, q_start), fk_tcp_position(self.arm, self.ws, q_goal)
         lo = np.minimum(p_start, p_goal) - c.workspace_margin_m
         hi = np.maximum(p_start, p_goal) + c.workspace_margin_m
