@@ -6,10 +6,10 @@ import logging
 import threading
 import time
 
-from bridge import keys
-from bridge.zenoh_transport import Bus, TransportTimeout
-from control.types import JointState
-from perception.types import RgbdFrame
+from harvest.bridge import keys
+from harvest.bridge.bus import Bus, TransportTimeout
+from harvest.control.types import JointState
+from harvest.perception.types import RgbdFrame
 
 log = logging.getLogger(__name__)
 

@@ -31,11 +31,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from control import types as control_types
-from mapping import types as mapping_types
-from perception import types as perception_types
-from perception.header import InvalidMessage
-from planning import types as planning_types
+from harvest.control import types as control_types
+from harvest.mapping import types as mapping_types
+from harvest.perception import types as perception_types
+from harvest.core.header import InvalidMessage
+from harvest.planning import types as planning_types
 
 __all__ = [
     "MESSAGE_ENCODING", "SCHEMA_ENCODING", "CodecError", "UnknownSchema", "DECODE_ERRORS", "Codec",
@@ -399,8 +399,12 @@ def _converter_for(hint: Any, where: str) -> _Converter:
 
 
 def schema_name_for(cls: type) -> str:
-    """``harvest.<stage>.<Class>``, the stage being the top-level package that owns the type."""
-    stage = cls.__module__.split(".")[0]
+    """``harvest.<stage>.<Class>``, the stage being the room (``harvest.<stage>...``) that owns the type.
+
+    A public interface: recordings name their schemas so, and a rename would orphan every recording.
+    """
+    parts = cls.__module__.split(".")
+    stage = parts[1] if parts[0] == "harvest" and len(parts) > 1 else parts[0]
     return f"harvest.{stage}.{cls.__name__}"
 
 

@@ -12,12 +12,12 @@ import threading
 import time
 from dataclasses import dataclass
 
-from bridge import keys
-from bridge.zenoh_transport import Bus, TransportTimeout
-from control.joint_trajectory_controller import JointTrajectoryController
-from control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
+from harvest.bridge import keys
+from harvest.bridge.bus import Bus, TransportTimeout
+from harvest.control.joint_trajectory_controller import JointTrajectoryController
+from harvest.control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
                            JointState)
-from perception.header import Header
+from harvest.core.header import Header
 
 log = logging.getLogger(__name__)
 

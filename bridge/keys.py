@@ -13,10 +13,10 @@ from __future__ import annotations
 import re
 from typing import NamedTuple
 
-from control.types import ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, JointState, JointTrajectory
-from mapping.types import ObstacleMap
-from perception.types import CameraModel, LabelledCloud, RgbdFrame, StereoFrame
-from planning.types import GoalConfiguration, HarvestTarget, PlanResult
+from harvest.control.types import ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, JointState, JointTrajectory
+from harvest.mapping.types import ObstacleMap
+from harvest.perception.types import CameraModel, LabelledCloud, RgbdFrame, StereoFrame
+from harvest.planning.types import GoalConfiguration, HarvestTarget, PlanResult
 
 __all__ = [
     "PREFIX", "DEFAULT_ROBOT", "CONTROLLERS", "UnknownKey", "TopicTypeError", "ControllerKeys", "key",

@@ -14,10 +14,10 @@ from typing import Callable
 
 import numpy as np
 
-from control.joint_driver import DriverFault, JointDriver
-from control.types import (ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus, JointState,
+from harvest.control.joint_driver import DriverFault, JointDriver
+from harvest.control.types import (ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus, JointState,
                            JointTrajectory)
-from perception.header import Header
+from harvest.core.header import Header
 
 log = logging.getLogger(__name__)
 

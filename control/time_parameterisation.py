@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.types import JointTrajectory
-from perception.header import Header
+from harvest.control.types import JointTrajectory
+from harvest.core.header import Header
 
 
 class TrajectoryError(ValueError):

@@ -6,7 +6,7 @@ from enum import Enum
 
 import numpy as np
 
-from perception.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
+from harvest.core.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
 
 __all__ = ["JointTrajectory", "JointState", "ControllerGoal", "ControllerFeedback", "ControllerResult",
            "ControllerStatus", "ControllerCancel"]

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import fcl
 import numpy as np
 
-from mapping.types import CylinderChain, ObstacleMap
-from perception.types import Label
+from harvest.mapping.types import CylinderChain, ObstacleMap
+from harvest.perception.types import Label
 
 __all__ = ["CollisionSceneConfig", "ObstacleId", "CollisionScene", "SceneCylinders", "cylinder_pose_along"]
 

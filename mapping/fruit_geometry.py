@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapping.types import FruitSide
+from harvest.mapping.types import FruitSide
 
 # Bac 2015 §4 side ranges of φ_Fruit (deg): front (300, 60], right (60, 120], back (120, 240], left (240, 300].
 SIDE_AZIMUTH_DEG = {FruitSide.FRONT: (-60.0, 60.0), FruitSide.RIGHT: (60.0, 120.0),

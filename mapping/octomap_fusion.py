@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import octomap
 
-from perception.types import LabelledCloud
+from harvest.perception.types import LabelledCloud
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapping.fruit_geometry import azimuth_of, side_of_azimuth
-from mapping.types import CylinderChain, FruitPrimitive, FruitSide
-from perception.types import Label
+from harvest.mapping.fruit_geometry import azimuth_of, side_of_azimuth
+from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide
+from harvest.perception.types import Label
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,8 +9,8 @@ from enum import IntEnum
 
 import numpy as np
 
-from perception.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
-from perception.types import Label
+from harvest.core.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
+from harvest.perception.types import Label
 
 __all__ = ["FruitSide", "CylinderChain", "FruitPrimitive", "ObstacleMap"]
 

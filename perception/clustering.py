@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.open3d_loader import o3d
+from harvest.perception.open3d_loader import o3d
 
 
 def voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:

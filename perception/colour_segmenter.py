@@ -26,9 +26,9 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from perception.clustering import voxel_dbscan
-from perception.geometry_fits import SphereFit, ransac_line, ransac_sphere
-from perception.types import Label, LabelledCloud
+from harvest.perception.clustering import voxel_dbscan
+from harvest.perception.geometry_fits import SphereFit, ransac_line, ransac_sphere
+from harvest.perception.types import Label, LabelledCloud
 
 log = logging.getLogger(__name__)
 

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.header import Header, InvalidMessage
-from perception.open3d_loader import o3d
-from perception.types import Label, LabelledCloud, RgbdFrame, SensorCloud
+from harvest.core.header import Header, InvalidMessage
+from harvest.perception.open3d_loader import o3d
+from harvest.perception.types import Label, LabelledCloud, RgbdFrame, SensorCloud
 
 log = logging.getLogger(__name__)
 

@@ -19,8 +19,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from perception.header import InvalidMessage
-from perception.types import Label, LabelledCloud, SensorCloud
+from harvest.core.header import InvalidMessage
+from harvest.perception.types import Label, LabelledCloud, SensorCloud
 
 
 @runtime_checkable

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception.header import Header, InvalidMessage
-from perception.rgbd_cloud import empty_cloud
-from perception.types import Label, LabelledCloud, SensorCloud, StereoFrame
+from harvest.core.header import Header, InvalidMessage
+from harvest.perception.rgbd_cloud import empty_cloud
+from harvest.perception.types import Label, LabelledCloud, SensorCloud, StereoFrame
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from perception.header import (
+from harvest.core.header import (
     Header,
     InvalidMessage,
     check_array,

@@ -15,8 +15,8 @@ import fcl
 import numpy as np
 import pinocchio as pin
 
-from mapping.collision_scene import CollisionScene, ObstacleId
-from planning.crops_arm import ArmModel, world_T_base
+from harvest.mapping.collision_scene import CollisionScene, ObstacleId
+from harvest.planning.crops_arm import ArmModel, world_T_base
 
 __all__ = ["EnvironmentContact", "SelfContact", "CollisionReport", "CollisionChecker", "FclChecker",
            "interpolate_segment"]

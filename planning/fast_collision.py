@@ -22,12 +22,12 @@ from enum import IntEnum
 import numba
 import numpy as np
 
-from mapping.collision_scene import CollisionScene, ObstacleId, SceneCylinders
-from perception.types import Label
-from planning.chain import Chain, _mul, chain_of, joint_poses
-from planning.collision import CollisionChecker, CollisionReport, EnvironmentContact, SelfContact
-from planning.crops_arm import ArmModel, world_T_base
-from planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
+from harvest.mapping.collision_scene import CollisionScene, ObstacleId, SceneCylinders
+from harvest.perception.types import Label
+from harvest.planning.chain import Chain, _mul, chain_of, joint_poses
+from harvest.planning.collision import CollisionChecker, CollisionReport, EnvironmentContact, SelfContact
+from harvest.planning.crops_arm import ArmModel, world_T_base
+from harvest.planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
 
 __all__ = ["FastCheckerConfig", "HitKind", "FastScene", "FastArm", "FastChecker", "check_many"]
 

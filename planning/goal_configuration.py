@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mapping.types import FruitPrimitive
-from perception.header import Header
-from planning.collision import CollisionChecker, CollisionReport
-from planning.crops_arm import ArmModel, make_workspace
-from planning.kinematics import IkConfig, harvest_pose, solve_ik
-from planning.types import GoalConfiguration, GoalStatus
+from harvest.mapping.types import FruitPrimitive
+from harvest.core.header import Header
+from harvest.planning.collision import CollisionChecker, CollisionReport
+from harvest.planning.crops_arm import ArmModel, make_workspace
+from harvest.planning.kinematics import IkConfig, harvest_pose, solve_ik
+from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["GoalConfig", "home_configuration", "find_goal"]
 

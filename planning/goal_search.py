@@ -26,16 +26,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mapping.collision_scene import CollisionScene
-from mapping.types import FruitPrimitive
-from perception.header import Header
-from perception.types import Label
-from planning.chain import IkBatchConfig, ik_batch
-from planning.crops_arm import ArmModel, world_T_base
-from planning.fast_collision import FastArm, FastCheckerConfig, FastScene, HitKind, check_many
-from planning.goal_configuration import home_configuration
-from planning.kinematics import harvest_poses
-from planning.types import GoalConfiguration, GoalStatus
+from harvest.mapping.collision_scene import CollisionScene
+from harvest.mapping.types import FruitPrimitive
+from harvest.core.header import Header
+from harvest.perception.types import Label
+from harvest.planning.chain import IkBatchConfig, ik_batch
+from harvest.planning.crops_arm import ArmModel, world_T_base
+from harvest.planning.fast_collision import FastArm, FastCheckerConfig, FastScene, HitKind, check_many
+from harvest.planning.goal_configuration import home_configuration
+from harvest.planning.kinematics import harvest_poses
+from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",
            "GoalSearchResult", "GoalSearch", "phi_dev", "choose_position"]

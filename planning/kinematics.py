@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from mapping.types import FruitPrimitive
-from planning.crops_arm import ArmModel, ArmWorkspace, fk, world_T_base
+from harvest.mapping.types import FruitPrimitive
+from harvest.planning.crops_arm import ArmModel, ArmWorkspace, fk, world_T_base
 
 __all__ = ["IkConfig", "IkResult", "jacobian", "approach_axis", "harvest_pose", "harvest_poses", "solve_ik", "pose_error",
            "position_ik_towards"]

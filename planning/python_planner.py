@@ -2,7 +2,7 @@
 
 The region-guided planner (Chen 2023) and the task-space RRT baseline are ``ob.Planner`` subclasses that
 take their query as arrays (``set_query``) and keep ``stats``; this module gives them the same checks,
-smoother and dense final check as the OMPL baselines in :mod:`planning.rrt_connect`, so comparisons are fair.
+smoother and dense final check as the OMPL baselines in :mod:`planning.ompl_planners`, so comparisons are fair.
 """
 from __future__ import annotations
 
@@ -15,12 +15,12 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from perception.header import Header
-from planning.collision import CollisionChecker
-from planning.crops_arm import ArmModel, make_workspace
-from planning.rrt_connect import jaic, joint_space_setup, path_length
-from planning.smoothing import shortcut
-from planning.types import PlanResult, PlanStatus
+from harvest.core.header import Header
+from harvest.planning.collision import CollisionChecker
+from harvest.planning.crops_arm import ArmModel, make_workspace
+from harvest.planning.ompl_planners import jaic, joint_space_setup, path_length
+from harvest.planning.smoothing import shortcut
+from harvest.planning.types import PlanResult, PlanStatus
 
 __all__ = ["PythonPlanner", "RunSettings", "plan_with", "path_array", "state_of"]
 

@@ -28,12 +28,12 @@ import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
 
-from planning.collision import CollisionChecker
-from planning.crops_arm import ArmModel, fk, make_workspace
-from planning.kinematics import fk_tcp_position, position_ik_towards
-from planning.python_planner import PythonPlanner, RunSettings, plan_with, state_of
-from planning.smoothing import segment_free_batched
-from planning.types import PlanResult
+from harvest.planning.collision import CollisionChecker
+from harvest.planning.crops_arm import ArmModel, fk, make_workspace
+from harvest.planning.kinematics import fk_tcp_position, position_ik_towards
+from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with, state_of
+from harvest.planning.smoothing import segment_free_batched
+from harvest.planning.types import PlanResult
 
 __all__ = ["RegionGuidedConfig", "WorkspaceGrid", "RegionGuidedPlanner", "plan_region_guided",
            "tcp_path_length"]

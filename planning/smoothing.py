@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planning.collision import CollisionChecker, interpolate_segment
+from harvest.planning.collision import CollisionChecker, interpolate_segment
 
 __all__ = ["segment_free_batched", "shortcut", "divide_and_conquer"]
 

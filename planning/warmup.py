@@ -10,14 +10,14 @@ import numpy as np
 
 def warm_up() -> float:
     """Exercise IK, FK and both checker entry points on a tiny scene; returns the seconds it took."""
-    from mapping.collision_scene import CollisionScene
-    from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-    from perception.header import Header
-    from perception.types import Label
-    from planning.crops_arm import build_crops_arm
-    from planning.fast_collision import FastChecker
-    from planning.goal_configuration import home_configuration
-    from planning.goal_search import GoalSearch
+    from harvest.mapping.collision_scene import CollisionScene
+    from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+    from harvest.core.header import Header
+    from harvest.perception.types import Label
+    from harvest.planning.crops_arm import build_crops_arm
+    from harvest.planning.fast_collision import FastChecker
+    from harvest.planning.goal_configuration import home_configuration
+    from harvest.planning.goal_search import GoalSearch
 
     t0 = time.perf_counter()
     arm = build_crops_arm()

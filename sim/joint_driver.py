@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.joint_driver import DriverFault
+from harvest.control.joint_driver import DriverFault
 
 
 @dataclass(frozen=True, slots=True)

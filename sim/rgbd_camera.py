@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mapping.collision_scene import cylinder_pose_along
-from mapping.types import CylinderChain, FruitPrimitive
-from perception.header import Header
-from perception.open3d_loader import o3d
-from perception.types import CameraModel, Label, RgbdFrame
-from sim.crop_row import CropRow, FruitColour, LeafPrimitive
+from harvest.mapping.collision_scene import cylinder_pose_along
+from harvest.mapping.types import CylinderChain, FruitPrimitive
+from harvest.core.header import Header
+from harvest.perception.open3d_loader import o3d
+from harvest.perception.types import CameraModel, Label, RgbdFrame
+from harvest.sim.crop_row import CropRow, FruitColour, LeafPrimitive
 
 # Base colours (RGB) per class; per-instance tint, texture and lighting are added on top. Stems are a
 # lighter yellow-green than leaves; green fruit have nearly the leaves' colour (geometry must separate them).
@@ -112,7 +112,7 @@ def _fruit_mesh(fruit: FruitPrimitive):
 
 def _leaf_mesh(leaf: LeafPrimitive, n: int = 20):
     """A flat elliptic fan of ``n`` triangles (ray casting hits it from both sides)."""
-    from sim.crop_row import leaf_outline
+    from harvest.sim.crop_row import leaf_outline
 
     verts = np.concatenate([leaf.centre[None], leaf_outline(leaf, n)])
     tris = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)], np.int32)

@@ -5,10 +5,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from control.joint_trajectory_controller import ControllerConfig, JointLimits, JointTrajectoryController
-from planning.crops_arm import ArmModel, build_crops_arm
-from planning.goal_configuration import home_configuration
-from sim.joint_driver import JointFault, SimDriverConfig, SimulatedJointDriver
+from harvest.control.joint_trajectory_controller import ControllerConfig, JointLimits, JointTrajectoryController
+from harvest.planning.crops_arm import ArmModel, build_crops_arm
+from harvest.planning.goal_configuration import home_configuration
+from harvest.sim.joint_driver import JointFault, SimDriverConfig, SimulatedJointDriver
 
 RAIL_JOINTS = ("rail",)
 

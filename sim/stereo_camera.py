@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.header import Header
-from perception.types import CameraModel, StereoFrame
-from sim.rgbd_camera import Lighting, RgbdScene, cast_view, shade
+from harvest.core.header import Header
+from harvest.perception.types import CameraModel, StereoFrame
+from harvest.sim.rgbd_camera import Lighting, RgbdScene, cast_view, shade
 
 
 @dataclass(frozen=True, slots=True)

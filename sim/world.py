@@ -5,9 +5,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from perception.types import RgbdFrame
-from sim.crop_row import CropRow, CropRowConfig, generate_crop_row
-from sim.rgbd_camera import RgbdCameraConfig, RgbdRender, RgbdScene, SimRgbdCamera, platform_camera_pose
+from harvest.perception.types import RgbdFrame
+from harvest.sim.crop_row import CropRow, CropRowConfig, generate_crop_row
+from harvest.sim.rgbd_camera import RgbdCameraConfig, RgbdRender, RgbdScene, SimRgbdCamera, platform_camera_pose
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,12 +9,12 @@ from typing import Callable
 
 import numpy as np
 
-from control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
+from harvest.control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
                            JointState, JointTrajectory)
-from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-from perception.header import Header
-from perception.types import CameraModel, Label, LabelledCloud, RgbdFrame, StereoFrame
-from planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
+from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+from harvest.core.header import Header
+from harvest.perception.types import CameraModel, Label, LabelledCloud, RgbdFrame, StereoFrame
+from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 
 ARM_JOINTS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "j8", "j9")
 

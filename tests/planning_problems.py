@@ -1,11 +1,11 @@
 """A shared planning problem: a fruit whose goal is not reachable in a straight joint-space line from home."""
 import numpy as np
 
-from mapping.collision_scene import CollisionScene, CollisionSceneConfig
-from planning.crops_arm import build_crops_arm
-from planning.fast_collision import FastChecker
-from planning.goal_configuration import find_goal, home_configuration
-from sim.crop_row import CropRowConfig, generate_crop_row
+from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.fast_collision import FastChecker
+from harvest.planning.goal_configuration import find_goal, home_configuration
+from harvest.sim.crop_row import CropRowConfig, generate_crop_row
 
 
 def blocked_problem():

@@ -1,7 +1,7 @@
 """`harvest bench collision` smoke test on a few configurations."""
 import json
 
-from bridge.cli import main
+from harvest.app.cli import main
 
 
 def test_bench_json_keys(capsys):

@@ -3,7 +3,7 @@ import json
 import subprocess
 import sys
 
-from bridge.bench_perception import run_bench
+from harvest.experiments.bench_perception import run_bench
 
 KEYS = {"iou", "fruit_recall", "fruit_precision", "fruit_centre_error_m", "stem_axis_error_m", "frame_ms"}
 
@@ -23,11 +23,11 @@ def test_bench_one_frame_has_the_public_keys_and_sane_values():
 
 
 def test_cli_prints_one_json_object():
-    p = subprocess.run([sys.executable, "-m", "bridge.cli", "bench", "perception", "--json", "--frames", "1",
+    p = subprocess.run([sys.executable, "-m", "harvest.app.cli", "bench", "perception", "--json", "--frames", "1",
                         "--seed", "4", "--preset", "tomato"], capture_output=True, text=True, timeout=300,
                        check=True, stdin=subprocess.DEVNULL)
     out = json.loads(p.stdout)
     assert KEYS <= set(out["rgbd"]) and KEYS <= set(out["stereo"]) and out["config"]["preset"] == "tomato"
-    bad = subprocess.run([sys.executable, "-m", "bridge.cli", "bench", "perception", "--preset", "kiwi"],
+    bad = subprocess.run([sys.executable, "-m", "harvest.app.cli", "bench", "perception", "--preset", "kiwi"],
                          capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert bad.returncode == 2 and "unknown preset" in bad.stderr

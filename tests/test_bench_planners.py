@@ -3,11 +3,11 @@ import json
 import subprocess
 import sys
 
-from bridge.bench_planners import PLANNERS
+from harvest.experiments.bench_planners import PLANNERS
 
 
 def test_bench_planners_json_smoke():
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "bench", "planners", "--json", "--runs", "1",
+    out = subprocess.run([sys.executable, "-m", "harvest.app.cli", "bench", "planners", "--json", "--runs", "1",
                           "--timeout", "1.0", "--seed", "3"], capture_output=True, text=True, timeout=300, check=True)
     res = json.loads(out.stdout)
     assert res["runs"] == 1 and res["timeout_s"] == 1.0
@@ -21,7 +21,7 @@ def test_bench_planners_json_smoke():
 
 
 def test_study_granularity_json_smoke():
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "study", "granularity", "--json", "--runs", "1",
+    out = subprocess.run([sys.executable, "-m", "harvest.app.cli", "study", "granularity", "--json", "--runs", "1",
                           "--min", "3", "--max", "4", "--timeout", "1.0"], capture_output=True, text=True,
                          timeout=300, check=True)
     res = json.loads(out.stdout)

@@ -5,7 +5,7 @@ import sys
 
 
 def _harvest(*args, check=True):
-    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "harvest.app.cli", *args], capture_output=True, text=True,
                           timeout=300, check=check, stdin=subprocess.DEVNULL)
 
 
@@ -52,10 +52,11 @@ def test_replay_publishes_the_session_onto_zenoh(tmp_path):
     import collections
     import threading
 
-    from bridge import keys
-    from bridge.demo import DemoConfig, run_demo
-    from bridge.replay import VIEW_SUFFIX, summarise
-    from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
+    from harvest.bridge import keys
+    from harvest.app.demo import DemoConfig, run_demo
+    from harvest.recordings.reader import VIEW_SUFFIX, summarise
+    from harvest.bridge.bus import Bus
+    from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 
     record = tmp_path / "p.mcap"
     run_demo(DemoConfig(seed=1, fruit=1, record=str(record)))

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from bridge import codec
-from bridge.codec import CodecError, UnknownSchema, message_diff
+from harvest.bridge import codec
+from harvest.bridge.codec import CodecError, UnknownSchema, message_diff
 from message_examples import BUILDERS, example, labelled_cloud, rgbd_frame
-from perception.header import Header, InvalidMessage
-from perception.types import LabelledCloud, RgbdFrame
+from harvest.core.header import Header, InvalidMessage
+from harvest.perception.types import LabelledCloud, RgbdFrame
 
 ALL_TYPES = codec.registered_types()
 
@@ -32,7 +32,7 @@ def test_round_trip_is_exact(cls):
     assert type(back) is cls
     assert message_diff(msg, back) is None
     assert c is codec.codec_for(c.schema_name)
-    assert c.schema_name == f"harvest.{cls.__module__.split('.')[0]}.{cls.__name__}"
+    assert c.schema_name == f"{cls.__module__.removesuffix('.types')}.{cls.__name__}"  # harvest.<stage>.<Class>
 
 
 @pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)

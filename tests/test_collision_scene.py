@@ -3,10 +3,10 @@ import fcl
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene, CollisionSceneConfig, ObstacleId, cylinder_pose_along
-from mapping.types import CylinderChain, ObstacleMap
-from perception.header import Header
-from perception.types import Label
+from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig, ObstacleId, cylinder_pose_along
+from harvest.mapping.types import CylinderChain, ObstacleMap
+from harvest.core.header import Header
+from harvest.perception.types import Label
 from test_planning_scenes import make_row
 
 

@@ -4,11 +4,11 @@ import threading
 import numpy as np
 import pytest
 
-from control.joint_trajectory_controller import JointLimits, JointTrajectoryController
-from control.time_parameterisation import time_parameterise
-from control.types import ControllerGoal, ControllerStatus
-from perception.header import Header
-from sim.joint_driver import JointFault, SimDriverConfig, SimulatedJointDriver
+from harvest.control.joint_trajectory_controller import JointLimits, JointTrajectoryController
+from harvest.control.time_parameterisation import time_parameterise
+from harvest.control.types import ControllerGoal, ControllerStatus
+from harvest.core.header import Header
+from harvest.sim.joint_driver import JointFault, SimDriverConfig, SimulatedJointDriver
 
 NAMES = ("a", "b", "c")
 LIMITS = JointLimits(-np.ones(3) * 2, np.ones(3) * 2, np.ones(3), np.ones(3) * 2)

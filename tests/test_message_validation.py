@@ -4,9 +4,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bridge.codec import registered_types
+from harvest.bridge.codec import registered_types
 from message_examples import example
-from perception.header import Header, InvalidMessage
+from harvest.core.header import Header, InvalidMessage
 
 
 def _array_fields(msg):

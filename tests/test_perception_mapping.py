@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
-from mapping.obstacle_map_builder import ObstacleMapBuilder
-from perception.colour_segmenter import ColourSegmenter
-from perception.header import Header, InvalidMessage
-from perception.rgbd_cloud import rgbd_to_cloud
-from perception.types import Label, RgbdFrame
-from sim.crop_row import CropRowConfig, generate_crop_row
-from sim.rgbd_camera import RgbdCameraConfig, RgbdScene, SimRgbdCamera, platform_camera_pose
+from harvest.mapping.obstacle_map_builder import ObstacleMapBuilder
+from harvest.perception.colour_segmenter import ColourSegmenter
+from harvest.core.header import Header, InvalidMessage
+from harvest.perception.rgbd_cloud import rgbd_to_cloud
+from harvest.perception.types import Label, RgbdFrame
+from harvest.sim.crop_row import CropRowConfig, generate_crop_row
+from harvest.sim.rgbd_camera import RgbdCameraConfig, RgbdScene, SimRgbdCamera, platform_camera_pose
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def test_mapping_refuses_clouds_not_in_world(scene):
     row, rs = scene
     r = SimRgbdCamera().render(rs, platform_camera_pose(0.0), 0, np.random.default_rng(0))
     cloud = rgbd_to_cloud(r.frame)
-    from perception.types import LabelledCloud
+    from harvest.perception.types import LabelledCloud
     bad = LabelledCloud(Header(0, "camera"), cloud.points, cloud.colours, cloud.labels, cloud.instances,
                         cloud.sensor_origin)
     with pytest.raises(InvalidMessage, match="frame_id"):

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from perception.colour_segmenter import ColourSegmenter
-from perception.geometry_fits import ransac_line, ransac_sphere
-from perception.header import Header
-from perception.segmentation import Segmenter
-from perception.types import Label, LabelledCloud
+from harvest.perception.colour_segmenter import ColourSegmenter
+from harvest.perception.geometry_fits import ransac_line, ransac_sphere
+from harvest.core.header import Header
+from harvest.perception.segmentation import Segmenter
+from harvest.perception.types import Label, LabelledCloud
 
 STEM_RGB, LEAF_RGB, WIRE_RGB = (90, 150, 45), (35, 95, 65), (150, 150, 155)
 RED_RGB, YELLOW_RGB, GREEN_FRUIT_RGB = (200, 30, 25), (230, 180, 20), (40, 105, 55)
@@ -166,8 +166,8 @@ def test_a_few_points_never_crash(rng, n):
 
 
 def test_pixel_mask_adapter_labels_points_from_their_pixels():
-    from perception.segmentation import PixelMaskSegmenter
-    from perception.types import SensorCloud
+    from harvest.perception.segmentation import PixelMaskSegmenter
+    from harvest.perception.types import SensorCloud
 
     h, w = 4, 5
     pix = np.array([0, 3, 7, 19], np.int64)

@@ -2,15 +2,15 @@
 import numpy as np
 import pytest
 
-from perception.colour_segmenter import ColourSegmenter
-from perception.header import Header, InvalidMessage
-from perception.rgbd_cloud import rgbd_to_cloud, rgbd_to_sensor_cloud
-from perception.stereo_cloud import StereoCloud, stereo_to_sensor_cloud
-from perception.types import CameraModel, RgbdFrame, StereoFrame
-from sim.crop_row import CropRowConfig, generate_crop_row
-from sim.rgbd_camera import (Lighting, RgbdCameraConfig, RgbdScene, SimRgbdCamera, cast_view, look_at_pose,
+from harvest.perception.colour_segmenter import ColourSegmenter
+from harvest.core.header import Header, InvalidMessage
+from harvest.perception.rgbd_cloud import rgbd_to_cloud, rgbd_to_sensor_cloud
+from harvest.perception.stereo_cloud import StereoCloud, stereo_to_sensor_cloud
+from harvest.perception.types import CameraModel, RgbdFrame, StereoFrame
+from harvest.sim.crop_row import CropRowConfig, generate_crop_row
+from harvest.sim.rgbd_camera import (Lighting, RgbdCameraConfig, RgbdScene, SimRgbdCamera, cast_view, look_at_pose,
                              platform_camera_pose, shade)
-from sim.stereo_camera import SimStereoCamera, StereoCameraConfig
+from harvest.sim.stereo_camera import SimStereoCamera, StereoCameraConfig
 
 
 def _camera(w=64, h=48, pose=None):
@@ -79,7 +79,7 @@ def test_stereo_rectification_of_a_toed_in_rig(scene):
     sc = stereo_to_sensor_cloud(frame)
     # Pixels of the rectified image are not the raw left pixels, so compare in 3-D: distance of each
     # point from the nearest true surface.
-    from perception.open3d_loader import o3d
+    from harvest.perception.open3d_loader import o3d
 
     assert len(sc.cloud) > 0.5 * np.count_nonzero(truth > 0)
     dist = rs.scene.compute_distance(o3d.core.Tensor(sc.cloud.points)).numpy()
@@ -171,8 +171,8 @@ def test_rgbd_path_is_deterministic_and_row_major(scene):
 
 
 def test_end_effector_camera_sees_a_fruit_from_close(scene):
-    from sim.rgbd_camera import end_effector_camera_pose
-    from perception.types import Label
+    from harvest.sim.rgbd_camera import end_effector_camera_pose
+    from harvest.perception.types import Label
 
     row, rs = scene
     f = row.fruit[0]

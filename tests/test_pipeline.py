@@ -3,14 +3,14 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from bridge import keys
-from bridge.codec import decode
-from bridge.demo import DemoConfig, run_demo
-from bridge.replay import VIEW_SUFFIX, read_messages
+from harvest.bridge import keys
+from harvest.bridge.codec import decode
+from harvest.app.demo import DemoConfig, run_demo
+from harvest.recordings.reader import VIEW_SUFFIX, read_messages
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
-from mapping.collision_scene import CollisionScene, CollisionSceneConfig
-from planning.collision import FclChecker
-from planning.crops_arm import build_crops_arm
+from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
+from harvest.planning.collision import FclChecker
+from harvest.planning.crops_arm import build_crops_arm
 
 # The boundaries of DESIGN.md, each of which must be a channel of its own in the session file.
 BOUNDARY_KEYS = (keys.rgbd_frame(), keys.labelled_cloud(), keys.obstacle_map(), keys.target(), keys.goal(),
@@ -116,10 +116,10 @@ def test_fallback_planner_runs_after_a_time_out_and_says_so():
     """A region-guided planner that cannot finish in its budget hands over to RRT-Connect."""
     import dataclasses
 
-    from bridge.pipeline import HarvestPipeline, PipelineConfig
-    from planning.fast_collision import FastChecker
-    from planning.region_guided import RegionGuidedConfig
-    from planning.types import PlanStatus
+    from harvest.app.pipeline import HarvestPipeline, PipelineConfig
+    from harvest.planning.fast_collision import FastChecker
+    from harvest.planning.region_guided import RegionGuidedConfig
+    from harvest.planning.types import PlanStatus
     from planning_problems import blocked_problem
 
     arm, scene, rail, home, q_goal = blocked_problem()

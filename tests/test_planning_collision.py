@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene
-from mapping.types import CylinderChain, ObstacleMap
-from perception.header import Header
-from perception.types import Label
-from planning.collision import FclChecker, interpolate_segment
-from planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
-from planning.goal_configuration import home_configuration
+from harvest.mapping.collision_scene import CollisionScene
+from harvest.mapping.types import CylinderChain, ObstacleMap
+from harvest.core.header import Header
+from harvest.perception.types import Label
+from harvest.planning.collision import FclChecker, interpolate_segment
+from harvest.planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
+from harvest.planning.goal_configuration import home_configuration
 from test_planning_scenes import empty_map, make_row
 
 RAIL = 0.0

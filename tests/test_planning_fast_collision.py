@@ -2,16 +2,16 @@
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene
-from planning.chain import chain_of, fk_batch
-from planning.collision import FclChecker
-from planning.crops_arm import build_crops_arm, dh_fk, world_T_base
-from planning.fast_collision import FastArm, FastChecker, FastScene, HitKind, check_many
-from planning.goal_configuration import home_configuration
-from mapping.types import ObstacleMap
-from perception.header import Header
-from planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
-from sim.crop_row import CropRowConfig, generate_crop_row
+from harvest.mapping.collision_scene import CollisionScene
+from harvest.planning.chain import chain_of, fk_batch
+from harvest.planning.collision import FclChecker
+from harvest.planning.crops_arm import build_crops_arm, dh_fk, world_T_base
+from harvest.planning.fast_collision import FastArm, FastChecker, FastScene, HitKind, check_many
+from harvest.planning.goal_configuration import home_configuration
+from harvest.mapping.types import ObstacleMap
+from harvest.core.header import Header
+from harvest.planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
+from harvest.sim.crop_row import CropRowConfig, generate_crop_row
 
 
 @pytest.fixture(scope="module")
@@ -150,8 +150,8 @@ def _plain_descent_source():
 
 def test_pruned_self_descent_equals_bac_sphere_descent(arm, rng):
     """The node-box pruning of the self-collision descent never changes its verdict (no work cap)."""
-    from planning.chain import joint_poses, _mul
-    from planning.fast_collision import _EPS, _boxes_touch, _obb_separated
+    from harvest.planning.chain import joint_poses, _mul
+    from harvest.planning.fast_collision import _EPS, _boxes_touch, _obb_separated
 
     fa = FastArm.build(arm)
     ch = fa.chain

@@ -2,14 +2,14 @@
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene
-from mapping.types import CylinderChain, ObstacleMap
-from perception.types import Label
-from planning.collision import FclChecker
-from planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
-from planning.goal_configuration import GoalConfig, find_goal, home_configuration
-from planning.kinematics import IkConfig, harvest_pose, pose_error
-from planning.types import GoalStatus
+from harvest.mapping.collision_scene import CollisionScene
+from harvest.mapping.types import CylinderChain, ObstacleMap
+from harvest.perception.types import Label
+from harvest.planning.collision import FclChecker
+from harvest.planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
+from harvest.planning.goal_configuration import GoalConfig, find_goal, home_configuration
+from harvest.planning.kinematics import IkConfig, harvest_pose, pose_error
+from harvest.planning.types import GoalStatus
 from test_planning_scenes import make_row
 
 RAIL = 0.0

@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene
-from mapping.types import FruitPrimitive, FruitSide, ObstacleMap
-from perception.header import Header
-from planning.crops_arm import build_crops_arm
-from planning.goal_search import (CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch, GoalSearchConfig,
+from harvest.mapping.collision_scene import CollisionScene
+from harvest.mapping.types import FruitPrimitive, FruitSide, ObstacleMap
+from harvest.core.header import Header
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.goal_search import (CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch, GoalSearchConfig,
                                   choose_position, phi_dev)
-from planning.types import GoalStatus
+from harvest.planning.types import GoalStatus
 
 
 def test_phi_dev_wraps():
@@ -50,8 +50,8 @@ def test_free_space_picks_the_azimuth_nearest_the_fruit(empty_search, rng):
 
 def test_back_fruit_behind_stem_deviates(rng):
     """A stem right in front of a fruit at φ=0 blocks the preferred pose; the goal deviates or fails."""
-    from mapping.types import CylinderChain
-    from perception.types import Label
+    from harvest.mapping.types import CylinderChain
+    from harvest.perception.types import Label
 
     arm = build_crops_arm()
     fruit = _fruit(0.0)

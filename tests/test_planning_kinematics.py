@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
-from planning.kinematics import IkConfig, approach_axis, harvest_pose, harvest_poses, jacobian, pose_error, solve_ik
+from harvest.planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
+from harvest.planning.kinematics import IkConfig, approach_axis, harvest_pose, harvest_poses, jacobian, pose_error, solve_ik
 from test_planning_scenes import make_row
 
 RAIL = 0.0

@@ -3,8 +3,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planning.chain import chain_of, fk_batch, ik_batch
-from planning.robots import build_pprr_arm, build_robot, example_urdf_path, load_urdf_arm, UrdfArmConfig
+from harvest.planning.chain import chain_of, fk_batch, ik_batch
+from harvest.planning.robots import build_pprr_arm, build_robot, example_urdf_path, load_urdf_arm, UrdfArmConfig
 
 
 @pytest.mark.parametrize("name", ["ur5", "pprr", "crops"])
@@ -44,7 +44,7 @@ def test_ik_batch_recovers_reachable_poses(rng):
 
 def test_ik_stall_rule_gives_up_only_on_what_would_not_converge(rng):
     """Stopping stalled starts keeps the reachable poses solved and leaves out-of-reach ones unsolved."""
-    from planning.chain import IkBatchConfig
+    from harvest.planning.chain import IkBatchConfig
 
     arm = build_robot("crops")
     ch = chain_of(arm)

@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from mapping.collision_scene import CollisionScene
-from planning.collision import FclChecker, interpolate_segment
-from planning.crops_arm import build_crops_arm
-from planning.goal_configuration import find_goal, home_configuration
-from planning.rrt_connect import PlannerConfig, jaic, path_length, plan_rrt_connect
-from planning.types import GoalStatus, PlanStatus
+from harvest.mapping.collision_scene import CollisionScene
+from harvest.planning.collision import FclChecker, interpolate_segment
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.goal_configuration import find_goal, home_configuration
+from harvest.planning.ompl_planners import PlannerConfig, jaic, path_length, plan_rrt_connect
+from harvest.planning.types import GoalStatus, PlanStatus
 from test_planning_scenes import make_row
 
 RAIL = 0.0

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-from perception.header import Header
-from perception.types import Label
+from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+from harvest.core.header import Header
+from harvest.perception.types import Label
 
 STEM_Y = 0.65       # m, world y of the stem row
 STEM_RADIUS = 0.008

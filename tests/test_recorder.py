@@ -10,12 +10,12 @@ import zstandard
 from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError
 
-from bridge import codec, keys
-from bridge.codec import message_diff
-from bridge.keys import TopicTypeError
-from bridge.recorder import McapRecorder, RecorderClosed
-from bridge.replay import HarvestDecoderFactory, read_messages, session_metadata, summarise
-from control.types import JointState, JointTrajectory
+from harvest.bridge import codec, keys
+from harvest.bridge.codec import message_diff
+from harvest.bridge.keys import TopicTypeError
+from harvest.recordings.recorder import McapRecorder, RecorderClosed
+from harvest.recordings.reader import HarvestDecoderFactory, read_messages, session_metadata, summarise
+from harvest.control.types import JointState, JointTrajectory
 from message_examples import example, joint_state
 
 TYPES = codec.registered_types()

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from planning.collision import FclChecker
-from planning.fast_collision import FastChecker
-from planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided, tcp_path_length
-from planning.types import PlanStatus
+from harvest.planning.collision import FclChecker
+from harvest.planning.fast_collision import FastChecker
+from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided, tcp_path_length
+from harvest.planning.types import PlanStatus
 from planning_problems import blocked_problem
 
 

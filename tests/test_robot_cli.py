@@ -3,8 +3,8 @@ import json
 
 import numpy as np
 
-from bridge.cli import main
-from planning.crops_arm import dh_fk
+from harvest.app.cli import main
+from harvest.planning.crops_arm import dh_fk
 
 
 def test_fk_json_matches_dh(capsys):

@@ -4,10 +4,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mapping.types import FruitSide
-from perception.types import Label
-from sim.crop_row import PRESETS, SIDE_COUNTS, CropRowConfig, FruitColour, generate_crop_row, leaf_outline
-from sim.rgbd_camera import RgbdCameraConfig, RgbdScene, SimRgbdCamera, platform_camera_pose
+from harvest.mapping.types import FruitSide
+from harvest.perception.types import Label
+from harvest.sim.crop_row import PRESETS, SIDE_COUNTS, CropRowConfig, FruitColour, generate_crop_row, leaf_outline
+from harvest.sim.rgbd_camera import RgbdCameraConfig, RgbdScene, SimRgbdCamera, platform_camera_pose
 
 
 def _pair_gaps(row):

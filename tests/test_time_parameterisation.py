@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from control.time_parameterisation import TrajectoryError, time_parameterise
-from perception.header import Header
+from harvest.control.time_parameterisation import TrajectoryError, time_parameterise
+from harvest.core.header import Header
 
 
 def _traj(path, vmax, amax):

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from planning.collision import FclChecker
-from planning.fast_collision import FastChecker
-from planning.tsrrt import TsrrtConfig, plan_tsrrt
-from planning.types import PlanStatus
+from harvest.planning.collision import FclChecker
+from harvest.planning.fast_collision import FastChecker
+from harvest.planning.tsrrt import TsrrtConfig, plan_tsrrt
+from harvest.planning.types import PlanStatus
 from planning_problems import blocked_problem
 
 

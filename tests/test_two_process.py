@@ -6,16 +6,17 @@ import time
 import numpy as np
 import pytest
 
-from bridge import keys
-from bridge.controller_node import ControllerClient
-from bridge.recorder import McapRecorder
-from bridge.replay import summarise
-from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
-from control.time_parameterisation import time_parameterise
-from control.types import ControllerGoal, ControllerStatus
-from perception.header import Header
-from planning.crops_arm import build_crops_arm
-from planning.goal_configuration import home_configuration
+from harvest.bridge import keys
+from harvest.bridge.controller_node import ControllerClient
+from harvest.recordings.recorder import McapRecorder
+from harvest.recordings.reader import summarise
+from harvest.bridge.bus import Bus
+from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
+from harvest.control.time_parameterisation import time_parameterise
+from harvest.control.types import ControllerGoal, ControllerStatus
+from harvest.core.header import Header
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.goal_configuration import home_configuration
 
 WAIT_S = 20.0  # generous: the shared machine may be slow to start a Python process
 
@@ -25,7 +26,7 @@ def controllers_process():
     endpoint = free_loopback_endpoint()
     # This side listens; the child connects (peer mode, loopback, multicast scouting off).
     bus_config = zenoh_config(listen=[endpoint])
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "controllers", "--connect", endpoint],
+    proc = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "controllers", "--connect", endpoint],
                             stdin=subprocess.DEVNULL)
     try:
         yield bus_config, proc
@@ -72,11 +73,11 @@ def test_harvest_run_against_a_simulated_robot_in_another_process(tmp_path):
     """`harvest run` drives a robot it reaches only over Zenoh: camera node and controllers in a child."""
     import json
 
-    from bridge.replay import read_messages
-    from bridge.run import RunConfig, run_session
+    from harvest.recordings.reader import read_messages
+    from harvest.app.run import RunConfig, run_session
 
     endpoint = free_loopback_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "controllers", "--camera", "--seed", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "controllers", "--camera", "--seed", "0",
                              "--fruit", "2", "--connect", endpoint],
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True)
     try:

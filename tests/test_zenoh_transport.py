@@ -12,14 +12,14 @@ import threading
 import numpy as np
 import pytest
 
-from bridge import keys
-from bridge.codec import encode, message_diff
-from bridge.keys import TopicTypeError
-from bridge.recorder import McapRecorder
-from bridge.replay import read_messages, summarise
-from bridge.zenoh_transport import (Bus, RemoteError, TransportTimeout, encoding_for, free_loopback_endpoint,
-                                    schema_from_encoding, zenoh_config)
-from control.types import ControllerGoal, ControllerResult, ControllerStatus, JointState
+from harvest.bridge import keys
+from harvest.bridge.codec import encode, message_diff
+from harvest.bridge.keys import TopicTypeError
+from harvest.recordings.recorder import McapRecorder
+from harvest.recordings.reader import read_messages, summarise
+from harvest.bridge.bus import Bus, RemoteError, TransportTimeout, encoding_for, schema_from_encoding
+from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
+from harvest.control.types import ControllerGoal, ControllerResult, ControllerStatus, JointState
 from message_examples import controller_goal, controller_result, example, labelled_cloud
 
 WAIT_S = 10.0  # generous: the machine is shared; a healthy run takes milliseconds

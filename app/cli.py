@@ -16,8 +16,8 @@ def _add_json(p: argparse.ArgumentParser) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from bridge.config_file import load_config_file
-    from bridge.demo import DemoConfig, run_demo
+    from harvest.core.config_file import load_config_file
+    from harvest.app.demo import DemoConfig, run_demo
 
     config = load_config_file(DemoConfig, args.config) if args.config else DemoConfig()
     overrides = {name: getattr(args, name) for name in ("seed", "fruit", "record", "controllers")
@@ -43,9 +43,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_controllers(args: argparse.Namespace) -> int:
     """Run the simulated robot's controller nodes until SIGINT/SIGTERM."""
-    from bridge.controller_node import ControllerNode
-    from bridge.zenoh_transport import Bus, zenoh_config_from_args
-    from sim.robot import SimRobot
+    from harvest.bridge.controller_node import ControllerNode
+    from harvest.bridge.bus import Bus
+    from harvest.bridge.zenoh_config import zenoh_config_from_args
+    from harvest.sim.robot import SimRobot
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -57,10 +58,10 @@ def cmd_controllers(args: argparse.Namespace) -> int:
         if args.camera:
             import numpy as np
 
-            from bridge.camera_node import SimCameraNode
-            from bridge.pipeline import PipelineConfig
-            from sim.crop_row import CropRowConfig
-            from sim.world import SimWorld, SimWorldConfig
+            from harvest.bridge.camera_node import SimCameraNode
+            from harvest.app.pipeline import PipelineConfig
+            from harvest.sim.crop_row import CropRowConfig
+            from harvest.sim.world import SimWorld, SimWorldConfig
 
             world = SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=args.fruit)), np.random.default_rng(args.seed))
             nodes.append(SimCameraNode(bus, world, PipelineConfig().camera_offset_x_m, args.robot))
@@ -75,9 +76,9 @@ def cmd_controllers(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from bridge.config_file import load_config_file
-    from bridge.run import RunConfig, run_session
-    from bridge.zenoh_transport import zenoh_config_from_args
+    from harvest.core.config_file import load_config_file
+    from harvest.app.run import RunConfig, run_session
+    from harvest.bridge.zenoh_config import zenoh_config_from_args
 
     config = load_config_file(RunConfig, args.config) if args.config else RunConfig()
     if args.record:
@@ -93,10 +94,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from bridge.session_replay import play_session, replay_session
+    from harvest.recordings.replay import play_session, replay_session
 
     if args.publish:
-        from bridge.zenoh_transport import Bus, zenoh_config_from_args
+        from harvest.bridge.bus import Bus
+        from harvest.bridge.zenoh_config import zenoh_config_from_args
 
         with Bus.open(zenoh_config_from_args(args)) as bus:
             def progress(n, total):
@@ -124,9 +126,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 # Modules that add subcommands. Each has ``register(subparsers)`` adding its parser(s) with
 # ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
-COMMAND_MODULES: tuple[str, ...] = ("bridge.robot_cli",)
-BENCH_MODULES: tuple[str, ...] = ("bridge.bench_collision", "bridge.bench_perception", "bridge.bench_planners")
-STUDY_MODULES: tuple[str, ...] = ("bridge.study_azimuth", "bridge.study_granularity")
+COMMAND_MODULES: tuple[str, ...] = ("harvest.app.robot_cli",)
+BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harvest.experiments.bench_perception", "harvest.experiments.bench_planners")
+STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity")
 
 
 def _register(modules: tuple[str, ...], subparsers) -> None:
@@ -137,7 +139,7 @@ def _register(modules: tuple[str, ...], subparsers) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from bridge.zenoh_transport import add_zenoh_arguments
+    from harvest.bridge.zenoh_config import add_zenoh_arguments
 
     parser = argparse.ArgumentParser(
         prog="harvest",
@@ -208,11 +210,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    from bridge.codec import CodecError
-    from bridge.config_file import ConfigError
-    from bridge.replay import ReplayError
-    from bridge.zenoh_transport import TransportError
-    from perception.header import InvalidMessage
+    from harvest.bridge.codec import CodecError
+    from harvest.core.config_file import ConfigError
+    from harvest.recordings.reader import ReplayError
+    from harvest.bridge.bus import TransportError
+    from harvest.core.header import InvalidMessage
 
     try:
         return int(args.func(args) or 0)

@@ -19,12 +19,12 @@ PLANNERS = ("region_guided", "rrt_connect", "rrt", "tsrrt", "kpiece")
 
 def _problems(seed: int, runs: int):
     """Yield (arm, checker, start, goal) of ``runs`` non-trivial problems from seeded rows."""
-    from mapping.collision_scene import CollisionScene, CollisionSceneConfig
-    from planning.crops_arm import build_crops_arm
-    from planning.fast_collision import FastChecker
-    from planning.goal_configuration import home_configuration
-    from planning.goal_search import GoalSearch
-    from sim.crop_row import CropRowConfig, generate_crop_row
+    from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
+    from harvest.planning.crops_arm import build_crops_arm
+    from harvest.planning.fast_collision import FastChecker
+    from harvest.planning.goal_configuration import home_configuration
+    from harvest.planning.goal_search import GoalSearch
+    from harvest.sim.crop_row import CropRowConfig, generate_crop_row
 
     arm = build_crops_arm()
     home = home_configuration(arm)
@@ -50,10 +50,10 @@ def _problems(seed: int, runs: int):
 
 
 def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None) -> dict:
-    from planning.region_guided import RegionGuidedConfig, plan_region_guided, tcp_path_length
-    from planning.rrt_connect import PlannerConfig, plan_rrt_connect
-    from planning.tsrrt import TsrrtConfig, plan_tsrrt
-    from planning.types import PlanStatus
+    from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided, tcp_path_length
+    from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
+    from harvest.planning.tsrrt import TsrrtConfig, plan_tsrrt
+    from harvest.planning.types import PlanStatus
 
     results = {p: {"ok": [], "time": [], "tcp": [], "jaic": []} for p in planners}
     for i, (arm, checker, start, goal) in enumerate(_problems(seed, runs)):

@@ -8,12 +8,12 @@ from typing import Callable
 
 import numpy as np
 
-from bridge.camera_node import ZenohCamera
-from bridge.demo import harvest_row
-from bridge.foxglove_views import FoxgloveViews
-from bridge.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
-from bridge.recorder import McapRecorder
-from bridge.zenoh_transport import Bus
+from harvest.bridge.camera_node import ZenohCamera
+from harvest.app.demo import harvest_row
+from harvest.recordings.foxglove_views import FoxgloveViews
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from harvest.recordings.recorder import McapRecorder
+from harvest.bridge.bus import Bus
 
 
 @dataclass(frozen=True, slots=True)

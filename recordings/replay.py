@@ -3,11 +3,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bridge import keys
-from bridge.codec import message_diff
-from bridge.replay import VIEW_SUFFIX, read_messages, summarise
-from perception.colour_segmenter import ColourSegmenter
-from perception.rgbd_cloud import rgbd_to_cloud
+from harvest.bridge import keys
+from harvest.bridge.codec import message_diff
+from harvest.recordings.reader import VIEW_SUFFIX, read_messages, summarise
+from harvest.perception.colour_segmenter import ColourSegmenter
+from harvest.perception.rgbd_cloud import rgbd_to_cloud
 
 
 class SessionNotFound(FileNotFoundError):

@@ -47,7 +47,7 @@ def _rpy(r: float, p: float, y: float) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planning.robots import UnknownRobot, build_robot
+    from harvest.planning.robots import UnknownRobot, build_robot
 
     try:
         arm = build_robot(args.robot)
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             out = {"base_T_ee": ee.tolist(), "base_T_tcp": tcp.tolist()}
             text = "base_T_ee =\n" + np.array2string(ee, precision=4, suppress_small=True)
         else:
-            from planning.chain import chain_of, ik_batch
+            from harvest.planning.chain import chain_of, ik_batch
 
             xyz = _floats(args.xyz, "--xyz")
             rpy = _floats(args.rpy, "--rpy")

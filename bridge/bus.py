@@ -1,4 +1,4 @@
-"""Stage messages over Zenoh: session configuration, a typed pub/sub + request/reply ``Bus``, recording hook.
+"""Stage messages over Zenoh: a typed pub/sub + request/reply ``Bus`` over one session, with a recording hook.
 
 Every payload is the codec's bytes (:mod:`bridge.codec`) and carries its schema name in the Zenoh encoding
 (``application/json;harvest.perception.LabelledCloud``), so a receiver decodes without guessing. Each
@@ -6,37 +6,32 @@ message also carries an attachment with a unique message id (``<bus id>/<sequenc
 recorder writes every message it publishes, receives, requests or answers through one call site
 (:meth:`Bus._record`), and the id keeps a message seen by two Buses on one recorder from being written twice.
 
-Embedded default (DESIGN.md): peer mode on loopback, multicast scouting off, explicit endpoints. Discovery
-is waited for with Zenoh matching listeners (events with time-outs), never a fixed sleep.
+Sessions are configured by :mod:`harvest.bridge.zenoh_config`. Discovery is waited for with Zenoh matching
+listeners (events with time-outs), never a fixed sleep. The recorder is any :class:`MessageSink` (the MCAP
+recorder of :mod:`harvest.recordings` is one): the bus does not depend on how messages are stored.
 """
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import logging
-import os
-import socket
 import threading
 import time
 import uuid
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Protocol
 
 import zenoh
 
-from bridge import codec as codec_mod
-from bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type
-from bridge.recorder import McapRecorder, RecorderClosed
+from harvest.bridge import codec as codec_mod
+from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type
+from harvest.bridge.zenoh_config import zenoh_config
 
 __all__ = [
-    "TransportError", "TransportTimeout", "RemoteError", "free_loopback_endpoint", "zenoh_config",
-    "add_zenoh_arguments", "zenoh_config_from_args", "encoding_for", "schema_from_encoding", "reply_key", "Bus",
-    "Subscription", "Service",
+    "TransportError", "TransportTimeout", "RemoteError", "MessageSink", "encoding_for", "schema_from_encoding",
+    "reply_key", "Bus", "Declared",
 ]
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MODE = "peer"
 _RETRY_WAIT_S = (0.01, 0.02, 0.05, 0.1, 0.2)  # between request attempts that found no queryable
 
 
@@ -60,86 +55,6 @@ class RemoteError(TransportError):
         self.key = key
         self.problem = problem
         super().__init__(f"{key}: server replied with an error: {problem}")
-
-
-# --------------------------------------------------------------------------------------------------
-# Configuration
-# --------------------------------------------------------------------------------------------------
-
-
-def free_loopback_endpoint() -> str:
-    """``tcp/127.0.0.1:<port>`` with a port the OS reports free now (another process could take it first)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    return f"tcp/127.0.0.1:{port}"
-
-
-def zenoh_config(mode: str | None = None, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
-                 multicast_scouting: bool | None = None, *, config_file: str | os.PathLike | None = None,
-                 overrides: Iterable[str] = ()) -> zenoh.Config:
-    """Build a ``zenoh.Config``: a JSON5 file (optional), then these arguments, then ``key:value`` overrides.
-
-    Without a file the embedded default applies: ``mode="peer"`` and multicast scouting off, so nodes find
-    each other only through the ``listen``/``connect`` endpoints (e.g. ``tcp/127.0.0.1:7447``). With a
-    file, an argument left at None keeps the file's value. ``overrides`` are zenoh-python's ``--cfg``
-    strings: ``"connect/endpoints:[\\"tcp/10.0.0.2:7447\\"]"`` (the value is JSON5); they win over all else.
-    """
-    if config_file is not None:
-        try:
-            conf = zenoh.Config.from_file(str(config_file))
-        except Exception as exc:
-            raise ValueError(f"zenoh config file {config_file}: {exc}") from exc
-    else:
-        conf = zenoh.Config()
-        mode = DEFAULT_MODE if mode is None else mode
-        multicast_scouting = False if multicast_scouting is None else multicast_scouting
-    settings: list[tuple[str, Any]] = []
-    if mode is not None:
-        if mode not in ("peer", "client", "router"):
-            raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
-        settings.append(("mode", mode))
-    if listen is not None:
-        settings.append(("listen/endpoints", list(listen)))
-    if connect is not None:
-        settings.append(("connect/endpoints", list(connect)))
-    if multicast_scouting is not None:
-        settings.append(("scouting/multicast/enabled", bool(multicast_scouting)))
-    for key, value in settings:
-        _insert(conf, key, json.dumps(value))
-    for override in overrides:
-        key, sep, value = str(override).partition(":")
-        if not sep or not key:
-            raise ValueError(f"zenoh config override {override!r} must be 'key:value' (e.g. mode:\"client\")")
-        _insert(conf, key, value)
-    return conf
-
-
-def _insert(conf: zenoh.Config, key: str, json5_value: str) -> None:
-    try:
-        conf.insert_json5(key, json5_value)
-    except Exception as exc:
-        raise ValueError(f"zenoh config {key}: cannot set {json5_value}: {exc}") from exc
-
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """The zenoh-python examples' options: --mode, --connect/-e, --listen/-l, --cfg, and the JSON5 file as
-    --zenoh-config (the examples' --config; here --config names the stack's own config file)."""
-    group = parser.add_argument_group("zenoh")
-    group.add_argument("--mode", "-m", choices=["peer", "client", "router"], help="zenoh session mode")
-    group.add_argument("--connect", "-e", action="append", metavar="ENDPOINT", help="endpoint to connect to")
-    group.add_argument("--listen", "-l", action="append", metavar="ENDPOINT", help="endpoint to listen on")
-    group.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
-    group.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
-                       help="configuration override, e.g. --cfg 'connect/endpoints:[\"tcp/127.0.0.1:7447\"]'")
-    group.add_argument("--multicast-scouting", action="store_true", default=None,
-                       help="discover peers by UDP multicast (off by default)")
-
-
-def zenoh_config_from_args(args: argparse.Namespace) -> zenoh.Config:
-    """zenoh_config from options added by :func:`add_zenoh_arguments`."""
-    return zenoh_config(args.mode, args.listen, args.connect, args.multicast_scouting,
-                        config_file=args.zenoh_config, overrides=args.cfg)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -203,40 +118,32 @@ class _Matching:
             self.changed.notify_all()
 
 
-class Subscription:
-    """A live subscription; ``close()`` undeclares it."""
+class MessageSink(Protocol):
+    """Where a Bus records what it sends and receives (the MCAP recorder is one).
 
-    def __init__(self, bus: "Bus", key: str, subscriber: zenoh.Subscriber):
-        self.bus = bus
+    ``write_encoded`` takes the codec's bytes; ``message_id`` (unique per sent message) lets a sink shared by
+    two Buses write a message once. A sink that fails raises; the bus logs it and carries on.
+    """
+
+    def write_encoded(self, key: str, schema_name: str, data: bytes, *, publish_time_ns: int | None = None,
+                      message_id: str | None = None, msg: Any = None) -> bool: ...
+
+
+class Declared:
+    """A live subscriber or queryable; ``close()`` undeclares it (idempotent)."""
+
+    def __init__(self, key: str, entity: zenoh.Subscriber | zenoh.Queryable):
         self.key = key
-        self._subscriber = subscriber
+        self._entity = entity
         self._closed = False
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             try:
-                self._subscriber.undeclare()
+                self._entity.undeclare()
             except zenoh.ZError as exc:  # session already closed
-                log.debug("undeclare subscriber %s: %s", self.key, exc)
-
-
-class Service:
-    """A live queryable; ``close()`` undeclares it."""
-
-    def __init__(self, bus: "Bus", key: str, queryable: zenoh.Queryable):
-        self.bus = bus
-        self.key = key
-        self._queryable = queryable
-        self._closed = False
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            try:
-                self._queryable.undeclare()
-            except zenoh.ZError as exc:
-                log.debug("undeclare queryable %s: %s", self.key, exc)
+                log.debug("undeclare %s: %s", self.key, exc)
 
 
 class Bus:
@@ -248,7 +155,7 @@ class Bus:
     delivered half-valid.
     """
 
-    def __init__(self, session: zenoh.Session, *, recorder: McapRecorder | None = None,
+    def __init__(self, session: zenoh.Session, *, recorder: MessageSink | None = None,
                  close_session: bool = False):
         self.session = session
         self.recorder = recorder
@@ -258,11 +165,11 @@ class Bus:
         self._lock = threading.Lock()
         self._publishers: dict[str, tuple[zenoh.Publisher, _Matching]] = {}
         self._queriers: dict[str, tuple[zenoh.Querier, _Matching]] = {}
-        self._entities: list[Subscription | Service] = []
+        self._entities: list[Declared] = []
         self._closed = False
 
     @classmethod
-    def open(cls, config: zenoh.Config | None = None, *, recorder: McapRecorder | None = None) -> "Bus":
+    def open(cls, config: zenoh.Config | None = None, *, recorder: MessageSink | None = None) -> "Bus":
         """Open a session (``zenoh_config()`` by default) owned by the Bus: closing the Bus closes it."""
         session = zenoh.open(config if config is not None else zenoh_config())
         return cls(session, recorder=recorder, close_session=True)
@@ -288,8 +195,8 @@ class Bus:
         stamp = getattr(getattr(msg, "header", None), "stamp_ns", None)
         try:
             recorder.write_encoded(key, schema_name, data, publish_time_ns=stamp, message_id=message_id, msg=msg)
-        except RecorderClosed:
-            log.warning("recorder closed; %s not recorded", key)
+        except Exception as exc:  # a failing recorder must never stop a message on the bus
+            log.warning("%s not recorded: %s", key, exc)
 
     # ---------------------------------------------------------------------------------------------
     # Pub/sub
@@ -327,7 +234,7 @@ class Bus:
         if not matching.event.wait(timeout_s):
             raise TransportTimeout(key, "no subscriber matched", timeout_s)
 
-    def subscribe(self, key: str, callback: Callable[..., None], *, with_key: bool = False) -> Subscription:
+    def subscribe(self, key: str, callback: Callable[..., None], *, with_key: bool = False) -> Declared:
         """Call ``callback(msg)`` (or ``callback(key, msg)`` with ``with_key``) for each valid message on ``key``.
 
         ``key`` may be a wildcard (``harvest/r1/**``): each sample is decoded by the schema in its encoding.
@@ -348,7 +255,7 @@ class Bus:
 
         with self._lock:
             self._check_open()
-            subscription = Subscription(self, key, self.session.declare_subscriber(key, on_sample))
+            subscription = Declared(key, self.session.declare_subscriber(key, on_sample))
             self._entities.append(subscription)
         return subscription
 
@@ -379,7 +286,7 @@ class Bus:
     # Request/reply
     # ---------------------------------------------------------------------------------------------
 
-    def serve(self, key: str, handler: Callable[[Any], Any]) -> Service:
+    def serve(self, key: str, handler: Callable[[Any], Any]) -> Declared:
         """Answer requests on ``key`` with ``handler(request) -> reply`` (a Zenoh queryable).
 
         A request that fails to decode, or a handler that raises, is answered with an error reply, which
@@ -418,7 +325,7 @@ class Bus:
 
         with self._lock:
             self._check_open()
-            service = Service(self, key, self.session.declare_queryable(key, on_query))
+            service = Declared(key, self.session.declare_queryable(key, on_query))
             self._entities.append(service)
         return service
 

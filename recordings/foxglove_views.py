@@ -21,13 +21,13 @@ from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message
 
-from bridge import keys
-from bridge.replay import VIEW_SUFFIX
-from control.types import JointState
-from mapping.collision_scene import cylinder_pose_along
-from mapping.types import ObstacleMap
-from perception.types import LabelledCloud, RgbdFrame
-from planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
+from harvest.bridge import keys
+from harvest.recordings.reader import VIEW_SUFFIX
+from harvest.control.types import JointState
+from harvest.mapping.collision_scene import cylinder_pose_along
+from harvest.mapping.types import ObstacleMap
+from harvest.perception.types import LabelledCloud, RgbdFrame
+from harvest.planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
 
 ARM_BASE_FRAME = "arm_base"
 

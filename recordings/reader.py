@@ -12,8 +12,8 @@ from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
 from mcap.records import Schema
 
-from bridge import codec as codec_mod
-from bridge.recorder import SESSION_METADATA_NAME
+from harvest.bridge import codec as codec_mod
+from harvest.recordings.recorder import SESSION_METADATA_NAME
 
 # Suffix of derived viewer channels; defined here (not imported from foxglove_views) so reading a session
 # needs no viewer dependencies.
@@ -51,7 +51,7 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
         reader = make_reader(stream, validate_crcs=True)
         for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
             if channel.topic.endswith(VIEW_SUFFIX) and channel.message_encoding == "protobuf":
-                continue  # a derived viewer channel (bridge.foxglove_views), not a stage message
+                continue  # a derived viewer channel (recordings.foxglove_views), not a stage message
             if schema is None:
                 raise ReplayError(f"{path}: channel {channel.topic} has no schema")
             if channel.message_encoding != codec_mod.MESSAGE_ENCODING or schema.encoding != codec_mod.SCHEMA_ENCODING:

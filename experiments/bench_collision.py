@@ -17,11 +17,11 @@ import numpy as np
 
 
 def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: int, goal_fruit: int = 30) -> dict:
-    from mapping.collision_scene import CollisionScene
-    from planning.collision import FclChecker
-    from planning.crops_arm import build_crops_arm
-    from planning.fast_collision import FastChecker
-    from sim.crop_row import CropRowConfig, generate_crop_row
+    from harvest.mapping.collision_scene import CollisionScene
+    from harvest.planning.collision import FclChecker
+    from harvest.planning.crops_arm import build_crops_arm
+    from harvest.planning.fast_collision import FastChecker
+    from harvest.sim.crop_row import CropRowConfig, generate_crop_row
 
     row_rng, q_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     # Dense: plants 0.145 m apart instead of Bac's 0.4 m (2.75 fruit per stem as in Bac 2015), so about
@@ -67,7 +67,7 @@ def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: in
 
 def _goal_search_ms(arm, scene, row, seed: int, n: int) -> list[float]:
     """Goal-search time (ms) of the first ``n`` fruit of the row, constrained azimuth, after a warm-up."""
-    from planning.goal_search import GoalSearch
+    from harvest.planning.goal_search import GoalSearch
 
     gs = GoalSearch(arm, scene)
     rng = np.random.default_rng(seed)

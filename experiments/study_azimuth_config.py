@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from planning.crops_arm import ArmConfig
-from planning.goal_search import GoalSearchConfig
-from sim.crop_row import CropRowConfig
+from harvest.planning.crops_arm import ArmConfig
+from harvest.planning.goal_search import GoalSearchConfig
+from harvest.sim.crop_row import CropRowConfig
 
 #: Bac 2015 §4, Table 2: the 'wide' stem spacing is +50 %, the 'small' end effector −25 % in every dimension.
 WIDE_SPACING_SCALE = 1.5

@@ -13,15 +13,16 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from bridge import keys
-from bridge.controller_node import ControllerNode
-from bridge.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
-from bridge.foxglove_views import FoxgloveViews
-from bridge.recorder import McapRecorder
-from bridge.zenoh_transport import Bus, free_loopback_endpoint, zenoh_config
-from sim.crop_row import CropRowConfig
-from sim.robot import SimRobot, SimRobotConfig
-from sim.world import SimWorld, SimWorldConfig
+from harvest.bridge import keys
+from harvest.bridge.controller_node import ControllerNode
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from harvest.recordings.foxglove_views import FoxgloveViews
+from harvest.recordings.recorder import McapRecorder
+from harvest.bridge.bus import Bus
+from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
+from harvest.sim.crop_row import CropRowConfig
+from harvest.sim.robot import SimRobot, SimRobotConfig
+from harvest.sim.world import SimWorld, SimWorldConfig
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +93,7 @@ def controllers_in_thread(endpoint: str, robot_config: SimRobotConfig, robot: st
 @contextlib.contextmanager
 def controllers_in_process(endpoint: str, robot: str) -> Iterator[subprocess.Popen]:
     """`harvest controllers` in a child process, connecting to ``endpoint``; stopped on exit."""
-    cmd = [sys.executable, "-m", "bridge.cli", "controllers", "--connect", endpoint, "--robot", robot]
+    cmd = [sys.executable, "-m", "harvest.app.cli", "controllers", "--connect", endpoint, "--robot", robot]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=dict(os.environ))
     try:
         yield proc
@@ -126,7 +127,7 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
 def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
                 progress: Callable[[str], None]) -> tuple[ScanOutcome, list[FruitOutcome]]:
     """Scan the row segment, then harvest up to ``fruit_limit`` mapped fruit (0 = all) in rail order."""
-    from planning.warmup import warm_up
+    from harvest.planning.warmup import warm_up
 
     # Load the compiled planning kernels first, so the per-fruit times below are the planners' own.
     progress(f"planning kernels loaded ({warm_up():.1f} s)")

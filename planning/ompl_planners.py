@@ -17,11 +17,11 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from perception.header import Header
-from planning.collision import CollisionChecker
-from planning.crops_arm import ArmModel
-from planning.smoothing import shortcut
-from planning.types import PlanResult, PlanStatus
+from harvest.core.header import Header
+from harvest.planning.collision import CollisionChecker
+from harvest.planning.crops_arm import ArmModel
+from harvest.planning.smoothing import shortcut
+from harvest.planning.types import PlanResult, PlanStatus
 
 __all__ = ["PlannerConfig", "OMPL_BASELINES", "plan_rrt_connect", "jaic", "path_length", "set_ompl_seed"]
 

@@ -15,28 +15,28 @@ from typing import Callable
 
 import numpy as np
 
-from bridge import keys
-from bridge.controller_node import ControllerClient
-from bridge.zenoh_transport import Bus
-from control.time_parameterisation import TimeParameterisationConfig, time_parameterise
-from control.types import ControllerGoal, ControllerResult, ControllerStatus, JointTrajectory
-from mapping.collision_scene import CollisionScene, CollisionSceneConfig
-from mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
-from mapping.types import FruitPrimitive, ObstacleMap
-from perception.colour_segmenter import ColourSegmenter
-from perception.header import Header
-from perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
-from perception.segmentation import Segmenter
-from perception.types import RgbdFrame
-from planning.collision import FclChecker
-from planning.crops_arm import ArmModel, build_crops_arm
-from planning.goal_configuration import home_configuration
-from planning.fast_collision import FastChecker
-from planning.goal_search import GoalSearch, GoalSearchConfig
-from planning.region_guided import RegionGuidedConfig, plan_region_guided
-from planning.rrt_connect import PlannerConfig, plan_rrt_connect
-from planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
-from sim.robot import RAIL_JOINTS, RailConfig
+from harvest.bridge import keys
+from harvest.bridge.controller_node import ControllerClient
+from harvest.bridge.bus import Bus
+from harvest.control.time_parameterisation import TimeParameterisationConfig, time_parameterise
+from harvest.control.types import ControllerGoal, ControllerResult, ControllerStatus, JointTrajectory
+from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
+from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
+from harvest.mapping.types import FruitPrimitive, ObstacleMap
+from harvest.perception.colour_segmenter import ColourSegmenter
+from harvest.core.header import Header
+from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
+from harvest.perception.segmentation import Segmenter
+from harvest.perception.types import RgbdFrame
+from harvest.planning.collision import FclChecker
+from harvest.planning.crops_arm import ArmModel, build_crops_arm
+from harvest.planning.goal_configuration import home_configuration
+from harvest.planning.fast_collision import FastChecker
+from harvest.planning.goal_search import GoalSearch, GoalSearchConfig
+from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
+from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
+from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
+from harvest.sim.robot import RAIL_JOINTS, RailConfig
 
 log = logging.getLogger(__name__)
 

@@ -53,8 +53,8 @@ class _Tally:
 
 def _fruit_full_pixels(row, cam) -> dict[int, int]:
     """Pixels each fruit would cover unoccluded, in a camera with a margin round the image."""
-    from perception.open3d_loader import o3d
-    from sim.rgbd_camera import _fruit_mesh, cast_view
+    from harvest.perception.open3d_loader import o3d
+    from harvest.sim.rgbd_camera import _fruit_mesh, cast_view
 
     class _Only:
         pass
@@ -73,8 +73,8 @@ def _fruit_full_pixels(row, cam) -> dict[int, int]:
 
 
 def _score(tally: _Tally, row, cloud, pixel_index, true_labels, true_instances, full, origin) -> None:
-    from mapping.primitive_fitting import PrimitiveFitConfig, fit_fruit, fit_stem
-    from perception.types import Label
+    from harvest.mapping.primitive_fitting import PrimitiveFitConfig, fit_fruit, fit_stem
+    from harvest.perception.types import Label
 
     tl = true_labels.reshape(-1)[pixel_index]
     ti = true_instances.reshape(-1)[pixel_index]
@@ -150,12 +150,12 @@ def _summary(t: _Tally) -> dict:
 def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_fruit: int = 8) -> dict:
     import cv2
 
-    from perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig
-    from perception.rgbd_cloud import rgbd_to_sensor_cloud
-    from perception.stereo_cloud import StereoCloud
-    from sim.crop_row import PRESETS, generate_crop_row
-    from sim.rgbd_camera import RgbdScene, SimRgbdCamera, platform_camera_pose
-    from sim.stereo_camera import SimStereoCamera
+    from harvest.perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig
+    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.stereo_cloud import StereoCloud
+    from harvest.sim.crop_row import PRESETS, generate_crop_row
+    from harvest.sim.rgbd_camera import RgbdScene, SimRgbdCamera, platform_camera_pose
+    from harvest.sim.stereo_camera import SimStereoCamera
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")

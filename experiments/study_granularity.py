@@ -15,9 +15,9 @@ import numpy as np
 
 def run_study(seed: int, runs: int, granularities: tuple[int, ...], timeout_s: float,
               progress=lambda i, n: None) -> dict:
-    from bridge.bench_planners import _problems
-    from planning.region_guided import RegionGuidedConfig, plan_region_guided
-    from planning.types import PlanStatus
+    from harvest.experiments.bench_planners import _problems
+    from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
+    from harvest.planning.types import PlanStatus
 
     problems = list(_problems(seed, runs))
     table = {}

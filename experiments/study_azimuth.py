@@ -39,7 +39,7 @@ SIDES = ("front", "left_right", "back")
 
 
 def _side_group(side) -> str:
-    from mapping.types import FruitSide
+    from harvest.mapping.types import FruitSide
 
     return {FruitSide.FRONT: "front", FruitSide.BACK: "back"}.get(side, "left_right")
 
@@ -48,11 +48,11 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
     """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings."""
     from dataclasses import replace
 
-    from bridge.study_azimuth_config import SMALL_EE_SCALE, WIDE_SPACING_SCALE, AzimuthStudyConfig
-    from mapping.collision_scene import CollisionScene
-    from planning.crops_arm import build_crops_arm
-    from planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch
-    from sim.crop_row import generate_crop_row
+    from harvest.experiments.study_azimuth_config import SMALL_EE_SCALE, WIDE_SPACING_SCALE, AzimuthStudyConfig
+    from harvest.mapping.collision_scene import CollisionScene
+    from harvest.planning.crops_arm import build_crops_arm
+    from harvest.planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch
+    from harvest.sim.crop_row import generate_crop_row
 
     cfg = config if config is not None else AzimuthStudyConfig()
     t0 = time.perf_counter()
@@ -149,11 +149,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config = None
     if args.config:
-        from bridge.config_file import load_config_file
-        from bridge.study_azimuth_config import AzimuthStudyConfig
+        from harvest.core.config_file import load_config_file
+        from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
 
         config = load_config_file(AzimuthStudyConfig, args.config)
-    from sim.crop_row import CropRowError
+    from harvest.sim.crop_row import CropRowError
 
     try:
         r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config)

@@ -1,7 +1,7 @@
 """MCAP session recorder: every boundary message, one channel per key, one schema per message type.
 
 Messages are encoded by :mod:`bridge.codec` (the bytes Zenoh carries), so standard MCAP tools see JSON
-messages with JSON Schemas, and :mod:`bridge.replay` decodes them back into the exact dataclasses.
+messages with JSON Schemas, and :mod:`recordings.reader` decodes them back into the exact dataclasses.
 Chunks are zstd-compressed with CRCs; Zenoh callbacks arrive on other threads, so writes are locked.
 """
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from bridge import codec as codec_mod
-from bridge.keys import TopicTypeError, UnknownKey, channel_type
+from harvest.bridge import codec as codec_mod
+from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type
 
 __all__ = ["McapRecorder", "RecorderClosed", "SESSION_METADATA_NAME", "PROFILE"]
 
@@ -51,7 +51,7 @@ class McapRecorder:
                  chunk_size: int = 1 << 20,
                  views: Callable[[str, Any], Iterable[tuple[str, Any]]] | None = None):
         self.path = Path(path)
-        # views(key, msg) -> [(topic, protobuf message)]: derived channels for viewers (bridge.foxglove_views).
+        # views(key, msg) -> [(topic, protobuf message)]: derived channels for viewers (recordings.foxglove_views).
         self._views = views
         self._view_channels: dict[str, int] = {}
         self._lock = threading.Lock()
