@@ -13,7 +13,6 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from harvest.bridge import keys
 from harvest.bridge.controller_node import ControllerNode
 from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
 from harvest.recordings.foxglove_views import FoxgloveViews

@@ -29,14 +29,15 @@ from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
 from harvest.perception.segmentation import Segmenter
 from harvest.perception.types import RgbdFrame
 from harvest.planning.collision import FclChecker
-from harvest.planning.crops_arm import ArmModel, build_crops_arm
+from harvest.planning.arm_model import ArmModel
+from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
 from harvest.planning.fast_collision import FastChecker
 from harvest.planning.goal_search import GoalSearch, GoalSearchConfig
 from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
 from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
+from harvest.planning.rail import RAIL_JOINTS, RailConfig
 from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
-from harvest.sim.robot import RAIL_JOINTS, RailConfig
 
 log = logging.getLogger(__name__)
 

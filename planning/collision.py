@@ -16,7 +16,8 @@ import numpy as np
 import pinocchio as pin
 
 from harvest.mapping.collision_scene import CollisionScene, ObstacleId
-from harvest.planning.crops_arm import ArmModel, world_T_base
+from harvest.planning.arm_model import ArmModel
+from harvest.planning.rail import world_T_base
 
 __all__ = ["EnvironmentContact", "SelfContact", "CollisionReport", "CollisionChecker", "FclChecker",
            "interpolate_segment"]

@@ -9,14 +9,15 @@ from the table: d1 = 0.796 + q1, θ_i = θ_i(table) + q_i, so q = 0 reproduces t
 TransZ about/along the same axis commute, every joint placement (the constant part) is
 RotX(α)·TransX(a)·RotZ(θ_table)·TransZ(d_table), followed by a pinocchio PZ / RZ joint.
 
-Frames: ``base`` is DH frame 0, mounted on the rail platform by :func:`world_T_base`. ``tcp`` is the
+Frames: ``base`` is DH frame 0, mounted on the rail platform by :func:`harvest.planning.rail.world_T_base`. ``tcp`` is the
 tool centre point at the far face centre of the end-effector box (z9 = +0.26 m, same orientation as
 frame 9); ``ee`` is the end-effector box centre (z9 = +0.13 m). At q = 0 the arm is stretched along
 the rail, frame 9's y axis points down, so the end-effector's 110 mm height runs along y9 and its
 170 mm width along x9.
 
 Everything here that the paper does not state (joint limits, velocity / acceleration limits, link
-cross-sections) is an assumption, documented on :class:`ArmConfig`.
+cross-sections) is an assumption, documented on :class:`ArmConfig`. The model itself is the generic
+:class:`~harvest.planning.arm_model.ArmModel`.
 """
 from __future__ import annotations
 
@@ -26,10 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-__all__ = [
-    "CROPS_DH", "JOINT_NAMES", "ArmConfig", "LinkBox", "ArmModel", "ArmWorkspace",
-    "build_crops_arm", "make_workspace", "fk", "frame_pose", "link_poses", "dh_fk", "world_T_base",
-]
+from harvest.planning.arm_model import ArmModel, LinkBox, box_around_segment, rot_x, rot_z, translation
+
+__all__ = ["CROPS_DH", "JOINT_NAMES", "ArmConfig", "build_crops_arm", "dh_placement", "dh_fk"]
 
 log = logging.getLogger(__name__)
 
@@ -101,83 +101,9 @@ class ArmConfig:
             raise ValueError("ArmConfig.link_cross_sections: need 8 values (links 1..8)")
 
 
-@dataclass(frozen=True, slots=True)
-class LinkBox:
-    """A link's bounding box, fixed in its joint frame.
-
-    ``link`` is the 1-based link number (9 = end effector), ``joint_id`` the pinocchio joint it moves
-    with, ``size`` the full edge lengths (m) along the box's own x, y, z, ``joint_T_box`` its centre pose.
-    """
-
-    name: str
-    link: int
-    joint_id: int
-    size: np.ndarray         # (3,) float64 m
-    joint_T_box: np.ndarray  # (4, 4) float64
-
-
-@dataclass(frozen=True)
-class ArmModel:
-    """The immutable arm description: pinocchio model, limits, collision boxes and self-collision pairs.
-
-    ``config`` is the builder's config (ArmConfig for CROPS; see planning.robots for the others).
-    """
-
-    config: object
-    model: pin.Model
-    joint_names: tuple[str, ...]
-    lower: np.ndarray                 # (9,) m / rad
-    upper: np.ndarray                 # (9,) m / rad
-    velocity_limit: np.ndarray        # (9,) m/s / rad/s
-    acceleration_limit: np.ndarray    # (9,) m/s² / rad/s²
-    prismatic: np.ndarray             # (9,) bool
-    link_boxes: tuple[LinkBox, ...]
-    self_collision_pairs: tuple[tuple[int, int], ...]   # indices into link_boxes
-    tcp_frame_id: int
-    ee_frame_id: int
-    name: str = "crops"
-
-    @property
-    def nq(self) -> int:
-        return self.model.nq
-
-    def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
-        q = np.asarray(q, dtype=float)
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
-
-
-class ArmWorkspace:
-    """Per-thread scratch space (the pinocchio ``Data``); never share one between threads."""
-
-    __slots__ = ("data",)
-
-    def __init__(self, arm: ArmModel):
-        self.data = arm.model.createData()
-
-
-def make_workspace(arm: ArmModel) -> ArmWorkspace:
-    return ArmWorkspace(arm)
-
-
-def _rot_x(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0.0, 0.0, 0.0], [0.0, c, -s, 0.0], [0.0, s, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-
-
-def _trans(x: float, y: float, z: float) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, 3] = (x, y, z)
-    return m
-
-
 def dh_placement(a: float, alpha: float, d: float, theta: float) -> np.ndarray:
     """Craig's modified DH transform T_{i-1,i} = RotX(α)·TransX(a)·RotZ(θ)·TransZ(d)."""
-    return _rot_x(alpha) @ _trans(a, 0.0, 0.0) @ _rot_z(theta) @ _trans(0.0, 0.0, d)
+    return rot_x(alpha) @ translation(a, 0.0, 0.0) @ rot_z(theta) @ translation(0.0, 0.0, d)
 
 
 def dh_fk(q: np.ndarray, dh: tuple[tuple[float, float, float, float, bool], ...] = CROPS_DH) -> np.ndarray:
@@ -198,33 +124,6 @@ def dh_fk(q: np.ndarray, dh: tuple[tuple[float, float, float, float, bool], ...]
         acc = acc @ dh_placement(a, alpha, d, theta)
         out[i] = acc
     return out
-
-
-def world_T_base(rail_position: float) -> np.ndarray:
-    """Pose of the arm base (DH frame 0) in the world for a platform at ``rail_position`` (m, world x).
-
-    Bac 2015 Fig. 1: the stretched arm (q = 0) lies along the rail, i.e. base +y = world +x, so
-    world_T_base = Trans(rail_x, 0, 0) · RotZ(−90°) (base +x → world −y, towards the aisle).
-    """
-    return _trans(float(rail_position), 0.0, 0.0) @ _rot_z(-_PI / 2)
-
-
-def _box_around_segment(p0: np.ndarray, p1: np.ndarray, cross: float) -> tuple[np.ndarray, np.ndarray]:
-    """(size (3,), T (4,4)) of a box of square cross-section around segment p0→p1, its z along the segment.
-
-    The box extends ``cross/2`` past both ends (joint housings); a zero-length segment gives a cube.
-    """
-    v = p1 - p0
-    length = float(np.linalg.norm(v))
-    t = np.eye(4)
-    t[:3, 3] = 0.5 * (p0 + p1)
-    if length > 1e-9:
-        z = v / length
-        helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        x = np.cross(helper, z)
-        x /= np.linalg.norm(x)
-        t[:3, :3] = np.column_stack((x, np.cross(z, x), z))
-    return np.array([cross, cross, length + cross]), t
 
 
 def build_crops_arm(config: ArmConfig | None = None) -> ArmModel:
@@ -257,8 +156,8 @@ def build_crops_arm(config: ArmConfig | None = None) -> ArmModel:
 
     j9 = joint_ids[-1]
     flange_frame = model.getFrameId("link9")
-    ee_T = _trans(0.0, 0.0, 0.5 * config.ee_length)
-    tcp_T = _trans(0.0, 0.0, config.ee_length)
+    ee_T = translation(0.0, 0.0, 0.5 * config.ee_length)
+    tcp_T = translation(0.0, 0.0, config.ee_length)
     ee_frame_id = model.addFrame(pin.Frame("ee", j9, flange_frame, pin.SE3(ee_T), pin.FrameType.OP_FRAME))
     tcp_frame_id = model.addFrame(pin.Frame("tcp", j9, flange_frame, pin.SE3(tcp_T), pin.FrameType.OP_FRAME))
 
@@ -267,7 +166,7 @@ def build_crops_arm(config: ArmConfig | None = None) -> ArmModel:
         # Next joint origin, in link i's frame: constant, since joint i+1 moves about its own origin.
         a, alpha, d, theta, _ = CROPS_DH[i + 1]
         p1 = dh_placement(a, alpha, d, theta)[:3, 3]
-        size, t = _box_around_segment(np.zeros(3), p1, config.link_cross_sections[i])
+        size, t = box_around_segment(np.zeros(3), p1, config.link_cross_sections[i])
         boxes.append(LinkBox(f"link{i + 1}", i + 1, joint_ids[i], size, t))
     boxes.append(LinkBox("ee", 9, j9, np.array([config.ee_width, config.ee_height, config.ee_length]), ee_T))
     for b in boxes:
@@ -283,30 +182,3 @@ def build_crops_arm(config: ArmConfig | None = None) -> ArmModel:
     log.debug("built CROPS arm: %d joints, %d link boxes, %d self-collision pairs", model.nq, len(boxes), len(pairs))
     return ArmModel(config, model, JOINT_NAMES, lower, upper, vel, acc, prismatic, tuple(boxes), pairs,
                     tcp_frame_id, ee_frame_id)
-
-
-def _check_q(arm: ArmModel, q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    if q.shape != (arm.model.nq,):
-        raise ValueError(f"q must have shape ({arm.model.nq},), got {q.shape}")
-    return q
-
-
-def fk(arm: ArmModel, ws: ArmWorkspace, q: np.ndarray) -> np.ndarray:
-    """base_T_tcp (4, 4) at joint vector ``q`` (9,)."""
-    return frame_pose(arm, ws, q, arm.tcp_frame_id)
-
-
-def frame_pose(arm: ArmModel, ws: ArmWorkspace, q: np.ndarray, frame_id: int) -> np.ndarray:
-    """base_T_frame (4, 4) for any pinocchio frame id of the model."""
-    q = _check_q(arm, q)
-    pin.forwardKinematics(arm.model, ws.data, q)
-    return pin.updateFramePlacement(arm.model, ws.data, frame_id).homogeneous
-
-
-def link_poses(arm: ArmModel, ws: ArmWorkspace, q: np.ndarray) -> np.ndarray:
-    """base_T_box (L, 4, 4): the centre pose of every link box (``arm.link_boxes`` order) at ``q``."""
-    q = _check_q(arm, q)
-    pin.forwardKinematics(arm.model, ws.data, q)
-    omi = ws.data.oMi
-    return np.stack([omi[b.joint_id].homogeneous @ b.joint_T_box for b in arm.link_boxes])

@@ -17,7 +17,7 @@ import numpy as np
 from harvest.mapping.types import FruitPrimitive
 from harvest.core.header import Header
 from harvest.planning.collision import CollisionChecker, CollisionReport
-from harvest.planning.crops_arm import ArmModel, make_workspace
+from harvest.planning.arm_model import ArmModel, make_workspace
 from harvest.planning.kinematics import IkConfig, harvest_pose, solve_ik
 from harvest.planning.types import GoalConfiguration, GoalStatus
 

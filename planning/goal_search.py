@@ -31,8 +31,10 @@ from harvest.mapping.types import FruitPrimitive
 from harvest.core.header import Header
 from harvest.perception.types import Label
 from harvest.planning.chain import IkBatchConfig, ik_batch
-from harvest.planning.crops_arm import ArmModel, world_T_base
-from harvest.planning.fast_collision import FastArm, FastCheckerConfig, FastScene, HitKind, check_many
+from harvest.planning.arm_model import ArmModel
+from harvest.planning.rail import world_T_base
+from harvest.planning.fast_collision import FastArm, FastCheckerConfig, HitKind, check_many
+from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration
 from harvest.planning.kinematics import harvest_poses
 from harvest.planning.types import GoalConfiguration, GoalStatus
@@ -123,7 +125,7 @@ class GoalSearch:
         self.arm = arm
         self.config = config if config is not None else GoalSearchConfig()
         self.fast_arm = fast_arm if fast_arm is not None else FastArm.build(arm, self.config.checker.octree)
-        self.fast_scene = FastScene.from_scene(scene, self.config.checker.group_size)
+        self.fast_scene = FastScene.from_scene(scene, self.config.checker.grid_cell_m)
         self.scene = scene
         self.home = home_configuration(arm)
 

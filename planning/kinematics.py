@@ -14,7 +14,8 @@ import numpy as np
 import pinocchio as pin
 
 from harvest.mapping.types import FruitPrimitive
-from harvest.planning.crops_arm import ArmModel, ArmWorkspace, fk, world_T_base
+from harvest.planning.arm_model import ArmModel, ArmWorkspace, fk
+from harvest.planning.rail import world_T_base
 
 __all__ = ["IkConfig", "IkResult", "jacobian", "approach_axis", "harvest_pose", "harvest_poses", "solve_ik", "pose_error",
            "position_ik_towards"]

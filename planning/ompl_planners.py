@@ -1,4 +1,4 @@
-"""Joint-space path planning with OMPL's RRT-Connect, the bi-RRT of Bac 2015 §2.3.3.
+"""OMPL's own planners on the arm's joint space: RRT-Connect (the bi-RRT of Bac 2015 §2.3.3), RRT and KPIECE.
 
 The configuration space is ``ob.RealVectorStateSpace(n)`` bounded by the joint limits; state validity is
 a plain Python function calling the collision checker; OMPL's motion validator checks segments at about
@@ -13,17 +13,18 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
 from harvest.core.header import Header
 from harvest.planning.collision import CollisionChecker
-from harvest.planning.crops_arm import ArmModel
+from harvest.planning.arm_model import ArmModel
+from harvest.planning.ompl_setup import joint_space_setup, set_ompl_seed, state_array
+from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.smoothing import shortcut
 from harvest.planning.types import PlanResult, PlanStatus
 
-__all__ = ["PlannerConfig", "OMPL_BASELINES", "plan_rrt_connect", "jaic", "path_length", "set_ompl_seed"]
+__all__ = ["PlannerConfig", "OMPL_BASELINES", "plan_rrt_connect"]
 
 #: OMPL planners usable as baselines on the same checker (Chen 2023 §3.2 compares RRT, RRT-Connect, KPIECE).
 OMPL_BASELINES = {"rrt_connect": og.RRTConnect, "rrt": og.RRT, "kpiece": og.KPIECE1}
@@ -68,71 +69,6 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.simplify_time_s: must be >= 0, got {self.simplify_time_s}")
         if self.range < 0:
             raise ValueError(f"PlannerConfig.range: must be >= 0, got {self.range}")
-
-
-def path_length(path: np.ndarray) -> float:
-    """Σ‖q_i − q_{i−1}‖₂ over the waypoints of ``path`` (K, n)."""
-    path = np.asarray(path, dtype=float)
-    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) if len(path) > 1 else 0.0
-
-
-def jaic(path: np.ndarray) -> float:
-    """Joint-angle-inverse-change, Bac 2015 Eq. 5: Σ_j |x_1j − x_Vj| / Σ_i Σ_j |x_{i−1,j} − x_ij|.
-
-    1 for a straight joint-space path, smaller for detours; 0 when the path does not move.
-    """
-    path = np.asarray(path, dtype=float)
-    if len(path) < 2:
-        return 0.0
-    travelled = float(np.abs(np.diff(path, axis=0)).sum())
-    if travelled <= 0.0:
-        return 0.0
-    return float(np.abs(path[-1] - path[0]).sum()) / travelled
-
-
-def set_ompl_seed(seed: int) -> None:
-    """Seed OMPL's global seed generator: RNGs created afterwards (planner, sampler, simplifier) are
-    deterministic. OMPL logs an error when some RNG already exists; the reseed works anyway (checked
-    with ompl 2.0.1), so the message is silenced."""
-    if not 0 < seed < 2**32:
-        raise ValueError(f"OMPL seed must be in [1, 2**32), got {seed}")
-    level = ou.getLogLevel()
-    ou.setLogLevel(ou.LOG_NONE)
-    try:
-        ou.RNG.setSeed(int(seed))
-    finally:
-        ou.setLogLevel(level)
-
-
-def _state_to_array(state: ob.State, n: int) -> np.ndarray:
-    return np.fromiter((state[i] for i in range(n)), dtype=float, count=n)
-
-
-def joint_space_setup(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
-                      motion_resolution: float) -> og.SimpleSetup:
-    """An OMPL SimpleSetup over the arm's joint box with ``checker`` as validity checker and the
-    start/goal set; edges are checked every ``motion_resolution`` of joint-space distance."""
-    n = arm.nq
-    space = ob.RealVectorStateSpace(n)
-    bounds = ob.RealVectorBounds(n)
-    for j in range(n):
-        bounds.setLow(j, float(arm.lower[j]))
-        bounds.setHigh(j, float(arm.upper[j]))
-    space.setBounds(bounds)
-    # OMPL checks edges at this fraction of the space's extent: a fixed joint-space step.
-    space.setLongestValidSegmentFraction(motion_resolution / space.getMaximumExtent())
-    ss = og.SimpleSetup(space)
-
-    def is_valid(state: ob.State) -> bool:
-        return checker.is_free(_state_to_array(state, n))
-
-    ss.setStateValidityChecker(is_valid)
-    s, g = space.allocState(), space.allocState()
-    for j in range(n):
-        s[j] = float(start[j])
-        g[j] = float(goal[j])
-    ss.setStartAndGoalStates(s, g)
-    return ss
 
 
 def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,
@@ -192,7 +128,7 @@ def plan_rrt_connect(arm: ArmModel, checker: CollisionChecker, start: np.ndarray
         path_ompl = ss.getSolutionPath()
     finally:
         ou.setLogLevel(level)
-    path = np.array([_state_to_array(path_ompl.getState(i), n) for i in range(path_ompl.getStateCount())])
+    path = np.array([state_array(path_ompl.getState(i), n) for i in range(path_ompl.getStateCount())])
     # OMPL copies the exact start and goal states; pin them anyway against float round trips.
     path[0], path[-1] = start, goal
     if cfg.simplify and cfg.smoother == "shortcut":

@@ -12,17 +12,17 @@ from typing import Callable
 
 import numpy as np
 from ompl import base as ob
-from ompl import geometric as og
 from ompl import util as ou
 
 from harvest.core.header import Header
 from harvest.planning.collision import CollisionChecker
-from harvest.planning.crops_arm import ArmModel, make_workspace
-from harvest.planning.ompl_planners import jaic, joint_space_setup, path_length
+from harvest.planning.arm_model import ArmModel, make_workspace
+from harvest.planning.ompl_setup import joint_space_setup, path_array
+from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.smoothing import shortcut
 from harvest.planning.types import PlanResult, PlanStatus
 
-__all__ = ["PythonPlanner", "RunSettings", "plan_with", "path_array", "state_of"]
+__all__ = ["PythonPlanner", "RunSettings", "plan_with"]
 
 
 class PythonPlanner(ob.Planner):
@@ -66,19 +66,6 @@ class RunSettings:
     final_check_resolution: float
     simplify: bool
     shortcut_attempts: int
-
-
-def state_of(si: ob.SpaceInformation, q: np.ndarray):
-    """A fresh OMPL state holding ``q``."""
-    s = si.allocState()
-    for i, v in enumerate(q):
-        s[i] = float(v)
-    return s
-
-
-def path_array(p: og.PathGeometric, n: int) -> np.ndarray:
-    """(K, n) waypoints of an OMPL geometric path."""
-    return np.array([[p.getState(i)[j] for j in range(n)] for i in range(p.getStateCount())])
 
 
 def plan_with(make_planner: Callable[[ob.SpaceInformation], PythonPlanner], arm: ArmModel, checker: CollisionChecker,

@@ -29,14 +29,14 @@ from ompl import base as ob
 from ompl import geometric as og
 
 from harvest.planning.collision import CollisionChecker
-from harvest.planning.crops_arm import ArmModel, fk, make_workspace
+from harvest.planning.arm_model import ArmModel
 from harvest.planning.kinematics import fk_tcp_position, position_ik_towards
-from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with, state_of
+from harvest.planning.ompl_setup import state_of
+from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with
 from harvest.planning.smoothing import segment_free_batched
 from harvest.planning.types import PlanResult
 
-__all__ = ["RegionGuidedConfig", "WorkspaceGrid", "RegionGuidedPlanner", "plan_region_guided",
-           "tcp_path_length"]
+__all__ = ["RegionGuidedConfig", "WorkspaceGrid", "RegionGuidedPlanner", "plan_region_guided"]
 
 log = logging.getLogger(__name__)
 
@@ -375,20 +375,6 @@ class RegionGuidedPlanner(PythonPlanner):
             path.append(state_of(self.si_, rm.q[v]))
         pdef.addSolutionPath(path)
         return ob.PlannerStatus(ob.PlannerStatus.EXACT_SOLUTION)
-
-
-def tcp_path_length(arm: ArmModel, path: np.ndarray, resolution: float = 0.02) -> float:
-    """End-effector Cartesian path length (m) along the joint path, interpolated (Chen 2023 §3.2 quality)."""
-    ws = make_workspace(arm)
-    total, last = 0.0, None
-    for a, b in zip(path[:-1], path[1:]):
-        steps = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
-        for s in np.linspace(0.0, 1.0, steps + 1)[(0 if last is None else 1):]:
-            p = fk(arm, ws, a + s * (b - a))[:3, 3]
-            if last is not None:
-                total += float(np.linalg.norm(p - last))
-            last = p
-    return total
 
 
 def plan_region_guided(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal: np.ndarray,

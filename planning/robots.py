@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from harvest.planning.crops_arm import ArmModel, LinkBox, build_crops_arm
+from harvest.planning.arm_model import ArmModel, LinkBox
+from harvest.planning.crops_arm import build_crops_arm
 
 __all__ = ["PprrConfig", "build_pprr_arm", "UrdfArmConfig", "load_urdf_arm", "example_urdf_path", "build_robot",
            "ROBOT_NAMES", "UnknownRobot"]

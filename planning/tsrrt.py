@@ -20,9 +20,10 @@ from ompl import base as ob
 from ompl import geometric as og
 
 from harvest.planning.collision import CollisionChecker
-from harvest.planning.crops_arm import ArmModel
+from harvest.planning.arm_model import ArmModel
 from harvest.planning.kinematics import fk_tcp_position, position_ik_towards
-from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with, state_of
+from harvest.planning.ompl_setup import state_of
+from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with
 from harvest.planning.smoothing import segment_free_batched
 from harvest.planning.types import PlanResult
 

@@ -10,14 +10,11 @@ from typing import Any
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
-from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
-from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message
 
@@ -27,7 +24,9 @@ from harvest.control.types import JointState
 from harvest.mapping.collision_scene import cylinder_pose_along
 from harvest.mapping.types import ObstacleMap
 from harvest.perception.types import LabelledCloud, RgbdFrame
-from harvest.planning.crops_arm import build_crops_arm, link_poses, make_workspace, world_T_base
+from harvest.planning.arm_model import link_poses, make_workspace
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.rail import world_T_base
 
 ARM_BASE_FRAME = "arm_base"
 

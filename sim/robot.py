@@ -6,22 +6,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.control.joint_trajectory_controller import ControllerConfig, JointLimits, JointTrajectoryController
-from harvest.planning.crops_arm import ArmModel, build_crops_arm
+from harvest.planning.arm_model import ArmModel
+from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
+from harvest.planning.rail import RAIL_JOINTS, RailConfig
 from harvest.sim.joint_driver import JointFault, SimDriverConfig, SimulatedJointDriver
-
-RAIL_JOINTS = ("rail",)
-
-
-@dataclass(frozen=True, slots=True)
-class RailConfig:
-    """The platform on the heating-pipe rail (Bac 2015 §2.1). Limits are assumptions for a 10 m row."""
-
-    lower_m: float = -2.0
-    upper_m: float = 10.0
-    velocity_m_s: float = 0.3
-    acceleration_m_s2: float = 0.5
-    initial_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,7 +2,6 @@
 import threading
 
 import numpy as np
-import pytest
 
 from harvest.control.joint_trajectory_controller import JointLimits, JointTrajectoryController
 from harvest.control.time_parameterisation import time_parameterise

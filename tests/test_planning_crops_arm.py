@@ -3,7 +3,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from harvest.planning.crops_arm import ArmConfig, build_crops_arm, dh_fk, fk, frame_pose, link_poses, make_workspace, world_T_base
+from harvest.planning.arm_model import fk, frame_pose, link_poses, make_workspace
+from harvest.planning.crops_arm import ArmConfig, build_crops_arm, dh_fk
+from harvest.planning.rail import world_T_base
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,10 @@ import pytest
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.planning.chain import chain_of, fk_batch
 from harvest.planning.collision import FclChecker
-from harvest.planning.crops_arm import build_crops_arm, dh_fk, world_T_base
-from harvest.planning.fast_collision import FastArm, FastChecker, FastScene, HitKind, check_many
+from harvest.planning.crops_arm import build_crops_arm, dh_fk
+from harvest.planning.rail import world_T_base
+from harvest.planning.fast_collision import FastArm, FastChecker, HitKind, check_many
+from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration
 from harvest.mapping.types import ObstacleMap
 from harvest.core.header import Header
@@ -151,7 +153,8 @@ def _plain_descent_source():
 def test_pruned_self_descent_equals_bac_sphere_descent(arm, rng):
     """The node-box pruning of the self-collision descent never changes its verdict (no work cap)."""
     from harvest.planning.chain import joint_poses, _mul
-    from harvest.planning.fast_collision import _EPS, _boxes_touch, _obb_separated
+    from harvest.planning.fast_collision import _EPS
+    from harvest.planning.fast_kernels import _boxes_touch, _obb_separated
 
     fa = FastArm.build(arm)
     ch = fa.chain

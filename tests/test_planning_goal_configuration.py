@@ -6,7 +6,9 @@ from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import CylinderChain, ObstacleMap
 from harvest.perception.types import Label
 from harvest.planning.collision import FclChecker
-from harvest.planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
+from harvest.planning.arm_model import fk, link_poses, make_workspace
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.rail import world_T_base
 from harvest.planning.goal_configuration import GoalConfig, find_goal, home_configuration
 from harvest.planning.kinematics import IkConfig, harvest_pose, pose_error
 from harvest.planning.types import GoalStatus

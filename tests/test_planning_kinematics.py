@@ -2,7 +2,9 @@
 import numpy as np
 import pytest
 
-from harvest.planning.crops_arm import build_crops_arm, fk, link_poses, make_workspace, world_T_base
+from harvest.planning.arm_model import fk, link_poses, make_workspace
+from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.rail import world_T_base
 from harvest.planning.kinematics import IkConfig, approach_axis, harvest_pose, harvest_poses, jacobian, pose_error, solve_ik
 from test_planning_scenes import make_row
 

@@ -6,7 +6,8 @@ from harvest.mapping.collision_scene import CollisionScene
 from harvest.planning.collision import FclChecker, interpolate_segment
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import find_goal, home_configuration
-from harvest.planning.ompl_planners import PlannerConfig, jaic, path_length, plan_rrt_connect
+from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
+from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.types import GoalStatus, PlanStatus
 from test_planning_scenes import make_row
 

@@ -4,7 +4,8 @@ import pytest
 
 from harvest.planning.collision import FclChecker
 from harvest.planning.fast_collision import FastChecker
-from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided, tcp_path_length
+from harvest.planning.path_metrics import tcp_path_length
+from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided
 from harvest.planning.types import PlanStatus
 from planning_problems import blocked_problem
 
