@@ -14,7 +14,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from harvest.bridge.controller_node import ControllerNode
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
 from harvest.recordings.foxglove_views import FoxgloveViews
 from harvest.recordings.recorder import McapRecorder
 from harvest.bridge.bus import Bus
@@ -121,37 +121,3 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
             pipeline = HarvestPipeline(bus, world.capture, rng, config.pipeline)
             scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
     return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start)
-
-
-def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
-                progress: Callable[[str], None]) -> tuple[ScanOutcome, list[FruitOutcome]]:
-    """Scan the row segment, then harvest up to ``fruit_limit`` mapped fruit (0 = all) in rail order."""
-    from harvest.planning.warmup import warm_up
-
-    # Load the compiled planning kernels first, so the per-fruit times below are the planners' own.
-    progress(f"planning kernels loaded ({warm_up():.1f} s)")
-    progress(f"scanning the row ({x_range[0]:.2f}..{x_range[1]:.2f} m)")
-    scan = pipeline.scan(x_range)
-    progress(f"scan: {scan.frames} frames, {scan.points} points, perception {scan.perception_ms:.0f} ms/frame, "
-             f"mapping {scan.mapping_ms:.0f} ms: {len(scan.obstacle_map.fruit)} fruit, "
-             f"{len(scan.obstacle_map.stems)} stems mapped")
-    targets = sorted(scan.obstacle_map.fruit, key=lambda f: f.centre[0])
-    targets = targets[:fruit_limit] if fruit_limit > 0 else targets
-    outcomes = []
-    for i, fruit in enumerate(targets):
-        out = pipeline.harvest(scan.obstacle_map, fruit)
-        outcomes.append(out)
-        progress(describe(i, len(targets), out))
-    return scan, outcomes
-
-
-def describe(i: int, n: int, f: FruitOutcome) -> str:
-    head = f"fruit {i + 1}/{n} ({f.side}, x={f.centre[0]:.2f} z={f.centre[2]:.2f} m):"
-    parts = [f"goal {'found' if f.goal_found else 'NOT found'} ({f.goal_ms:.0f} ms)"]
-    if f.goal_found:
-        parts.append(f"path {'found' if f.path_found else 'NOT found'} ({f.plan_ms:.0f} ms)")
-    if f.path_found:
-        parts.append(f"{'executed' if f.executed else 'NOT executed'} ({f.execute_s:.1f} s motion, "
-                     f"final error {1e3 * f.final_error:.2f} mm|mrad)")
-    text = f"{head} " + ", ".join(parts)
-    return text + (f" — {f.reason}" if f.reason else "")

@@ -1,8 +1,10 @@
 """The harvest job, stage by stage, with every boundary message published on Zenoh and recorded.
 
 scan (rail moves, camera frames) → perception (labelled clouds) → mapping (ObstacleMap) → per fruit:
-target → goal configuration → path (OMPL RRT-Connect) → timed trajectory → rail and arm controllers
-over Zenoh → return to home. Stages are plain library calls; this module only wires them together.
+target → goal configuration (Bac 2015) → path (the region-guided planner of Chen 2023, RRT-Connect on a
+time-out) → timed trajectory → rail and arm controllers over Zenoh → return to home. Stages are plain
+library calls; this module only wires them together. It is the deployment path: it never imports
+``harvest.sim`` (the demo hands it a simulated camera; a robot, a camera node).
 """
 from __future__ import annotations
 
@@ -40,6 +42,10 @@ from harvest.planning.rail import RAIL_JOINTS, RailConfig
 from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 
 log = logging.getLogger(__name__)
+
+#: Per-joint step (rad or m) of the FCL reference check of every planned path, the planners' own step.
+FCL_CHECK_RESOLUTION = 0.01
+
 
 @dataclass(frozen=True, slots=True)
 class PipelineConfig:
@@ -81,6 +87,16 @@ class FruitOutcome:
     goal: GoalConfiguration | None = None
 
 
+@dataclass(frozen=True)
+class MapCollision:
+    """One map's collision world: the FCL scene, the goal search over it (which owns the fast checker's arm
+    and scene arrays) and the FCL reference checker, retargeted per fruit."""
+
+    scene: CollisionScene
+    search: GoalSearch
+    fcl: FclChecker
+
+
 @dataclass(frozen=True, slots=True)
 class ScanOutcome:
     frames: int
@@ -112,8 +128,8 @@ class HarvestPipeline:
         self.rail_client = ControllerClient(bus, "rail", config.robot)
         self.home = home_configuration(self.arm)
         self._goal_numbers = itertools.count(1)   # goal ids are deterministic, so replays compare
-        self._search_for: ObstacleMap | None = None
-        self._search: tuple[CollisionScene, GoalSearch] | None = None
+        self._world_for: ObstacleMap | None = None
+        self._world: MapCollision | None = None
 
     # ------------------------------------------------------------------ motion through the controllers
     def _execute(self, client: ControllerClient, path: np.ndarray, names: tuple[str, ...],
@@ -168,13 +184,17 @@ class HarvestPipeline:
                            1e3 * map_s, omap)
 
     # ------------------------------------------------------------------ planning and execution per fruit
-    def _goal_search(self, omap: ObstacleMap) -> tuple[CollisionScene, GoalSearch]:
-        """The collision scene and goal search of a map, built once per map."""
-        if self._search_for is not omap:
-            scene = CollisionScene(omap, self.config.scene)
-            self._search = (scene, GoalSearch(self.arm, scene, self.config.goal_search))
-            self._search_for = omap
-        return self._search
+    def collision_world(self, omap: ObstacleMap) -> "MapCollision":
+        """The collision scene, the goal search (its sphere octrees and scene grid) and the FCL reference of a
+        map: built once per map and shared by every fruit of it; each fruit only names itself as the target."""
+        if self._world_for is not omap:
+            c = self.config
+            scene = CollisionScene(omap, c.scene)
+            search = GoalSearch(self.arm, scene, c.goal_search)
+            self._world = MapCollision(scene, search, FclChecker(self.arm, scene, 0.0))
+            self._world_for = omap
+        assert self._world is not None
+        return self._world
 
     def _plan_with(self, planner: str, checker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         c = self.config
@@ -201,9 +221,9 @@ class HarvestPipeline:
         base = dict(instance=fruit.instance, side=fruit.side.name.lower(),
                     centre=tuple(round(float(v), 4) for v in fruit.centre))
         self.bus.publish(keys.target(c.robot), HarvestTarget(Header(time.time_ns(), "world"), fruit))
-        _, search = self._goal_search(omap)   # built once per map (sphere octrees, scene grid): not goal time
+        world = self.collision_world(omap)   # built once per map (sphere octrees, scene grid): not goal time
         t0 = time.perf_counter()
-        goal = search.search(fruit, self.rng, start=self.home, stamp_ns=time.time_ns()).goal
+        goal = world.search.search(fruit, self.rng, start=self.home, stamp_ns=time.time_ns()).goal
         goal_ms = 1e3 * (time.perf_counter() - t0)
         self.bus.publish(keys.goal(c.robot), goal)
         if goal.status is not GoalStatus.FOUND:
@@ -216,17 +236,16 @@ class HarvestPipeline:
         # Bac 2015 §2.3.2 leaves the target fruit out of the goal check; the end effector must reach it,
         # so the path is planned without it too (every other fruit, stem and wire stays an obstacle).
         # Planning runs on the fast conservative checker; FCL, the reference, checks the result densely.
-        plan_scene = CollisionScene(omap, c.scene, exclude_fruit=fruit.instance)
-        _, search = self._goal_search(omap)
-        checker = FastChecker(self.arm, plan_scene, goal.rail_position, search.config.checker,
-                              fast_arm=search.fast_arm)
+        checker = FastChecker(self.arm, world.scene, goal.rail_position, world.search.config.checker,
+                              fast_arm=world.search.fast_arm, fast_scene=world.search.fast_scene,
+                              skip_fruit=fruit.instance)
+        world.fcl.retarget(goal.rail_position, exclude_fruit=fruit.instance)
         t0 = time.perf_counter()
         plan = self.plan(checker, start, goal.q)
-        if plan.status is PlanStatus.SUCCESS and \
-                not FclChecker(self.arm, plan_scene, goal.rail_position).path_free(plan.path, 0.01):
+        if plan.status is PlanStatus.SUCCESS and not world.fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
             plan = PlanResult(plan.header, PlanStatus.INVALID_PATH, plan.joint_names, np.empty((0, self.arm.nq)),
                               plan.rail_position, plan.planning_time_s, 0.0, 0.0,
-                              "the path failed the FCL reference check at 0.01 per joint")
+                              f"the path failed the FCL reference check at {FCL_CHECK_RESOLUTION} per joint")
         plan_ms = 1e3 * (time.perf_counter() - t0)
         self.bus.publish(keys.plan(c.robot), plan)
         if plan.status is not PlanStatus.SUCCESS:
@@ -251,3 +270,37 @@ class HarvestPipeline:
                             plan_ms=plan_ms, execute_s=traj.duration_s,
                             rail_position=goal.rail_position, final_error=final_error, reason=reason,
                             trajectory=traj, arm_goal_id=result.goal_id, goal=goal)
+
+
+def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
+                progress: Callable[[str], None]) -> tuple[ScanOutcome, list[FruitOutcome]]:
+    """Scan the row segment, then harvest up to ``fruit_limit`` mapped fruit (0 = all) in rail order."""
+    from harvest.planning.warmup import warm_up   # the numba kernels' disk cache: compile or load once
+
+    # Load the compiled planning kernels first, so the per-fruit times below are the planners' own.
+    progress(f"planning kernels loaded ({warm_up():.1f} s)")
+    progress(f"scanning the row ({x_range[0]:.2f}..{x_range[1]:.2f} m)")
+    scan = pipeline.scan(x_range)
+    progress(f"scan: {scan.frames} frames, {scan.points} points, perception {scan.perception_ms:.0f} ms/frame, "
+             f"mapping {scan.mapping_ms:.0f} ms: {len(scan.obstacle_map.fruit)} fruit, "
+             f"{len(scan.obstacle_map.stems)} stems mapped")
+    targets = sorted(scan.obstacle_map.fruit, key=lambda f: f.centre[0])
+    targets = targets[:fruit_limit] if fruit_limit > 0 else targets
+    outcomes = []
+    for i, fruit in enumerate(targets):
+        out = pipeline.harvest(scan.obstacle_map, fruit)
+        outcomes.append(out)
+        progress(describe(i, len(targets), out))
+    return scan, outcomes
+
+
+def describe(i: int, n: int, f: FruitOutcome) -> str:
+    head = f"fruit {i + 1}/{n} ({f.side}, x={f.centre[0]:.2f} z={f.centre[2]:.2f} m):"
+    parts = [f"goal {'found' if f.goal_found else 'NOT found'} ({f.goal_ms:.0f} ms)"]
+    if f.goal_found:
+        parts.append(f"path {'found' if f.path_found else 'NOT found'} ({f.plan_ms:.0f} ms)")
+    if f.path_found:
+        parts.append(f"{'executed' if f.executed else 'NOT executed'} ({f.execute_s:.1f} s motion, "
+                     f"final error {1e3 * f.final_error:.2f} mm|mrad)")
+    text = f"{head} " + ", ".join(parts)
+    return text + (f" — {f.reason}" if f.reason else "")

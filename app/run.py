@@ -9,9 +9,8 @@ from typing import Callable
 import numpy as np
 
 from harvest.bridge.camera_node import ZenohCamera
-from harvest.app.demo import harvest_row
 from harvest.recordings.foxglove_views import FoxgloveViews
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
 from harvest.recordings.recorder import McapRecorder
 from harvest.bridge.bus import Bus
 

@@ -165,5 +165,10 @@ class CollisionScene:
         except KeyError:
             raise KeyError(f"geometry {geom!r} is not part of this collision scene") from None
 
+    def geometry_ids(self, label: Label, instance: int) -> frozenset[int]:
+        """``id()`` of the FCL geometries that stand for one obstacle (e.g. a fruit to ignore in a check)."""
+        return frozenset(id(g) for g in self._geoms
+                         if self._ids[id(g)].label == label and self._ids[id(g)].instance == instance)
+
     def obstacle_ids(self) -> tuple[ObstacleId, ...]:
         return tuple(self._ids[id(g)] for g in self._geoms)

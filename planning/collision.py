@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 
 from harvest.mapping.collision_scene import CollisionScene, ObstacleId
+from harvest.perception.types import Label
 from harvest.planning.arm_model import ArmModel
 from harvest.planning.rail import world_T_base
 
@@ -131,21 +132,21 @@ class CollisionChecker(abc.ABC):
 
 
 class FclChecker(CollisionChecker):
-    """FCL reference checker: the arm's link boxes at a rail position against a CollisionScene.
+    """FCL reference checker: the arm's link boxes at a rail position against a CollisionScene, ignoring the
+    fruit ``exclude_fruit`` (the harvest target) if given.
 
     Not thread-safe (it owns a pinocchio Data and FCL objects that it moves); make one per thread.
     """
 
-    def __init__(self, arm: ArmModel, scene: CollisionScene, rail_position: float, self_collision: bool = True):
+    def __init__(self, arm: ArmModel, scene: CollisionScene, rail_position: float, self_collision: bool = True,
+                 exclude_fruit: int | None = None):
         self.arm = arm
         self.scene = scene
-        self.rail_position = float(rail_position)
         self.self_collision = self_collision
-        self.world_T_base = world_T_base(self.rail_position)
         # A private copy of the model, mounted at the rail position and with one frame per link box, so
         # that pinocchio returns world_T_box directly (no per-box numpy products on the hot path).
         model = pin.Model(arm.model)
-        model.jointPlacements[1] = pin.SE3(self.world_T_base) * model.jointPlacements[1]
+        self._first_placement = pin.SE3(model.jointPlacements[1])
         self._box_frames = [
             model.addFrame(pin.Frame(f"{b.name}_box", b.joint_id, model.getFrameId(f"link{b.link}"),
                                      pin.SE3(b.joint_T_box), pin.FrameType.OP_FRAME))
@@ -162,6 +163,17 @@ class FclChecker(CollisionChecker):
         self._pair_reach = radii[self._pair_i] + radii[self._pair_j]   # bounding-sphere pre-filter
         self._request = fcl.CollisionRequest(num_max_contacts=1)
         self.n_checks = 0
+        self.retarget(rail_position, exclude_fruit)
+
+    def retarget(self, rail_position: float, exclude_fruit: int | None = None) -> None:
+        """Mount the arm at another rail position and ignore another fruit instance (the harvest target),
+        keeping the scene, the model copy and the FCL boxes: one checker serves every fruit of a map."""
+        self.rail_position = float(rail_position)
+        self.world_T_base = world_T_base(self.rail_position)
+        self._model.jointPlacements[1] = pin.SE3(self.world_T_base) * self._first_placement
+        self.excluded_fruit = exclude_fruit
+        self._skip = self.scene.geometry_ids(Label.FRUIT, exclude_fruit) if exclude_fruit is not None else frozenset()
+        self._first_contact = _FirstContact(self._skip)
 
     def _pose_links(self, q: np.ndarray) -> np.ndarray:
         """Move the FCL boxes to configuration q; return the box centres (L, 3) in the world."""
@@ -184,12 +196,21 @@ class FclChecker(CollisionChecker):
         self.n_checks += 1
         centres = self._pose_links(q)
         request = self._request
-        data = fcl.CollisionData(request, fcl.CollisionResult())
         manager = self.scene.manager
-        for obj in self._objs:
-            manager.collide(obj, data, _stop_at_first)
-            if data.result.is_collision:
-                return False
+        if self._skip:
+            first = self._first_contact
+            first.hit = False
+            data = fcl.CollisionData(request, fcl.CollisionResult())
+            for obj in self._objs:
+                manager.collide(obj, data, first.callback)   # python-fcl wants a function or method
+                if first.hit:
+                    return False
+        else:
+            data = fcl.CollisionData(request, fcl.CollisionResult())
+            for obj in self._objs:
+                manager.collide(obj, data, _stop_at_first)
+                if data.result.is_collision:
+                    return False
         if self.self_collision:
             objs, pi, pj = self._objs, self._pair_i, self._pair_j
             for k in self._near_pairs(centres):
@@ -207,7 +228,10 @@ class FclChecker(CollisionChecker):
             self.scene.manager.collide(obj, data, _collect_all)
             seen: set[ObstacleId] = set()
             for c in data.result.contacts:
-                oid = self.scene.identify(c.o1 if self.scene.owns(c.o1) else c.o2)
+                geom = c.o1 if self.scene.owns(c.o1) else c.o2
+                if id(geom) in self._skip:
+                    continue
+                oid = self.scene.identify(geom)
                 if oid not in seen:
                     seen.add(oid)
                     env.append(EnvironmentContact(box.name, oid))
@@ -228,6 +252,25 @@ def _stop_at_first(o1: fcl.CollisionObject, o2: fcl.CollisionObject, data: fcl.C
     fcl.collide(o1, o2, data.request, data.result)
     data.done = data.result.is_collision
     return data.done
+
+
+class _FirstContact:
+    """Broad-phase callback that stops at the first contact with an obstacle not in ``skip`` (geometry ids)."""
+
+    __slots__ = ("skip", "hit")
+
+    def __init__(self, skip: frozenset[int]):
+        self.skip = skip
+        self.hit = False
+
+    def callback(self, o1: fcl.CollisionObject, o2: fcl.CollisionObject, data: fcl.CollisionData) -> bool:
+        if self.hit:
+            return True
+        result = fcl.CollisionResult()
+        if fcl.collide(o1, o2, data.request, result):
+            skip = self.skip
+            self.hit = any(id(c.o1) not in skip and id(c.o2) not in skip for c in result.contacts)
+        return self.hit
 
 
 def _collect_all(o1: fcl.CollisionObject, o2: fcl.CollisionObject, data: fcl.CollisionData) -> bool:

@@ -82,3 +82,32 @@ def test_segment_free(arm):
     assert len(qs) == 31 and np.all(np.abs(np.diff(qs, axis=0)) <= 0.01 + 1e-12)
     np.testing.assert_array_equal(qs[0], q_a)
     np.testing.assert_array_equal(qs[-1], q_c)
+
+
+def test_ignoring_the_target_fruit_equals_a_scene_without_it(arm, rng):
+    """One scene per map: FCL and the fast checker told to ignore the target decide as a scene built without it."""
+    from harvest.planning.fast_collision import FastChecker
+    from harvest.sim.crop_row import CropRowConfig, generate_crop_row
+
+    row = generate_crop_row(CropRowConfig(n_fruit=6), np.random.default_rng(0))
+    omap, fruit = row.as_obstacle_map(), row.fruit[3]
+    full, without = CollisionScene(omap), CollisionScene(omap, exclude_fruit=fruit.instance)
+    rail = float(fruit.centre[0] - 0.55)
+    fcl_skip = FclChecker(arm, full, rail + 0.3)
+    fcl_skip.retarget(rail, exclude_fruit=fruit.instance)     # one checker, retargeted per fruit
+    fcl_ref = FclChecker(arm, without, rail)
+    fast_skip = FastChecker(arm, full, rail, skip_fruit=fruit.instance)
+    fast_ref = FastChecker(arm, without, rail)
+    # Configurations whose end effector is near the target, so that it matters.
+    qs = rng.uniform(arm.lower, arm.upper, (3000, 9))
+    tcp = np.array([(world_T_base(rail) @ link_poses(arm, make_workspace(arm), q)[-1])[:3, 3] for q in qs])
+    near = qs[np.linalg.norm(tcp - fruit.centre, axis=1) < 0.3][:300]
+    assert len(near) >= 50
+    hits_target = 0
+    for q in near:
+        assert fcl_skip.is_free(q) == fcl_ref.is_free(q)
+        assert {str(c) for c in fcl_skip.check(q).environment} == {str(c) for c in fcl_ref.check(q).environment}
+        hits_target += any(c.obstacle.label == Label.FRUIT and c.obstacle.instance == fruit.instance
+                           for c in FclChecker(arm, full, rail).check(q).environment)
+    np.testing.assert_array_equal(fast_skip.check_batch(near), fast_ref.check_batch(near))
+    assert hits_target >= 5, "the sample must touch the target for the test to mean anything"
