@@ -7,6 +7,7 @@ state at ``idle_state_hz`` so a client can learn where the hardware is.
 """
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -20,6 +21,10 @@ from harvest.control.types import (ControllerCancel, ControllerFeedback, Control
 from harvest.core.header import Header
 
 log = logging.getLogger(__name__)
+
+#: The client keeps the latest feedback messages only (a 100 Hz controller would otherwise grow the list
+#: without bound over a day of harvesting).
+FEEDBACK_KEPT = 256
 
 
 class ControllerNode:
@@ -113,7 +118,7 @@ class ControllerClient:
         self._lock = threading.Lock()
         self._state: JointState | None = None
         self._state_event = threading.Event()
-        self.feedback: list[ControllerFeedback] = []
+        self.feedback: collections.deque[ControllerFeedback] = collections.deque(maxlen=FEEDBACK_KEPT)
         bus.subscribe(self.keys.result, self._on_result)
         bus.subscribe(self.keys.state, self._on_state)
         bus.subscribe(self.keys.feedback, self._on_feedback)

@@ -12,6 +12,7 @@ import numpy as np
 
 from harvest.mapping.fruit_geometry import azimuth_of, side_of_azimuth
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide
+from harvest.perception.geometry_fits import fit_circle_xy
 from harvest.perception.types import Label
 
 
@@ -27,16 +28,6 @@ class PrimitiveFitConfig:
     wire_radius_m: float = 0.0015
     wire_bin_m: float = 0.03                          # wire polyline: one vertex per height bin
     stem_search_radius_m: float = 0.12                 # a fruit further than this from every stem: no stem
-
-
-def fit_circle_xy(xy: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic (Kåsa) least-squares circle through 2-D points: (centre (2,), radius)."""
-    a = np.column_stack([2 * xy, np.ones(len(xy))])
-    b = np.sum(xy**2, axis=1)
-    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    centre = sol[:2]
-    radius = float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
-    return centre, radius
 
 
 def fit_stem(points: np.ndarray, instance: int, view_origin: np.ndarray, extra_radius: float,

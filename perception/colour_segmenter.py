@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from harvest.perception.clustering import voxel_dbscan
-from harvest.perception.geometry_fits import SphereFit, ransac_line, ransac_sphere
+from harvest.perception.geometry_fits import SphereFit, fit_circle_xy, ransac_line, ransac_sphere
 from harvest.perception.types import Label, LabelledCloud
 
 log = logging.getLogger(__name__)
@@ -265,10 +265,7 @@ def _vertical_cylinder(points: np.ndarray, free: np.ndarray, origin: np.ndarray,
     if band.sum() < 20:
         return None
     xy = q[band, :2]
-    a = np.column_stack([2 * xy, np.ones(len(xy))])
-    sol, *_ = np.linalg.lstsq(a, np.sum(xy ** 2, axis=1), rcond=None)
-    centre = sol[:2]
-    radius = float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
+    centre, radius = fit_circle_xy(xy)
     lo, hi = c.elongated_radius_range_m
     if not lo <= radius <= hi:
         return None

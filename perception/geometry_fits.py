@@ -1,4 +1,5 @@
-"""Robust shape fits used by segmentation: RANSAC near-vertical lines (stem axes) and spheres (fruit).
+"""Shape fits used by segmentation and mapping: RANSAC near-vertical lines (stem axes) and spheres (fruit),
+and the algebraic circle fit of horizontal cross-sections (fruit and cucumber widths).
 
 All vectorised over hypotheses; every random draw comes from the Generator passed in.
 """
@@ -142,3 +143,13 @@ def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tu
 def _dist(points: np.ndarray, c: np.ndarray) -> np.ndarray:
     d = points - c
     return np.sqrt(np.einsum("ij,ij->i", d, d))
+
+
+def fit_circle_xy(xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algebraic (Kåsa) least-squares circle through 2-D points: (centre (2,), radius)."""
+    a = np.column_stack([2 * xy, np.ones(len(xy))])
+    b = np.sum(xy**2, axis=1)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    centre = sol[:2]
+    radius = float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
+    return centre, radius

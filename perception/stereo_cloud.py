@@ -36,6 +36,12 @@ class StereoCloudConfig:
     depth_max_m: float = 2.5
     mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY   # the fastest of OpenCV's SGBM modes
 
+    def __post_init__(self):
+        # OpenCV's medianBlur takes 16-bit disparities only with a 3 or 5 pixel aperture.
+        if self.median_ksize not in (0, 3, 5):
+            raise ValueError(f"StereoCloudConfig.median_ksize: 0 (off), 3 or 5 (OpenCV's median of 16-bit "
+                             f"disparities), got {self.median_ksize}")
+
 
 @dataclass(frozen=True, slots=True)
 class _Rectification:
@@ -100,7 +106,7 @@ class StereoCloud:
         grey_r = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
         disp16 = self.matcher.compute(grey_l, grey_r)
         if c.median_ksize:
-            disp16 = cv2.medianBlur(disp16, c.median_ksize) if c.median_ksize <= 5 else disp16
+            disp16 = cv2.medianBlur(disp16, c.median_ksize)
         disp = disp16.astype(np.float32) / 16.0
         valid = (disp16 >= 16 * c.min_disparity) & (grey_l >= c.min_intensity)
         z = np.where(valid, rect.fx * rect.baseline / np.maximum(disp, 1e-3), 0.0)

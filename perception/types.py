@@ -88,7 +88,8 @@ class RgbdFrame:
 
 @dataclass(frozen=True, slots=True)
 class StereoFrame:
-    """A synchronised stereo pair; ``right_T_left`` is the extrinsic from the left to the right camera."""
+    """A synchronised stereo pair; each camera carries its pose, so the extrinsic from the left to the right
+    camera is ``right_camera.world_T_camera⁻¹ · left_camera.world_T_camera``."""
 
     header: Header
     left_camera: CameraModel

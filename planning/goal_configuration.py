@@ -4,7 +4,7 @@ The goal is an IK solution of the harvest pose at end-effector azimuth φ_EE tha
 among the free solutions the one nearest the start configuration is kept (the shortest joint move).
 Bac 2015 also uses a fixed start configuration, collision-free for all fruit: :func:`home_configuration`.
 :func:`find_goal` tries one azimuth at one rail position (any CollisionChecker, e.g. FCL); Bac's search
-over 13 or 36 azimuths × 8 robot positions, minimising φ_Dev (Eq. 1), is :mod:`planning.goal_search`.
+over 13 or 36 azimuths × 8 robot positions, minimising φ_Dev (Eq. 1), is :mod:`harvest.planning.goal_search`.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from harvest.planning.arm_model import ArmModel, make_workspace
 from harvest.planning.kinematics import IkConfig, harvest_pose, solve_ik
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
-__all__ = ["GoalConfig", "home_configuration", "find_goal"]
+__all__ = ["GoalConfig", "home_configuration", "find_goal", "phi_dev"]
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +31,12 @@ log = logging.getLogger(__name__)
 #: reaches past world y = 0.05 m, far from the row (stems at y ≈ 0.55–0.75 m).
 _HOME_Q1 = 0.0
 _HOME_DEG = (0.0, 120.0, -45.0, -15.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def phi_dev(phi_fruit: float | np.ndarray, phi_ee: float | np.ndarray) -> np.ndarray:
+    """Bac 2015 Eq. 1, φ_Dev = |φ_Fruit − φ_EE|, as the angular distance wrapped to [0, π] (rad)."""
+    d = np.mod(np.asarray(phi_fruit) - np.asarray(phi_ee) + np.pi, 2 * np.pi) - np.pi
+    return np.abs(d)
 
 
 def home_configuration(arm: ArmModel) -> np.ndarray:
@@ -73,12 +79,12 @@ def find_goal(arm: ArmModel, scene_checker: CollisionChecker, fruit: FruitPrimit
     cfg = config if config is not None else GoalConfig()
     q_start = home_configuration(arm) if start is None else np.asarray(start, dtype=float)
     header = Header(stamp_ns, "world")
-    phi_dev = abs(fruit.azimuth - cfg.phi_ee)
+    deviation = float(phi_dev(fruit.azimuth, cfg.phi_ee))
     target = harvest_pose(fruit, cfg.phi_ee, cfg.standoff)
     ik = solve_ik(arm, make_workspace(arm), target, rail_position, rng, cfg.ik, seeds=q_start[None, :])
 
     def result(status: GoalStatus, q: np.ndarray, reason: str) -> GoalConfiguration:
-        return GoalConfiguration(header, fruit.instance, status, q, cfg.phi_ee, phi_dev, float(rail_position), reason)
+        return GoalConfiguration(header, fruit.instance, status, q, cfg.phi_ee, deviation, float(rail_position), reason)
 
     if not ik.found:
         reason = (f"no IK solution for fruit {fruit.instance} at φ_EE={cfg.phi_ee:.3f} rad from rail "

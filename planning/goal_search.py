@@ -35,12 +35,12 @@ from harvest.planning.arm_model import ArmModel
 from harvest.planning.rail import world_T_base
 from harvest.planning.fast_collision import FastArm, FastCheckerConfig, HitKind, check_many
 from harvest.planning.fast_scene import FastScene
-from harvest.planning.goal_configuration import home_configuration
+from harvest.planning.goal_configuration import home_configuration, phi_dev
 from harvest.planning.kinematics import harvest_poses
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",
-           "GoalSearchResult", "GoalSearch", "phi_dev", "choose_position"]
+           "GoalSearchResult", "GoalSearch", "choose_position"]
 
 log = logging.getLogger(__name__)
 
@@ -49,12 +49,6 @@ CONSTRAINED_AZIMUTHS_DEG: tuple[float, ...] = tuple(float(a) for a in range(-60,
 FULL_AZIMUTHS_DEG: tuple[float, ...] = tuple(float(a) for a in range(0, 360, 10))
 #: Bac 2015 §4, Table 2, Fig. 8: eight robot positions 0, 0.1, …, 0.7 m.
 ROBOT_POSITIONS_M: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(8))
-
-
-def phi_dev(phi_fruit: float | np.ndarray, phi_ee: float | np.ndarray) -> np.ndarray:
-    """Bac 2015 Eq. 1, φ_Dev = |φ_Fruit − φ_EE|, as the angular distance wrapped to [0, π] (rad)."""
-    d = np.mod(np.asarray(phi_fruit) - np.asarray(phi_ee) + np.pi, 2 * np.pi) - np.pi
-    return np.abs(d)
 
 
 def choose_position(free_counts: np.ndarray, positions: np.ndarray, middle: tuple[float, float]) -> int:
@@ -87,11 +81,24 @@ class GoalSearchConfig:
     def __post_init__(self):
         if not self.azimuths_deg or not self.robot_positions_m:
             raise ValueError("GoalSearchConfig: need at least one azimuth and one robot position")
+        az = np.asarray(self.azimuths_deg, float)
+        if np.any(np.diff(az) <= 0) or az[-1] - az[0] >= 360.0:
+            raise ValueError(f"GoalSearchConfig.azimuths_deg: strictly increasing within one turn, got {self.azimuths_deg}")
         if self.n_seeds < 1:
             raise ValueError("GoalSearchConfig.n_seeds: must be >= 1")
 
     def rail_position(self, fruit_x: float, p_robot: float) -> float:
         return float(fruit_x - (self.rail_offset_at_p0_m - p_robot))
+
+    @property
+    def azimuths_circular(self) -> bool:
+        """Whether the azimuths go all the way round, so the last one neighbours the first (the full method's
+        0..350°, not the constrained −60..60°): the step from last to first is no wider than the others."""
+        az = np.asarray(self.azimuths_deg, float)
+        if len(az) < 3:
+            return False
+        wrap = (az[0] - az[-1]) % 360.0
+        return bool(wrap <= 1.5 * float(np.median(np.diff(az))))
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,11 +173,12 @@ class GoalSearch:
         miss = ~ok.any(axis=1)
         if miss.any() and ok.any():
             okk = ok.any(axis=1).reshape(n_p, n_a)
+            circular = cfg.azimuths_circular
             retry_idx, retry_seed = [], []
             for flat in np.flatnonzero(miss):
                 pi, ai = divmod(int(flat), n_a)
                 for dp, da in ((0, -1), (0, 1), (-1, 0), (1, 0), (0, -2), (0, 2)):
-                    pj, aj = pi + dp, (ai + da) % n_a if n_a == 36 else ai + da
+                    pj, aj = pi + dp, (ai + da) % n_a if circular else ai + da
                     if 0 <= pj < n_p and 0 <= aj < n_a and okk[pj, aj]:
                         k = pj * n_a + aj
                         retry_idx.append(flat)

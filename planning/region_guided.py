@@ -345,12 +345,11 @@ class RegionGuidedPlanner(PythonPlanner):
                     target = self.rng.uniform(lo, hi)                        # Alg. 2 lines 1–4
                     near = int(np.argmin(np.linalg.norm(rm.tcp - target, axis=1)))   # FindNearestInW
                     q = self._ik_towards(rm.q[near], target, q_goal)         # IK, seeded at the nearest vertex
-                if True:
-                    step = float(np.linalg.norm(q - rm.q[near]))
-                    if c.alpha_min <= step and self.checker.is_free(q):
-                        p = self._tcp(q)
-                        add_vertex(q, p, int(grid.locate(p)[0]))
-                        samples_kept += 1
+                step = float(np.linalg.norm(q - rm.q[near]))
+                if c.alpha_min <= step and self.checker.is_free(q):
+                    p = self._tcp(q)
+                    add_vertex(q, p, int(grid.locate(p)[0]))
+                    samples_kept += 1
                 if rm.find(v_start) == rm.find(v_goal):
                     break
                 if ptc() or time.perf_counter() - t0 >= c.timeout_s:

@@ -183,3 +183,14 @@ def test_end_effector_camera_sees_a_fruit_from_close(scene):
     r = SimRgbdCamera(RgbdCameraConfig(depth_noise=False)).render(rs, pose, 0, np.random.default_rng(0))
     mask = (r.true_labels == Label.FRUIT) & (r.true_instances == f.instance)
     assert mask.sum() > 5000      # a 70–100 mm fruit at 0.3 m fills a large part of the image
+
+
+def test_stereo_median_aperture_beyond_five_is_refused():
+    """OpenCV filters 16-bit disparities with a 3 or 5 pixel median only; a 7 used to be ignored silently."""
+    from harvest.perception.stereo_cloud import StereoCloudConfig
+
+    for ok in (0, 3, 5):
+        assert StereoCloudConfig(median_ksize=ok).median_ksize == ok
+    for bad in (1, 4, 7):
+        with pytest.raises(ValueError, match="median_ksize"):
+            StereoCloudConfig(median_ksize=bad)

@@ -66,3 +66,14 @@ def test_find_goal_all_collide_names_the_obstacle(arm, rng):
     goal = find_goal(arm, checker, fruit, RAIL, rng)
     assert goal.status is GoalStatus.ALL_COLLIDE
     assert "WIRE 42" in goal.reason
+
+
+def test_phi_dev_is_the_wrapped_angular_distance(arm, rng):
+    """A fruit at φ_Fruit = 350° harvested at φ_EE = 0 deviates by 10°, not 350° (Bac 2015 Eq. 1)."""
+    import dataclasses
+
+    m = make_row(stem_y=2.6)        # out of reach: φ_Dev is reported whatever the outcome
+    fruit = dataclasses.replace(m.fruit[0], azimuth=float(np.radians(350.0)))
+    checker = FclChecker(arm, CollisionScene(m, exclude_fruit=fruit.instance), RAIL)
+    goal = find_goal(arm, checker, fruit, RAIL, rng, GoalConfig(ik=IkConfig(n_seeds=1)))
+    assert goal.phi_dev == pytest.approx(np.radians(10.0))

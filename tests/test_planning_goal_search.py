@@ -6,7 +6,8 @@ from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import FruitPrimitive, FruitSide, ObstacleMap
 from harvest.core.header import Header
 from harvest.planning.crops_arm import build_crops_arm
-from harvest.planning.goal_search import (CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch, choose_position, phi_dev)
+from harvest.planning.goal_configuration import phi_dev
+from harvest.planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch, choose_position
 from harvest.planning.types import GoalStatus
 
 
@@ -67,3 +68,14 @@ def test_back_fruit_behind_stem_deviates(rng):
 def test_unreachable_fruit_has_a_reason(empty_search, rng):
     r = empty_search.search(_fruit(0.0, y=3.0, z=3.0), rng)
     assert r.goal.status is GoalStatus.OUT_OF_REACH and "out of reach" in r.goal.reason
+
+
+def test_azimuths_wrap_round_only_when_they_go_all_the_way_round():
+    from harvest.planning.goal_search import GoalSearchConfig
+
+    assert GoalSearchConfig(azimuths_deg=FULL_AZIMUTHS_DEG).azimuths_circular
+    assert GoalSearchConfig(azimuths_deg=tuple(float(a) for a in range(0, 360, 5))).azimuths_circular   # 72
+    assert not GoalSearchConfig().azimuths_circular                                 # constrained −60..60°
+    assert not GoalSearchConfig(azimuths_deg=tuple(float(a) for a in range(0, 180, 10))).azimuths_circular
+    with pytest.raises(ValueError, match="azimuths_deg"):
+        GoalSearchConfig(azimuths_deg=(10.0, 0.0))
