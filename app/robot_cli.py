@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
             out = {"base_T_ee": ee.tolist(), "base_T_tcp": tcp.tolist()}
             text = "base_T_ee =\n" + np.array2string(ee, precision=4, suppress_small=True)
         else:
-            from harvest.planning.chain import chain_of, ik_batch
+            from harvest.planning.chain import chain_of
+            from harvest.planning.ik import solve_ik
 
             xyz = _floats(args.xyz, "--xyz")
             rpy = _floats(args.rpy, "--rpy")
@@ -73,15 +74,12 @@ def run(args: argparse.Namespace) -> int:
             target[:3, :3], target[:3, 3] = _rpy(*rpy), xyz
             rng = np.random.default_rng(args.seed)
             lo, hi = np.maximum(arm.lower, -np.pi), np.minimum(arm.upper, np.pi)
-            seeds = rng.uniform(lo, hi, size=(1, args.seeds, arm.nq))
-            res = ik_batch(chain_of(arm), target[None], seeds)
-            sols: list[np.ndarray] = []
-            for q in res.q[0][res.converged[0]]:
-                if all(np.max(np.abs(q - s)) >= 0.05 for s in sols):
-                    sols.append(q)
+            seeds = rng.uniform(lo, hi, size=(args.seeds, arm.nq))
+            res = solve_ik(chain_of(arm), target, np.eye(4), rng, 0, seeds=seeds)
+            sols = list(res.solutions)
             out = {"solutions": [s.tolist() for s in sols], "seeds": args.seeds,
-                   "best_position_error_m": float(res.position_error.min()),
-                   "best_rotation_error_rad": float(res.rotation_error.min())}
+                   "best_position_error_m": res.best_position_error,
+                   "best_rotation_error_rad": res.best_rotation_error}
             text = f"{len(sols)} distinct solutions from {args.seeds} seeds" + "".join(
                 "\n  " + np.array2string(s, precision=4, suppress_small=True) for s in sols)
     except (JointCountError, UnknownRobot, ValueError) as exc:

@@ -24,6 +24,8 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from harvest.perception.clustering import voxel_dbscan
@@ -291,26 +293,18 @@ def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, c: Colour
 
 
 def _merge_pieces(spheres: list[SphereFit], fraction: float) -> list[int]:
-    """Instance id per piece; pieces whose fitted centres nearly coincide are one fruit (union–find)."""
+    """Instance id per piece; pieces whose fitted centres nearly coincide are one fruit (connected components
+    of the "same fruit" graph, ``scipy.sparse.csgraph``), ids in order of first appearance."""
     n = len(spheres)
-    parent = list(range(n))
-
-    def find(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for i in range(n):
-        for j in range(i + 1, n):
-            ri, rj = spheres[i].radius, spheres[j].radius
-            if ri <= 0 or rj <= 0:
-                continue
-            if np.linalg.norm(spheres[i].centre - spheres[j].centre) <= fraction * min(ri, rj):
-                parent[find(j)] = find(i)
-    roots = [find(i) for i in range(n)]
-    order = {r: k for k, r in enumerate(dict.fromkeys(roots))}
-    return [order[r] for r in roots]
+    if n == 0:
+        return []
+    centre = np.array([s.centre for s in spheres], float).reshape(n, 3)
+    radius = np.array([s.radius for s in spheres], float)
+    gap = np.linalg.norm(centre[:, None, :] - centre[None, :, :], axis=2)
+    same = (gap <= fraction * np.minimum(radius[:, None], radius[None, :])) & (radius[:, None] > 0) & (radius[None, :] > 0)
+    _, labels = connected_components(csr_matrix(same), directed=False)
+    order = {v: k for k, v in enumerate(dict.fromkeys(labels.tolist()))}
+    return [order[v] for v in labels.tolist()]
 
 
 def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[SphereFit], fruit_id: list[int],

@@ -1,10 +1,12 @@
-"""Batched kinematics of a serial arm, compiled with numba: FK, link-box poses and damped-least-squares IK.
+"""Batched kinematics of a serial arm, compiled with numba: the arm as flat arrays, joint poses and FK.
 
 The planners' inner loops (collision checking of thousands of configurations, the goal search of Bac 2015
 §2.3.2 over 13 or 36 azimuths × 8 robot positions) need kinematics of many configurations at once; one
 pinocchio call per configuration costs ~1 µs of Python overhead each. :class:`Chain` flattens any
 pinocchio model made of 1-DOF joints (revolute or prismatic, aligned or not) into arrays, and the
-``@njit`` kernels below evaluate it. ``tests/test_planning_chain.py`` checks them against pinocchio.
+``@njit`` kernels below evaluate it; inverse kinematics on the same arrays is :mod:`harvest.planning.ik`.
+``tests/test_planning_ik.py`` and ``tests/test_planning_fast_collision.py`` check them against pinocchio
+and an independent DH chain.
 
 Frames: every pose returned is in the *world* frame for a given mount ``world_T_base`` (4, 4) per
 configuration, so that one batch may mix rail positions.
@@ -18,7 +20,7 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["Chain", "UnsupportedJoint", "chain_of", "fk_batch", "ik_batch", "IkBatchConfig", "IkBatchResult"]
+__all__ = ["Chain", "UnsupportedJoint", "chain_of", "fk_batch", "joint_poses", "mounts_of"]
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +72,7 @@ def _joint_axis(jm) -> tuple[np.ndarray, bool]:
 
 
 def chain_of(arm) -> Chain:
-    """Flatten an :class:`~planning.crops_arm.ArmModel` (any of its robots) into a :class:`Chain`."""
+    """Flatten an :class:`~harvest.planning.arm_model.ArmModel` (any robot) into a :class:`Chain`."""
     model: pin.Model = arm.model
     n = model.njoints - 1
     parent = np.empty(n, np.int64)
@@ -202,14 +204,14 @@ def fk_batch(chain: Chain, qs: np.ndarray, world_T_bases: np.ndarray | None = No
     qs = np.ascontiguousarray(np.atleast_2d(qs), dtype=float)
     if qs.shape[1] != chain.nq:
         raise ValueError(f"fk_batch: configurations need {chain.nq} joints, got {qs.shape[1]}")
-    mounts = _mounts(world_T_bases, len(qs))
+    mounts = mounts_of(world_T_bases, len(qs))
     out = np.empty((len(qs), 4, 4))
     _fk_batch(chain.parent, chain.placement, chain.axis, chain.prismatic, mounts, qs, chain.tcp_joint,
               chain.joint_T_tcp, out)
     return out
 
 
-def _mounts(world_T_bases: np.ndarray | None, m: int) -> np.ndarray:
+def mounts_of(world_T_bases: np.ndarray | None, m: int) -> np.ndarray:
     if world_T_bases is None:
         return np.broadcast_to(np.eye(4), (m, 4, 4)).copy()
     w = np.asarray(world_T_bases, dtype=float)
@@ -218,205 +220,3 @@ def _mounts(world_T_bases: np.ndarray | None, m: int) -> np.ndarray:
     if w.shape != (m, 4, 4):
         raise ValueError(f"world_T_bases: need (4, 4) or ({m}, 4, 4), got {w.shape}")
     return np.ascontiguousarray(w)
-
-
-@dataclass(frozen=True, slots=True)
-class IkBatchConfig:
-    """Damped-least-squares IK on SE(3) for many (target, seed) problems at once.
-
-    ``damping`` λ² (steadier near singularities vs slower), ``max_step`` the largest joint move per
-    iteration (rad or m), tolerances on the final pose. ``orientation_weight`` (m/rad) scales rotation
-    errors against position errors in the least-squares step.
-    """
-
-    max_iterations: int = 60
-    #: Give up on a start whose pose error (m + weighted rad) has not fallen below ``stall_ratio`` of
-    #: what it was ``stall_window`` iterations before: an out-of-reach pose stalls far from its target,
-    #: and running it to ``max_iterations`` was most of the goal search's time. 0 disables.
-    stall_window: int = 10
-    stall_ratio: float = 0.9
-    damping: float = 1e-3
-    max_step: float = 0.35
-    position_tolerance: float = 1e-3   # m
-    rotation_tolerance: float = 1e-2   # rad (≈ 0.6°)
-    orientation_weight: float = 0.3    # m per rad
-
-    def __post_init__(self):
-        if self.max_iterations < 1:
-            raise ValueError("IkBatchConfig.max_iterations: must be >= 1")
-        if self.stall_window < 0 or not 0.0 < self.stall_ratio <= 1.0:
-            raise ValueError("IkBatchConfig.stall_window: must be >= 0, stall_ratio in (0, 1]")
-
-
-@dataclass(frozen=True, slots=True)
-class IkBatchResult:
-    """q (P, S, n) final joints per problem and seed, ``converged`` (P, S), residuals (P, S) in m and rad."""
-
-    q: np.ndarray
-    converged: np.ndarray
-    position_error: np.ndarray
-    rotation_error: np.ndarray
-
-
-@numba.njit(cache=True, inline="always")
-def _solve_spd6(a, err, low, y):
-    """y = a⁻¹ err for the damped normal matrix a (6, 6) = J Jᵀ + λ²I (symmetric positive definite), by a
-    Cholesky factorisation into ``low`` (no allocation). Returns False if a is not positive definite."""
-    for i in range(6):
-        for j in range(i + 1):
-            s = a[i, j]
-            for k in range(j):
-                s -= low[i, k] * low[j, k]
-            if i == j:
-                if s <= 0.0:
-                    return False
-                low[i, i] = np.sqrt(s)
-            else:
-                low[i, j] = s / low[j, j]
-    for i in range(6):
-        s = err[i]
-        for k in range(i):
-            s -= low[i, k] * y[k]
-        y[i] = s / low[i, i]
-    for i in range(5, -1, -1):
-        s = y[i]
-        for k in range(i + 1, 6):
-            s -= low[k, i] * y[k]
-        y[i] = s / low[i, i]
-    return True
-
-
-@numba.njit(cache=True)
-def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, world_T_base, target,
-            q, max_iter, damping, max_step, ptol, rtol, wrot, stall_window, stall_ratio,
-            poses, tcp, jac, err, a, low, y, dq, r):
-    """Damped least squares from q (updated in place); scratch arrays are the caller's. Returns (dp, dr)."""
-    n = len(parent)
-    dp = 1e9
-    dr = 1e9
-    ref = 1e18
-    for it in range(max_iter + 1):
-        joint_poses(parent, placement, axis, prismatic, world_T_base, q, poses)
-        _mul(poses[tcp_joint], joint_T_tcp, tcp)
-        # position error (world) and rotation error: axis-angle of target · tcpᵀ (world)
-        for k in range(3):
-            err[k] = target[k, 3] - tcp[k, 3]
-        dp = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
-        # R = Rt · Rcᵀ
-        for i in range(3):
-            for j in range(3):
-                r[i, j] = target[i, 0] * tcp[j, 0] + target[i, 1] * tcp[j, 1] + target[i, 2] * tcp[j, 2]
-        cos_t = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
-        cos_t = min(1.0, max(-1.0, cos_t))
-        theta = np.arccos(cos_t)
-        vx = r[2, 1] - r[1, 2]
-        vy = r[0, 2] - r[2, 0]
-        vz = r[1, 0] - r[0, 1]
-        sn = np.sin(theta)
-        if sn > 1e-6:
-            f = theta / (2.0 * sn)
-            err[3], err[4], err[5] = vx * f, vy * f, vz * f
-        elif theta < 1.0:
-            err[3], err[4], err[5] = 0.5 * vx, 0.5 * vy, 0.5 * vz
-        else:  # θ ≈ π: axis from the diagonal
-            err[3] = np.sqrt(max(0.0, 0.5 * (r[0, 0] + 1.0))) * np.pi
-            err[4] = np.sqrt(max(0.0, 0.5 * (r[1, 1] + 1.0))) * np.pi
-            err[5] = np.sqrt(max(0.0, 0.5 * (r[2, 2] + 1.0))) * np.pi
-        dr = theta
-        if dp < ptol and dr < rtol:
-            return dp, dr
-        if it == max_iter:
-            break
-        if stall_window > 0 and it % stall_window == 0:
-            e = dp + wrot * dr
-            if e > stall_ratio * ref:
-                break
-            ref = e
-        # geometric Jacobian in the world frame at the tcp origin
-        for j in range(n):
-            ax = poses[j, 0, 0] * axis[j, 0] + poses[j, 0, 1] * axis[j, 1] + poses[j, 0, 2] * axis[j, 2]
-            ay = poses[j, 1, 0] * axis[j, 0] + poses[j, 1, 1] * axis[j, 1] + poses[j, 1, 2] * axis[j, 2]
-            az = poses[j, 2, 0] * axis[j, 0] + poses[j, 2, 1] * axis[j, 1] + poses[j, 2, 2] * axis[j, 2]
-            if prismatic[j]:
-                jac[0, j], jac[1, j], jac[2, j] = ax, ay, az
-                jac[3, j], jac[4, j], jac[5, j] = 0.0, 0.0, 0.0
-            else:
-                px = tcp[0, 3] - poses[j, 0, 3]
-                py = tcp[1, 3] - poses[j, 1, 3]
-                pz = tcp[2, 3] - poses[j, 2, 3]
-                jac[0, j] = ay * pz - az * py
-                jac[1, j] = az * px - ax * pz
-                jac[2, j] = ax * py - ay * px
-                jac[3, j], jac[4, j], jac[5, j] = ax * wrot, ay * wrot, az * wrot
-        for k in range(3, 6):
-            err[k] *= wrot
-        for i in range(6):
-            for j in range(i + 1):
-                s = 0.0
-                for k in range(n):
-                    s += jac[i, k] * jac[j, k]
-                a[i, j] = s + (damping if i == j else 0.0)
-                a[j, i] = a[i, j]
-        if not _solve_spd6(a, err, low, y):
-            y[:] = np.linalg.solve(a, err)
-        big = 0.0
-        for k in range(n):
-            s = 0.0
-            for i in range(6):
-                s += jac[i, k] * y[i]
-            dq[k] = s
-            if abs(s) > big:
-                big = abs(s)
-        scale = max_step / big if big > max_step else 1.0
-        for k in range(n):
-            q[k] = min(upper[k], max(lower[k], q[k] + scale * dq[k]))
-    return dp, dr
-
-
-@numba.njit(cache=True)
-def _ik_batch(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts, targets, seeds,
-              max_iter, damping, max_step, ptol, rtol, wrot, stall_window, stall_ratio, q_out, pe, re):
-    n = len(parent)
-    poses = np.empty((n, 4, 4))
-    tcp = np.empty((4, 4))
-    jac = np.empty((6, n))
-    err = np.empty(6)
-    a = np.empty((6, 6))
-    low = np.zeros((6, 6))
-    y = np.empty(6)
-    dq = np.empty(n)
-    r = np.empty((3, 3))
-    for p in range(seeds.shape[0]):
-        for s in range(seeds.shape[1]):
-            q = q_out[p, s]
-            for k in range(n):
-                q[k] = min(upper[k], max(lower[k], seeds[p, s, k]))
-            dp, dr = _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts[p],
-                             targets[p], q, max_iter, damping, max_step, ptol, rtol, wrot, stall_window,
-                             stall_ratio, poses, tcp, jac, err, a, low, y, dq, r)
-            pe[p, s] = dp
-            re[p, s] = dr
-
-
-def ik_batch(chain: Chain, world_T_targets: np.ndarray, seeds: np.ndarray, world_T_bases: np.ndarray | None = None,
-             config: IkBatchConfig | None = None) -> IkBatchResult:
-    """Solve P target poses (P, 4, 4) from S seeds each ((P, S, n) or (S, n) shared), mounts (P, 4, 4)."""
-    cfg = config if config is not None else IkBatchConfig()
-    targets = np.ascontiguousarray(np.asarray(world_T_targets, float).reshape(-1, 4, 4))
-    p = len(targets)
-    seeds = np.asarray(seeds, float)
-    if seeds.ndim == 2:
-        seeds = np.broadcast_to(seeds, (p, *seeds.shape))
-    if seeds.ndim != 3 or seeds.shape[0] != p or seeds.shape[2] != chain.nq:
-        raise ValueError(f"ik_batch: seeds need shape ({p}, S, {chain.nq}) or (S, {chain.nq}), got {seeds.shape}")
-    seeds = np.ascontiguousarray(seeds)
-    mounts = _mounts(world_T_bases, p)
-    q = np.empty_like(seeds)
-    pe = np.empty(seeds.shape[:2])
-    re = np.empty(seeds.shape[:2])
-    _ik_batch(chain.parent, chain.placement, chain.axis, chain.prismatic, chain.lower, chain.upper, chain.tcp_joint,
-              chain.joint_T_tcp, mounts, targets, seeds, cfg.max_iterations, cfg.damping, cfg.max_step,
-              cfg.position_tolerance, cfg.rotation_tolerance, cfg.orientation_weight, cfg.stall_window,
-              cfg.stall_ratio, q, pe, re)
-    ok = (pe < cfg.position_tolerance) & (re < cfg.rotation_tolerance)
-    return IkBatchResult(q, ok, pe, re)

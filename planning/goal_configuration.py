@@ -17,8 +17,11 @@ import numpy as np
 from harvest.mapping.types import FruitPrimitive
 from harvest.core.header import Header
 from harvest.planning.collision import CollisionChecker, CollisionReport
-from harvest.planning.arm_model import ArmModel, make_workspace
-from harvest.planning.kinematics import IkConfig, harvest_pose, solve_ik
+from harvest.planning.arm_model import ArmModel
+from harvest.planning.chain import chain_of
+from harvest.planning.harvest_pose import harvest_pose
+from harvest.planning.ik import IkConfig, solve_ik
+from harvest.planning.rail import world_T_base
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["GoalConfig", "home_configuration", "find_goal", "phi_dev"]
@@ -54,7 +57,8 @@ class GoalConfig:
 
     phi_ee: float = 0.0         # rad, end-effector azimuth (0 = straight into the row)
     standoff: float = 0.02      # m
-    ik: IkConfig = field(default_factory=lambda: IkConfig(n_seeds=16))
+    n_seeds: int = 16           # random IK starts after the start configuration (more: more solutions, slower)
+    ik: IkConfig = field(default_factory=IkConfig)
 
 
 def _collision_summary(reports: list[CollisionReport]) -> str:
@@ -81,7 +85,7 @@ def find_goal(arm: ArmModel, scene_checker: CollisionChecker, fruit: FruitPrimit
     header = Header(stamp_ns, "world")
     deviation = float(phi_dev(fruit.azimuth, cfg.phi_ee))
     target = harvest_pose(fruit, cfg.phi_ee, cfg.standoff)
-    ik = solve_ik(arm, make_workspace(arm), target, rail_position, rng, cfg.ik, seeds=q_start[None, :])
+    ik = solve_ik(chain_of(arm), target, world_T_base(rail_position), rng, cfg.n_seeds, cfg.ik, seeds=q_start[None, :])
 
     def result(status: GoalStatus, q: np.ndarray, reason: str) -> GoalConfiguration:
         return GoalConfiguration(header, fruit.instance, status, q, cfg.phi_ee, deviation, float(rail_position), reason)

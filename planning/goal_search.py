@@ -14,7 +14,7 @@ with the default 0.9 m the fruit lies 0.9 m (P = 0) to 0.2 m (P = 0.7) ahead of 
 rail, the band where this arm reaches a fruit at most azimuths (measured: from ≈0.45 m behind to >0.9 m
 ahead of the base, best dexterity around 0.4–0.6 m ahead).
 
-IK is solved for all 104 (or 288) poses in one batched numba call (:func:`planning.chain.ik_batch`) from
+IK is solved for all 104 (or 288) poses in one batched numba call (:func:`harvest.planning.ik.ik_batch`) from
 a few seeds per pose; poses not solved are retried from the solutions of neighbouring poses.
 """
 from __future__ import annotations
@@ -30,13 +30,13 @@ from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import FruitPrimitive
 from harvest.core.header import Header
 from harvest.perception.types import Label
-from harvest.planning.chain import IkBatchConfig, ik_batch
+from harvest.planning.ik import IkConfig, ik_batch
 from harvest.planning.arm_model import ArmModel
 from harvest.planning.rail import world_T_base
 from harvest.planning.fast_collision import FastArm, FastCheckerConfig, HitKind, check_many
 from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration, phi_dev
-from harvest.planning.kinematics import harvest_poses
+from harvest.planning.harvest_pose import harvest_poses
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",
@@ -75,7 +75,7 @@ class GoalSearchConfig:
     rail_offset_at_p0_m: float = 0.9
     standoff: float = 0.02
     n_seeds: int = 3
-    ik: IkBatchConfig = field(default_factory=IkBatchConfig)
+    ik: IkConfig = field(default_factory=IkConfig)
     checker: FastCheckerConfig = field(default_factory=FastCheckerConfig)
 
     def __post_init__(self):

@@ -17,6 +17,7 @@ from ompl import util as ou
 from harvest.core.header import Header
 from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel, make_workspace
+from harvest.planning.chain import chain_of
 from harvest.planning.ompl_setup import joint_space_setup, path_array
 from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.smoothing import shortcut
@@ -38,6 +39,7 @@ class PythonPlanner(ob.Planner):
         self.rng = rng
         self.config = config
         self.ws = make_workspace(arm)
+        self.chain = chain_of(arm)       # the batched kernels' view of the arm (IK steps)
         self.stats: dict[str, float] = {}
         self._query: tuple[np.ndarray, np.ndarray] | None = None
 

@@ -19,7 +19,6 @@ do both (a minimum and a maximum distance).
 """
 from __future__ import annotations
 
-import heapq
 import logging
 import time
 from dataclasses import dataclass
@@ -27,10 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.kinematics import fk_tcp_position, position_ik_towards
+from harvest.planning.ik import position_ik_towards
+from harvest.planning.kinematics import fk_tcp_position
 from harvest.planning.ompl_setup import state_of
 from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with
 from harvest.planning.smoothing import segment_free_batched
@@ -113,6 +115,15 @@ class WorkspaceGrid:
         self.g = int(granularity)
         self.cell = (self.upper - self.lower) / self.g
         self.n = self.g ** 3
+        # Directed 6-neighbour edges (src → dst) of the region graph, built once.
+        ijk = np.stack(np.unravel_index(np.arange(self.n), (self.g,) * 3), axis=1)
+        src, dst = [], []
+        for step in np.vstack([np.eye(3, dtype=np.int64), -np.eye(3, dtype=np.int64)]):
+            nb = ijk + step
+            ok = np.all((nb >= 0) & (nb < self.g), axis=1)
+            src.append(np.flatnonzero(ok))
+            dst.append(np.ravel_multi_index(tuple(nb[ok].T), (self.g,) * 3))
+        self._src, self._dst = np.concatenate(src), np.concatenate(dst)
 
     def locate(self, points: np.ndarray) -> np.ndarray:
         """LocateRegion: region index of each point (N, 3); -1 outside the box."""
@@ -126,41 +137,26 @@ class WorkspaceGrid:
         return region // (self.g * self.g), (region // self.g) % self.g, region % self.g
 
     def neighbours(self, region: int) -> list[int]:
-        i, j, k = self.ijk(region)
-        out = []
-        for di, dj, dk in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
-            a, b, c = i + di, j + dj, k + dk
-            if 0 <= a < self.g and 0 <= b < self.g and 0 <= c < self.g:
-                out.append((a * self.g + b) * self.g + c)
-        return out
+        """The (up to 6) regions sharing a face with ``region``."""
+        return self._dst[self._src == region].tolist()
 
     def box(self, region: int) -> tuple[np.ndarray, np.ndarray]:
         lo = self.lower + np.array(self.ijk(region)) * self.cell
         return lo, lo + self.cell
 
     def shortest_order(self, start: int, goal: int, weight: np.ndarray, blocked: np.ndarray) -> list[int]:
-        """Dijkstra over regions, edge cost = mean weight of its ends; blocked regions are skipped.
+        """Dijkstra over regions (``scipy.sparse.csgraph``), edge cost = mean weight of its ends; blocked
+        regions other than the goal are never entered.
 
         Returns the region sequence start..goal, or [] when the goal cannot be reached.
         """
-        dist = np.full(self.n, np.inf)
-        prev = np.full(self.n, -1, np.int64)
-        dist[start] = 0.0
-        heap = [(0.0, start)]
-        while heap:
-            d, r = heapq.heappop(heap)
-            if d > dist[r]:
-                continue
-            if r == goal:
-                break
-            for nb in self.neighbours(r):
-                if blocked[nb] and nb != goal:
-                    continue
-                nd = d + 0.5 * (weight[r] + weight[nb])
-                if nd < dist[nb]:
-                    dist[nb] = nd
-                    prev[nb] = r
-                    heapq.heappush(heap, (nd, nb))
+        enter = ~np.asarray(blocked, bool)
+        enter[goal] = True
+        keep = enter[self._dst]
+        src, dst = self._src[keep], self._dst[keep]
+        cost = 0.5 * (weight[src] + weight[dst])
+        graph = csr_matrix((cost, (src, dst)), shape=(self.n, self.n))
+        dist, prev = dijkstra(graph, directed=True, indices=start, return_predecessors=True)
         if not np.isfinite(dist[goal]):
             return []
         order = [goal]
@@ -170,57 +166,44 @@ class WorkspaceGrid:
 
 
 class _Roadmap:
-    """Vertices (joint vectors and TCP positions), edges, and union-find connectivity."""
+    """Vertices (joint vectors and TCP positions), edges, and the connected component of each vertex."""
 
     def __init__(self, n_joints: int):
         self.q = np.zeros((0, n_joints))
         self.tcp = np.zeros((0, 3))
         self.region = np.zeros(0, np.int64)
-        self.parent: list[int] = []
-        self.edges: dict[int, list[tuple[int, float]]] = {}
+        self.component = np.zeros(0, np.int64)
+        self._edges: list[tuple[int, int, float]] = []
+
+    def __len__(self) -> int:
+        return len(self.component)
 
     def add(self, q: np.ndarray, tcp: np.ndarray, region: int) -> int:
+        v = len(self)
         self.q = np.vstack([self.q, q])
         self.tcp = np.vstack([self.tcp, tcp])
         self.region = np.append(self.region, region)
-        v = len(self.parent)
-        self.parent.append(v)
-        self.edges[v] = []
+        self.component = np.append(self.component, v)   # a component of its own
         return v
 
-    def find(self, v: int) -> int:
-        while self.parent[v] != v:
-            self.parent[v] = self.parent[self.parent[v]]
-            v = self.parent[v]
-        return v
+    def connected(self, a: int, b: int) -> bool:
+        return bool(self.component[a] == self.component[b])
 
     def connect(self, a: int, b: int, cost: float) -> None:
-        self.edges[a].append((b, cost))
-        self.edges[b].append((a, cost))
-        ra, rb = self.find(a), self.find(b)
-        if ra != rb:
-            self.parent[ra] = rb
+        self._edges.append((a, b, cost))
+        ca, cb = self.component[a], self.component[b]
+        if ca != cb:
+            self.component[self.component == cb] = ca      # merge: relabel b's component (vectorised)
 
     def path(self, a: int, b: int) -> list[int]:
-        """Shortest (joint-space length) vertex path a → b over the roadmap edges."""
-        dist = {a: 0.0}
-        prev: dict[int, int] = {}
-        heap = [(0.0, a)]
-        while heap:
-            d, v = heapq.heappop(heap)
-            if v == b:
-                break
-            if d > dist.get(v, np.inf):
-                continue
-            for w, c in self.edges[v]:
-                nd = d + c
-                if nd < dist.get(w, np.inf):
-                    dist[w] = nd
-                    prev[w] = v
-                    heapq.heappush(heap, (nd, w))
+        """Shortest (joint-space length) vertex path a → b over the roadmap edges (``scipy.sparse.csgraph``)."""
+        i, j, c = (np.array(x) for x in zip(*self._edges))
+        # csgraph reads a stored zero as "no edge": two coincident vertices still join at a tiny cost.
+        graph = csr_matrix((np.maximum(c, 1e-12), (i, j)), shape=(len(self), len(self)))
+        _, prev = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
         out = [b]
         while out[-1] != a:
-            out.append(prev[out[-1]])
+            out.append(int(prev[out[-1]]))
         return out[::-1]
 
 
@@ -238,8 +221,9 @@ class RegionGuidedPlanner(PythonPlanner):
     def _ik_towards(self, seed: np.ndarray, target: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """The IK projection of the workspace sample, cut to the largest joint change of §2.2.1."""
         c = self.config
-        return position_ik_towards(self.arm, self.ws, seed, target, q_ref, c.ik_iterations, c.ik_tolerance_m,
-                                   c.null_space_gain, c.alpha_max)
+        return position_ik_towards(self.chain, seed, target, q_ref, iterations=c.ik_iterations,
+                                   tolerance_m=c.ik_tolerance_m, null_space_gain=c.null_space_gain,
+                                   max_move=c.alpha_max)
 
     def describe(self, found: bool) -> str:
         st = self.stats
@@ -298,15 +282,15 @@ class RegionGuidedPlanner(PythonPlanner):
             v = rm.add(q, p, region)
             covered.add(tuple(np.floor((p - grid.lower) / fine).astype(int)))
             d = np.linalg.norm(rm.q[:-1] - q, axis=1)
-            roots = np.array([rm.find(w) for w in range(len(d))])
+            roots = rm.component[:-1]
             # k nearest overall, then the nearest few of the start's and the goal's components if the
             # new vertex is not already in them: the two trees must meet (roadmap query RM.ispath).
             tried: list[int] = [int(w) for w in np.argsort(d)[:c.connect_k]]
-            for target_root in (rm.find(v_start), rm.find(v_goal)):
+            for target_root in (rm.component[v_start], rm.component[v_goal]):
                 members = np.flatnonzero(roots == target_root)
                 tried += [int(w) for w in members[np.argsort(d[members])[:3]]]
             for w in dict.fromkeys(tried):
-                if d[w] > c.connect_radius or rm.find(w) == rm.find(v):
+                if d[w] > c.connect_radius or rm.connected(w, v):
                     continue   # too far, or already connected: an extra edge is not worth its check
                 if segment_free_batched(self.checker, rm.q[w], q, c.motion_resolution):
                     rm.connect(w, v, float(d[w]))
@@ -319,7 +303,7 @@ class RegionGuidedPlanner(PythonPlanner):
         if segment_free_batched(self.checker, q_start, q_goal, c.motion_resolution):
             rm.connect(v_start, v_goal, float(np.linalg.norm(q_goal - q_start)))
         iterations, orders, samples_kept = 0, 0, 0
-        while rm.find(v_start) != rm.find(v_goal) and not ptc() and time.perf_counter() - t0 < c.timeout_s:
+        while not rm.connected(v_start, v_goal) and not ptc() and time.perf_counter() - t0 < c.timeout_s:
             w = weights()
             if self.rng.random() < c.p1:      # random exploration order (Alg. 1 line 6)
                 w = w * self.rng.uniform(0.2, 5.0, size=grid.n)
@@ -350,7 +334,7 @@ class RegionGuidedPlanner(PythonPlanner):
                     p = self._tcp(q)
                     add_vertex(q, p, int(grid.locate(p)[0]))
                     samples_kept += 1
-                if rm.find(v_start) == rm.find(v_goal):
+                if rm.connected(v_start, v_goal):
                     break
                 if ptc() or time.perf_counter() - t0 >= c.timeout_s:
                     break
@@ -359,15 +343,14 @@ class RegionGuidedPlanner(PythonPlanner):
                 if cov_gain <= c.c1 and con_gain <= c.c2 and self.rng.random() < c.p2:
                     # Feedback (§2.2.2): the first region of the order the start's component has not
                     # reached is where the search is stuck; make it costly and re-plan the order.
-                    root = rm.find(v_start)
-                    reached = {int(rm.region[v]) for v in range(len(rm.parent)) if rm.find(v) == root}
+                    reached = set(rm.region[rm.component == rm.component[v_start]].tolist())
                     stuck = next((r for r in order if r not in reached), order[-1])
                     penalty[stuck] *= c.stall_penalty
                     break
-        log.info("kept %d, vertices %d, comps %d", samples_kept, len(rm.parent), len({rm.find(v) for v in range(len(rm.parent))}))
-        self.stats = {"iterations": iterations, "orders": orders, "vertices": len(rm.parent),
+        log.debug("kept %d, vertices %d, components %d", samples_kept, len(rm), len(np.unique(rm.component)))
+        self.stats = {"iterations": iterations, "orders": orders, "vertices": len(rm),
                       "samples_kept": samples_kept, "time_s": time.perf_counter() - t0}
-        if rm.find(v_start) != rm.find(v_goal):
+        if not rm.connected(v_start, v_goal):
             return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
         path = og.PathGeometric(self.si_)
         for v in rm.path(v_start, v_goal):

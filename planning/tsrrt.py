@@ -21,7 +21,8 @@ from ompl import geometric as og
 
 from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.kinematics import fk_tcp_position, position_ik_towards
+from harvest.planning.ik import position_ik_towards
+from harvest.planning.kinematics import fk_tcp_position
 from harvest.planning.ompl_setup import state_of
 from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with
 from harvest.planning.smoothing import segment_free_batched
@@ -38,7 +39,7 @@ class TsrrtConfig:
     (OMPL's default 0.05). workspace_margin_m: the sampling box is the start/goal TCP box grown by this.
     goal_radius_m: TCP distance to the goal at which the edge to the goal configuration is tried.
     max_joint_step: largest joint-space move of one lift. ik_iterations, ik_tolerance_m,
-    null_space_gain: the lift's IK (see planning.kinematics.position_ik_towards). The rest as for the
+    null_space_gain: the lift's IK (see :func:`harvest.planning.ik.position_ik_towards`). The rest as for the
     other planners: 2 s time-out (Chen 2023 §3.2), edge check step, shortcut smoothing, dense final check.
     """
 
@@ -99,8 +100,9 @@ class TaskSpaceRRT(PythonPlanner):
             d = target - tcp_arr[near]
             dist = float(np.linalg.norm(d))
             step_to = tcp_arr[near] + d * min(1.0, c.range_m / max(dist, 1e-12))
-            q = position_ik_towards(self.arm, self.ws, qs[near], step_to, q_goal, c.ik_iterations,
-                                    c.ik_tolerance_m, c.null_space_gain, c.max_joint_step)
+            q = position_ik_towards(self.chain, qs[near], step_to, q_goal, iterations=c.ik_iterations,
+                                    tolerance_m=c.ik_tolerance_m, null_space_gain=c.null_space_gain,
+                                    max_move=c.max_joint_step)
             if np.linalg.norm(q - qs[near]) < 1e-6 or not self.checker.is_free(q):
                 continue
             if not segment_free_batched(self.checker, qs[near], q, c.motion_resolution):

@@ -1,6 +1,6 @@
 """Compile the numba kernels once (they are cached on disk next to their modules), so the first goal
 search or plan of a session does not pay tens of seconds of JIT compilation. Run by ``./dev`` after
-installing: ``python -m planning.warmup``."""
+installing: ``python -m harvest.planning.warmup``."""
 from __future__ import annotations
 
 import time
@@ -9,7 +9,8 @@ import numpy as np
 
 
 def warm_up() -> float:
-    """Exercise IK, FK and both checker entry points on a tiny scene; returns the seconds it took."""
+    """Exercise IK (pose and position-only), FK and the checker entry points on a tiny scene; returns the
+    seconds it took."""
     from harvest.mapping.collision_scene import CollisionScene
     from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
     from harvest.core.header import Header
@@ -18,6 +19,7 @@ def warm_up() -> float:
     from harvest.planning.fast_collision import FastChecker
     from harvest.planning.goal_configuration import home_configuration
     from harvest.planning.goal_search import GoalSearch
+    from harvest.planning.ik import position_ik_towards
 
     t0 = time.perf_counter()
     arm = build_crops_arm()
@@ -31,6 +33,8 @@ def warm_up() -> float:
     checker.is_free(home)
     checker.check_batch(np.stack([home, home]))
     checker.check(home)
+    position_ik_towards(checker.fast_arm.chain, home, fruit.centre, home, iterations=2, tolerance_m=0.01,
+                        null_space_gain=0.3, max_move=0.5)
     return time.perf_counter() - t0
 
 

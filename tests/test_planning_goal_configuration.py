@@ -10,7 +10,9 @@ from harvest.planning.arm_model import fk, link_poses, make_workspace
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.rail import world_T_base
 from harvest.planning.goal_configuration import GoalConfig, find_goal, home_configuration
-from harvest.planning.kinematics import IkConfig, harvest_pose, pose_error
+from harvest.planning.harvest_pose import harvest_pose
+from harvest.planning.ik import IkConfig
+from harvest.planning.kinematics import pose_error
 from harvest.planning.types import GoalStatus
 from test_planning_scenes import make_row
 
@@ -43,13 +45,13 @@ def test_find_goal_found(arm, rng):
     assert goal.q.shape == (9,) and goal.fruit_instance == 1 and goal.phi_ee == 0.0
     assert checker.is_free(goal.q)
     dp, dr = pose_error(world_T_base(RAIL) @ fk(arm, make_workspace(arm), goal.q), harvest_pose(fruit, 0.0))
-    assert dp < 1e-3 and dr < 1e-3
+    assert dp < IkConfig().position_tolerance and dr < IkConfig().rotation_tolerance
 
 
 def test_find_goal_out_of_reach(arm, rng):
     m = make_row(stem_y=2.6)
     checker = FclChecker(arm, CollisionScene(m, exclude_fruit=1), RAIL)
-    goal = find_goal(arm, checker, m.fruit[0], RAIL, rng, GoalConfig(ik=IkConfig(n_seeds=4)))
+    goal = find_goal(arm, checker, m.fruit[0], RAIL, rng, GoalConfig(n_seeds=4))
     assert goal.status is GoalStatus.OUT_OF_REACH
     assert goal.q.shape == (0,)
     assert "no IK solution" in goal.reason and "fruit 1" in goal.reason
@@ -75,5 +77,5 @@ def test_phi_dev_is_the_wrapped_angular_distance(arm, rng):
     m = make_row(stem_y=2.6)        # out of reach: φ_Dev is reported whatever the outcome
     fruit = dataclasses.replace(m.fruit[0], azimuth=float(np.radians(350.0)))
     checker = FclChecker(arm, CollisionScene(m, exclude_fruit=fruit.instance), RAIL)
-    goal = find_goal(arm, checker, fruit, RAIL, rng, GoalConfig(ik=IkConfig(n_seeds=1)))
+    goal = find_goal(arm, checker, fruit, RAIL, rng, GoalConfig(n_seeds=1))
     assert goal.phi_dev == pytest.approx(np.radians(10.0))

@@ -1,11 +1,11 @@
-"""Harvest poses, Jacobian and damped-least-squares IK."""
+"""Harvest poses and the pinocchio Jacobian (the batched IK is tests/test_planning_ik.py)."""
 import numpy as np
 import pytest
 
-from harvest.planning.arm_model import fk, link_poses, make_workspace
+from harvest.planning.arm_model import fk, make_workspace
 from harvest.planning.crops_arm import build_crops_arm
-from harvest.planning.rail import world_T_base
-from harvest.planning.kinematics import IkConfig, approach_axis, harvest_pose, harvest_poses, jacobian, pose_error, solve_ik
+from harvest.planning.harvest_pose import approach_axis, harvest_pose, harvest_poses
+from harvest.planning.kinematics import jacobian
 from test_planning_scenes import make_row
 
 RAIL = 0.0
@@ -49,29 +49,3 @@ def test_jacobian_matches_finite_differences(arm, rng):
         dq = np.zeros(9)
         dq[j] = eps
         np.testing.assert_allclose((fk(arm, ws, q + dq)[:3, 3] - p0) / eps, jac[:3, j], atol=1e-5)
-
-
-def test_ik_round_trip_reaches_harvest_pose(arm, rng):
-    ws = make_workspace(arm)
-    target = harvest_pose(make_row().fruit[0], 0.0)
-    result = solve_ik(arm, ws, target, RAIL, rng, IkConfig(n_seeds=8))
-    assert result.found and result.seeds_tried == 8
-    for q in result.solutions:
-        assert arm.within_limits(q)
-        dp, dr = pose_error(world_T_base(RAIL) @ fk(arm, ws, q), target)
-        assert dp < 1e-3 and dr < 1e-3
-        ee_box = world_T_base(RAIL) @ link_poses(arm, ws, q)[-1]
-        np.testing.assert_allclose(abs(ee_box[2, 1]), 1.0, atol=1e-3)          # 110 mm side vertical
-    # distinct solutions
-    sols = result.solutions
-    for i in range(len(sols)):
-        for j in range(i + 1, len(sols)):
-            assert np.max(np.abs(sols[i] - sols[j])) >= IkConfig().distinct
-
-
-def test_ik_unreachable_returns_empty(arm, rng):
-    fruit = make_row(stem_y=2.6).fruit[0]
-    result = solve_ik(arm, make_workspace(arm), harvest_pose(fruit, 0.0), RAIL, rng, IkConfig(n_seeds=4))
-    assert not result.found
-    assert result.solutions.shape == (0, 9)
-    assert result.best_position_error > 0.3

@@ -3,7 +3,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from harvest.planning.chain import chain_of, fk_batch, ik_batch
+from harvest.planning.chain import chain_of, fk_batch
+from harvest.planning.ik import ik_batch
 from harvest.planning.robots import build_pprr_arm, build_robot, example_urdf_path, load_urdf_arm, UrdfArmConfig
 
 
@@ -44,7 +45,7 @@ def test_ik_batch_recovers_reachable_poses(rng):
 
 def test_ik_stall_rule_gives_up_only_on_what_would_not_converge(rng):
     """Stopping stalled starts keeps the reachable poses solved and leaves out-of-reach ones unsolved."""
-    from harvest.planning.chain import IkBatchConfig
+    from harvest.planning.ik import IkConfig
 
     arm = build_robot("crops")
     ch = chain_of(arm)
@@ -54,11 +55,11 @@ def test_ik_stall_rule_gives_up_only_on_what_would_not_converge(rng):
     far[:, 0, 3] += 5.0                                   # 5 m beyond any reach
     seeds = rng.uniform(arm.lower, arm.upper, (40, 4, 9))
     all_targets = np.concatenate([targets, far])
-    full = ik_batch(ch, all_targets, seeds, config=IkBatchConfig(stall_window=0))
-    stall = ik_batch(ch, all_targets, seeds, config=IkBatchConfig(stall_window=10))
+    full = ik_batch(ch, all_targets, seeds, config=IkConfig(stall_window=0))
+    stall = ik_batch(ch, all_targets, seeds, config=IkConfig(stall_window=10))
     assert not stall.converged[30:].any() and not full.converged[30:].any()
     # a stalled start is one that was going nowhere: (almost) every start full iteration solves, stall solves
     assert stall.converged[:30].sum() >= 0.9 * full.converged[:30].sum()
     assert stall.converged[:30].any(axis=1).sum() >= full.converged[:30].any(axis=1).sum() - 1
     with pytest.raises(ValueError, match="stall"):
-        IkBatchConfig(stall_ratio=0.0)
+        IkConfig(stall_ratio=0.0)
