@@ -49,6 +49,8 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
 # Only plain numeric dtypes travel: an object dtype from an untrusted payload must never reach numpy.
 _ALLOWED_DTYPE_KINDS = frozenset("biufc")
+# Integers travel as signed 64-bit values (stamps in ns, ids, counts): what MCAP and numpy can hold.
+_INT_MIN, _INT_MAX = -(2**63), 2**63 - 1
 _LITTLE_ENDIAN = sys.byteorder == "little"
 
 
@@ -242,13 +244,17 @@ def _scalar_converter(kind: type) -> _Converter:
         def to_json(value, path):
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
                 raise _Bad(path, f"must be an integer, got {type(value).__name__}")
+            if not _INT_MIN <= int(value) <= _INT_MAX:
+                raise _Bad(path, f"must fit a signed 64-bit integer, got {value}")
             return int(value)
 
         def from_json(obj, path):
             if isinstance(obj, bool) or not isinstance(obj, int):
                 raise _Bad(path, f"must be a JSON integer, got {type(obj).__name__}")
+            if not _INT_MIN <= obj <= _INT_MAX:
+                raise _Bad(path, "must fit a signed 64-bit integer")
             return obj
-        return _Converter(to_json, from_json, {"type": "integer"})
+        return _Converter(to_json, from_json, {"type": "integer", "minimum": _INT_MIN, "maximum": _INT_MAX})
 
     if kind is float:
         def to_json(value, path):
@@ -262,7 +268,13 @@ def _scalar_converter(kind: type) -> _Converter:
         def from_json(obj, path):
             if isinstance(obj, bool) or not isinstance(obj, (int, float)):
                 raise _Bad(path, f"must be a JSON number, got {type(obj).__name__}")
-            return float(obj)
+            try:
+                value = float(obj)
+            except OverflowError:
+                raise _Bad(path, "number too large for a float") from None
+            if not math.isfinite(value):   # 1e400 parses as inf
+                raise _Bad(path, f"must be finite, got {value}")
+            return value
         return _Converter(to_json, from_json, {"type": "number"})
 
     if kind is str:
@@ -439,7 +451,9 @@ class Codec:
         """The message ``data`` encodes, fully validated; raises CodecError or InvalidMessage."""
         try:
             obj = json.loads(bytes(data) if isinstance(data, memoryview) else data)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except RecursionError:
+            raise CodecError(self.schema_name, "", "payload nested too deeply") from None
+        except ValueError as exc:   # not JSON, not UTF-8, or an integer of more digits than Python parses
             raise CodecError(self.schema_name, "", f"payload is not JSON: {exc}") from None
         try:
             return self._converter.from_json(obj, "")

@@ -9,6 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 
 
+#: Stamps are signed 64-bit nanoseconds on the wire and in MCAP (until the year 2262).
+_STAMP_MAX_NS = 2**63 - 1
+
+
 class InvalidMessage(ValueError):
     """A message failed validation; the text names the message type, the field and the problem."""
 
@@ -29,8 +33,8 @@ class Header:
     def __post_init__(self):
         if isinstance(self.stamp_ns, bool) or not isinstance(self.stamp_ns, (int, np.integer)):
             raise InvalidMessage("Header", "stamp_ns", f"must be an integer of nanoseconds, got {type(self.stamp_ns).__name__}")
-        if self.stamp_ns < 0:
-            raise InvalidMessage("Header", "stamp_ns", f"must be >= 0, got {self.stamp_ns}")
+        if not 0 <= self.stamp_ns <= _STAMP_MAX_NS:
+            raise InvalidMessage("Header", "stamp_ns", f"must be in [0, 2**63) ns, got {self.stamp_ns}")
         if not isinstance(self.frame_id, str) or not self.frame_id:
             raise InvalidMessage("Header", "frame_id", "must be a non-empty string")
         object.__setattr__(self, "stamp_ns", int(self.stamp_ns))
