@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import signal
 import sys
 import threading
@@ -206,8 +207,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: A value as a user types it for a number option: "-0.1,0.2", "-.5", "-3e-2".
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)")
+
+
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Every option string, in the parser and all its subcommands, that takes a value."""
+    out: set[str] = set()
+    for action in parser._actions:   # argparse keeps no public list of its actions
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out |= _value_options(sub)
+        elif action.option_strings and action.nargs != 0:
+            out.update(action.option_strings)
+    return out
+
+
+def attach_negative_values(argv: list[str], value_options: set[str]) -> list[str]:
+    """``--q -0.1,0.2`` → ``--q=-0.1,0.2``. argparse reads a token starting with "-" as an option unless it
+    is one plain number, so a list of numbers led by a negative one never reached its option."""
+    out: list[str] = []
+    for token in argv:
+        if out and _NEGATIVE_VALUE.match(token) and out[-1] in value_options:
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(attach_negative_values(argv, _value_options(parser)))
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     from harvest.bridge.codec import CodecError
