@@ -150,6 +150,19 @@ def _summary(t: _Tally) -> dict:
 def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_fruit: int = 8) -> dict:
     import cv2
 
+    from harvest.sim.crop_row import PRESETS
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)          # one core, as the speed targets say; restored for whoever runs next
+    try:
+        return _bench(seed, frames, preset, n_fruit)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _bench(seed: int, frames: int, preset: str, n_fruit: int) -> dict:
     from harvest.perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig
     from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
     from harvest.perception.stereo_cloud import StereoCloud
@@ -157,9 +170,6 @@ def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_f
     from harvest.sim.rgbd_camera import RgbdScene, SimRgbdCamera, platform_camera_pose
     from harvest.sim.stereo_camera import SimStereoCamera
 
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
-    cv2.setNumThreads(1)
     segmenter = ColourSegmenter()
     stereo_segmenter = ColourSegmenter(ColourSegmenterConfig.for_stereo())
     stereo = StereoCloud()

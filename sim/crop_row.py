@@ -214,6 +214,8 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
     weights = np.asarray(cfg.side_weights, float)
     weights = weights / weights.sum()
     fruit: list[FruitPrimitive] = []
+    placed = _PlacedFruit(cfg.n_fruit)
+    stem_x = np.array([(s.points[:, 0].min(), s.points[:, 0].max(), s.radius) for s in stems]).reshape(-1, 3)
     attempts = 0
     while len(fruit) < cfg.n_fruit:
         attempts += 1
@@ -236,8 +238,9 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
         centre = np.array([*axis_xy, zc]) + dist * azimuth_direction(azimuth)
         candidate = FruitPrimitive(len(fruit), centre, width, height, azimuth, side_of_azimuth(azimuth),
                                    stem.instance)
-        if _fruit_clear(candidate, fruit, stems, cfg):
+        if _fruit_clear(candidate, placed, stems, stem_x, cfg):
             fruit.append(candidate)
+            placed.add(candidate)
     xs = np.concatenate([s.points[:, 0] for s in stems])
     w = np.asarray(cfg.fruit_colour_weights, float)
     colours = tuple(FRUIT_COLOURS[i] for i in rng.choice(3, size=len(fruit), p=w / w.sum()))
@@ -249,6 +252,10 @@ def _leaves(rng: np.random.Generator, cfg: CropRowConfig, stems: list[CylinderCh
             fruit: list[FruitPrimitive]) -> tuple[LeafPrimitive, ...]:
     """Leaves on petioles round each stem, blades tilted, kept out of the fruit (they drape, not pierce)."""
     leaves: list[LeafPrimitive] = []
+    centres = np.array([f.centre for f in fruit], float).reshape(-1, 3)
+    # Each fruit's ellipsoid semi-axes grown by the clearance.
+    scales = np.array([(f.radius, f.radius, 0.5 * f.height) for f in fruit], float).reshape(-1, 3) \
+        + cfg.leaf_fruit_clearance_m
     for stem in stems:
         for _ in range(cfg.leaves_per_stem):
             for _attempt in range(10):
@@ -269,25 +276,51 @@ def _leaves(rng: np.random.Generator, cfg: CropRowConfig, stems: list[CylinderCh
                 centre = np.array([*axis_xy, z]) + major * (stem.radius + petiole + 0.5 * length)
                 leaf = LeafPrimitive(len(leaves), centre, normal / np.linalg.norm(normal), major, length, width,
                                      stem.instance)
-                if _leaf_clear(leaf, fruit, cfg):
+                if _leaf_clear(leaf, centres, scales, cfg):
                     leaves.append(leaf)
                     break
     return tuple(leaves)
 
 
-def _fruit_clear(f: FruitPrimitive, placed: list[FruitPrimitive], stems: list[CylinderChain],
-                 cfg: CropRowConfig) -> bool:
-    """No overlap with placed fruit (vertical cylinders) nor with other stems."""
-    for g in placed:
-        dz = abs(f.centre[2] - g.centre[2]) < 0.5 * (f.height + g.height) + cfg.fruit_min_separation_m
-        dxy = np.linalg.norm(f.centre[:2] - g.centre[:2]) < f.radius + g.radius + cfg.fruit_min_separation_m
-        if dz and dxy:
+class _PlacedFruit:
+    """Centres, radii and heights of the fruit placed so far, as arrays for the overlap prefilter."""
+
+    def __init__(self, capacity: int):
+        self.centre = np.empty((capacity, 3))
+        self.radius = np.empty(capacity)
+        self.height = np.empty(capacity)
+        self.n = 0
+
+    def add(self, f: FruitPrimitive) -> None:
+        self.centre[self.n], self.radius[self.n], self.height[self.n] = f.centre, f.radius, f.height
+        self.n += 1
+
+
+def _fruit_clear(f: FruitPrimitive, placed: _PlacedFruit, stems: list[CylinderChain],
+                 stem_x: np.ndarray, cfg: CropRowConfig) -> bool:
+    """No overlap with placed fruit (vertical cylinders) nor with other stems.
+
+    A vectorised prefilter drops what is farther than the clearance along z or x (then surely clear, so
+    the decisions, and with them the random stream, are those of testing everything); the survivors get
+    the exact test.
+    """
+    sep = cfg.fruit_min_separation_m
+    c = placed.centre[:placed.n]
+    near = np.abs(f.centre[2] - c[:, 2]) < 0.5 * (f.height + placed.height[:placed.n]) + sep
+    near &= np.abs(f.centre[0] - c[:, 0]) < f.radius + placed.radius[:placed.n] + sep
+    for g in np.flatnonzero(near):
+        if np.linalg.norm(f.centre[:2] - c[g, :2]) < f.radius + placed.radius[g] + sep:
             return False
-    for s in stems:
+    # A stem's axis lies within its points' x range [lo, hi]: farther than the clearance (plus a margin for
+    # rounding) from that range, the fruit is surely clear of it.
+    slack = f.radius + stem_x[:, 2] + 2 * cfg.wire_radius_m + 0.005 + 1e-6
+    for k in np.flatnonzero((f.centre[0] > stem_x[:, 0] - slack) & (f.centre[0] < stem_x[:, 1] + slack)):
+        s = stems[k]
         if s.instance == f.stem_instance:
             continue
+        reach = f.radius + s.radius + 2 * cfg.wire_radius_m + 0.005
         axis_xy = np.array([np.interp(f.centre[2], s.points[:, 2], s.points[:, k]) for k in (0, 1)])
-        if np.linalg.norm(f.centre[:2] - axis_xy) < f.radius + s.radius + 2 * cfg.wire_radius_m + 0.005:
+        if np.linalg.norm(f.centre[:2] - axis_xy) < reach:
             return False
     return True
 
@@ -300,14 +333,14 @@ def leaf_outline(leaf: LeafPrimitive, n: int = 24) -> np.ndarray:
             + 0.5 * leaf.width * np.sin(t)[:, None] * side[None])
 
 
-def _leaf_clear(leaf: LeafPrimitive, fruit: list[FruitPrimitive], cfg: CropRowConfig) -> bool:
-    """No blade point (outline, half-outline and centre) inside a fruit's ellipsoid grown by the clearance."""
+def _leaf_clear(leaf: LeafPrimitive, centres: np.ndarray, scales: np.ndarray, cfg: CropRowConfig) -> bool:
+    """No blade point (outline, half-outline and centre) inside a fruit's ellipsoid (``centres``, semi-axes
+    ``scales``, both (F, 3)), and, with a free band, no fruit centre within the band's height of the leaf."""
+    if not len(centres):
+        return True
+    if cfg.leaf_free_band_m > 0 and np.any(np.abs(leaf.centre[2] - centres[:, 2]) < cfg.leaf_free_band_m):
+        return False
     outline = leaf_outline(leaf, 16)
     pts = np.concatenate([outline, 0.5 * (outline + leaf.centre[None]), leaf.centre[None]])
-    for f in fruit:
-        if cfg.leaf_free_band_m > 0 and abs(leaf.centre[2] - f.centre[2]) < cfg.leaf_free_band_m:
-            return False
-        scale = np.array([f.radius, f.radius, 0.5 * f.height]) + cfg.leaf_fruit_clearance_m
-        if np.any(np.sum(((pts - f.centre[None]) / scale[None]) ** 2, axis=1) < 1.0):
-            return False
-    return True
+    inside = np.sum(((pts[None] - centres[:, None]) / scales[:, None]) ** 2, axis=2) < 1.0
+    return not bool(inside.any())

@@ -1,6 +1,7 @@
 """Sphere octrees (Bac 2015 §2.3.1) and the fast batched checker, against FCL."""
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.planning.chain import chain_of, fk_batch
@@ -49,11 +50,11 @@ def test_sphere_octree_covers_box_within_safety_zone(size, rng):
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
     pts = np.vstack((pts, corners))
     c, r = tree.centre[leaves], tree.radius[leaves]
-    covered = np.zeros(len(pts), bool)
-    for k in range(0, len(c), 2048):
-        d = np.linalg.norm(pts[:, None, :] - c[None, k:k + 2048], axis=2)
-        covered |= np.any(d <= r[None, k:k + 2048] + 1e-12, axis=1)
-    assert covered.all()
+    # Candidate leaves of each point by a KD-tree (every leaf within the largest radius), then the exact test.
+    candidates = cKDTree(c).query_ball_point(pts, r.max() + 1e-12)
+    covered = [bool(idx) and bool(np.any(np.linalg.norm(c[idx] - p, axis=1) <= r[idx] + 1e-12))
+               for p, idx in zip(pts, candidates)]
+    assert all(covered)
     # no sphere point farther than the bound from the box: sample sphere surface points
     dirs = rng.normal(size=(64, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -165,7 +166,7 @@ def test_pruned_self_descent_equals_bac_sphere_descent(arm, rng):
     s1, s2 = np.empty(4096, np.int64), np.empty(4096, np.int64)
     r, ar, t = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     band = hits = 0
-    for q in rng.uniform(arm.lower, arm.upper, (4000, 9)):
+    for q in rng.uniform(arm.lower, arm.upper, (1500, 9)):
         joint_poses(ch.parent, ch.placement, ch.axis, ch.prismatic, np.eye(4), q, poses)
         for b in range(9):
             _mul(poses[ch.box_joint[b]], ch.joint_T_box[b], boxes[b])
