@@ -104,11 +104,17 @@ def controllers_in_process(endpoint: str, robot: str) -> Iterator[subprocess.Pop
             proc.kill()
 
 
+def demo_world(seed: int, fruit: int) -> tuple[SimWorld, np.random.Generator]:
+    """The demo's simulated world for a seed, and the generator the rest of the demo draws from (the
+    world takes its draws first). Tests rebuild a recorded demo's true row with it."""
+    rng = np.random.default_rng(seed)
+    return SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=fruit)), rng), rng
+
+
 def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: None) -> DemoReport:
     """Generate the row, scan it, harvest up to ``config.fruit`` mapped fruit; everything recorded."""
     t_start = time.perf_counter()
-    rng = np.random.default_rng(config.seed)
-    world = SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=config.fruit)), rng)
+    world, rng = demo_world(config.seed, config.fruit)
     record = config.record or default_record_path(config.seed)
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     endpoint = free_loopback_endpoint()

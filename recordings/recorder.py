@@ -7,6 +7,7 @@ Chunks are zstd-compressed with CRCs; Zenoh callbacks arrive on other threads, s
 from __future__ import annotations
 
 import collections
+import importlib.metadata
 import logging
 import os
 import shlex
@@ -28,8 +29,16 @@ log = logging.getLogger(__name__)
 
 SESSION_METADATA_NAME = "harvest.session"
 PROFILE = ""  # no well-known MCAP profile fits JSON messages; "" is the spec's "none"
-_LIBRARY = "harvest-bridge"
+_LIBRARY = "harvest-recordings"
 _SEEN_IDS_KEPT = 4096
+
+
+def _version() -> str:
+    """The installed harvest-stack version ("" when run from a tree that is not installed)."""
+    try:
+        return importlib.metadata.version("harvest-stack")
+    except importlib.metadata.PackageNotFoundError:
+        return ""
 
 
 class RecorderClosed(RuntimeError):
@@ -41,7 +50,7 @@ class McapRecorder:
 
     ``write(key, msg)`` encodes with the codec registry, registers the type's schema and the key's channel
     on first use, and refuses (TopicTypeError) a second message type on a key. Session metadata (robot,
-    seed, command line and any ``extra`` strings) goes into one MCAP metadata record named
+    seed, command line, start time, harvest version and any ``extra`` strings) goes into one MCAP metadata record named
     ``harvest.session``. ``close()`` (run by the context manager even when the body raises) writes the
     summary, so everything recorded before an exception stays readable with CRC checks.
     """
@@ -70,7 +79,7 @@ class McapRecorder:
             argv = sys.argv if command_line is None else command_line
             metadata = {"robot": str(robot), "seed": "" if seed is None else str(int(seed)),
                         "command_line": shlex.join(str(a) for a in argv),
-                        "start_time_ns": str(time.time_ns())}
+                        "start_time_ns": str(time.time_ns()), "harvest_version": _version()}
             for k, v in (extra or {}).items():
                 metadata[str(k)] = str(v)
             self._writer.add_metadata(SESSION_METADATA_NAME, metadata)

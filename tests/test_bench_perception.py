@@ -1,8 +1,7 @@
 """`harvest bench perception` smoke test: one frame, the public JSON keys, values in range."""
 import json
-import subprocess
-import sys
 
+from harvest.app.cli import main
 from harvest.experiments.bench_perception import run_bench
 
 KEYS = {"iou", "fruit_recall", "fruit_precision", "fruit_centre_error_m", "stem_axis_error_m", "frame_ms"}
@@ -22,12 +21,9 @@ def test_bench_one_frame_has_the_public_keys_and_sane_values():
     assert out["rgbd"]["iou"]["stem"] > 0.5 and out["rgbd"]["stem_axis_error_m"]["median"] < 0.01
 
 
-def test_cli_prints_one_json_object():
-    p = subprocess.run([sys.executable, "-m", "harvest.app.cli", "bench", "perception", "--json", "--frames", "1",
-                        "--seed", "4", "--preset", "tomato"], capture_output=True, text=True, timeout=300,
-                       check=True, stdin=subprocess.DEVNULL)
-    out = json.loads(p.stdout)
+def test_cli_prints_one_json_object(capsys):
+    assert main(["bench", "perception", "--json", "--frames", "1", "--seed", "4", "--preset", "tomato"]) == 0
+    out = json.loads(capsys.readouterr().out)
     assert KEYS <= set(out["rgbd"]) and KEYS <= set(out["stereo"]) and out["config"]["preset"] == "tomato"
-    bad = subprocess.run([sys.executable, "-m", "harvest.app.cli", "bench", "perception", "--preset", "kiwi"],
-                         capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
-    assert bad.returncode == 2 and "unknown preset" in bad.stderr
+    assert main(["bench", "perception", "--preset", "kiwi"]) == 2
+    assert "unknown preset" in capsys.readouterr().err

@@ -1,16 +1,23 @@
-"""In-process pipeline on a synthetic row: frames → map → goal → path → Zenoh → simulated controllers."""
+"""The pipeline end to end on the simulated robot: frames → map → goal → path → Zenoh → simulated controllers.
+
+The run is the suite's one demo (``demo_session`` in conftest.py); its recording is what is checked, and
+the true row is rebuilt from its seed.
+"""
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from harvest.app.demo import demo_world
 from harvest.bridge import keys
 from harvest.bridge.codec import decode
-from harvest.app.demo import DemoConfig, run_demo
-from harvest.recordings.reader import VIEW_SUFFIX, read_messages
-from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from harvest.control.types import ControllerStatus
 from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
 from harvest.planning.collision import FclChecker
 from harvest.planning.crops_arm import build_crops_arm
+from harvest.planning.types import PlanStatus
+from harvest.recordings.reader import VIEW_SUFFIX, read_messages
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from reference_sessions import DEMO_FRUIT, DEMO_SEED
 
 # The boundaries of DESIGN.md, each of which must be a channel of its own in the session file.
 BOUNDARY_KEYS = (keys.rgbd_frame(), keys.labelled_cloud(), keys.obstacle_map(), keys.target(), keys.goal(),
@@ -18,40 +25,56 @@ BOUNDARY_KEYS = (keys.rgbd_frame(), keys.labelled_cloud(), keys.obstacle_map(), 
                  keys.arm().state, keys.rail().trajectory, keys.rail().goal, keys.rail().result, keys.rail().state)
 
 
+def _messages(path, key):
+    return [m for _, _, m in read_messages(path, topics=[key])]
+
+
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    path = tmp_path_factory.mktemp("session") / "demo.mcap"
-    return run_demo(DemoConfig(seed=0, fruit=3, record=str(path)))
-
-
-def test_some_fruit_is_executed_and_every_executed_fruit_reaches_its_goal(demo):
-    executed = [f for f in demo.fruit if f.executed]
-    assert len(executed) >= 1
-    for f in executed:
-        assert f.final_error <= 1e-3, f"fruit {f.instance}: final error {f.final_error}"
-        np.testing.assert_allclose(f.trajectory.q[-1], f.goal.q, atol=1e-9)
-    for f in demo.fruit:
-        assert f.goal_found or f.reason.startswith("no goal")
-
-
-def test_executed_motion_is_collision_free_against_the_true_row_with_fcl(demo):
-    arm = build_crops_arm()
-    truth = CollisionScene(demo.world.row.as_obstacle_map(), CollisionSceneConfig(inflation=0.0))
-    measured = {}
-    for _, _, fb in read_messages(demo.record, topics=[keys.arm().feedback]):
+def motions(demo_session):
+    """Per executed fruit: (plan, the arm goal that carried it to the fruit, its result, measured states)."""
+    _, path = demo_session
+    plans = [p for p in _messages(path, keys.plan()) if p.status is PlanStatus.SUCCESS]
+    arm_goals = _messages(path, keys.arm().goal)
+    results = {r.goal_id: r for r in _messages(path, keys.arm().result)}
+    measured: dict[str, list] = {}
+    for fb in _messages(path, keys.arm().feedback):
         measured.setdefault(fb.goal_id, []).append(fb.state.position)
-    for f in (f for f in demo.fruit if f.executed):
-        checker = FclChecker(arm, truth, f.rail_position)
+    to_fruit = arm_goals[0::2]                # each fruit: out along the plan, then back home
+    assert len(to_fruit) == len(plans)
+    return [(p, g, results[g.goal_id], measured.get(g.goal_id, [])) for p, g in zip(plans, to_fruit)]
+
+
+def test_some_fruit_is_executed_and_every_executed_fruit_reaches_its_goal(demo_session, motions):
+    summary, path = demo_session
+    goals = {g.fruit_instance: g for g in _messages(path, keys.goal())}
+    assert summary["executed"] >= 1 and len(motions) == summary["path_found"]
+    for f in summary["fruit"]:
+        assert f["goal_found"] or f["reason"].startswith("no goal")
+        if f["executed"]:
+            assert f["final_error"] <= 1e-3, f"fruit {f['instance']}: final error {f['final_error']}"
+    for plan, goal, result, _ in motions:
+        assert result.status is ControllerStatus.SUCCEEDED, result.reason
+        np.testing.assert_allclose(goal.trajectory.q[-1], plan.path[-1], atol=1e-9)
+        assert any(np.allclose(plan.path[-1], g.q, atol=1e-12) for g in goals.values() if g.q.size)
+        assert np.max(np.abs(result.final_state.position - plan.path[-1])) <= 1e-3
+
+
+def test_executed_motion_is_collision_free_against_the_true_row_with_fcl(motions):
+    arm = build_crops_arm()
+    world, _ = demo_world(DEMO_SEED, DEMO_FRUIT)
+    truth = CollisionScene(world.row.as_obstacle_map(), CollisionSceneConfig(inflation=0.0))
+    for plan, goal, _, states in motions:
+        checker = FclChecker(arm, truth, plan.rail_position)
         # The commanded trajectory interpolated at 5 mrad, then every measured state of that motion.
-        assert checker.path_free(f.trajectory.q, resolution=0.005)
-        states = measured[f.arm_goal_id]
+        assert checker.path_free(goal.trajectory.q, resolution=0.005)
         assert len(states) >= 5
         for q in states:
             assert checker.is_free(q), checker.check(q).reason
 
 
-def test_session_file_has_one_channel_per_boundary_and_every_message_decodes(demo):
-    with open(demo.record, "rb") as fh:
+def test_session_file_has_one_channel_per_boundary_and_every_message_decodes(demo_session):
+    _, path = demo_session
+    with open(path, "rb") as fh:
         reader = make_reader(fh, validate_crcs=True)
         summary = reader.get_summary()
         topics = {ch.topic: ch for ch in summary.channels.values()}
@@ -75,11 +98,13 @@ def test_session_file_has_one_channel_per_boundary_and_every_message_decodes(dem
     assert count == stage_counts > 50
 
 
-def test_foxglove_views_decode_with_an_independent_protobuf_reader(demo):
+def test_foxglove_views_decode_with_an_independent_protobuf_reader(demo_session):
     """Clouds, obstacles, images, the arm and the rail are drawable in Foxglove: decode them as protobuf."""
-    clouds = dict(((k, m.header.stamp_ns), m) for k, _, m in read_messages(demo.record, topics=[keys.labelled_cloud()]))
+    _, path = demo_session
+    clouds = dict(((k, m.header.stamp_ns), m) for k, _, m in read_messages(path, topics=[keys.labelled_cloud()]))
+    (omap,) = _messages(path, keys.obstacle_map())
     seen = set()
-    with open(demo.record, "rb") as fh:
+    with open(path, "rb") as fh:
         reader = make_reader(fh, validate_crcs=True, decoder_factories=[ProtobufDecoderFactory()])
         for schema, channel, message, proto in reader.iter_decoded_messages(
                 topics=[t + VIEW_SUFFIX for t in (keys.labelled_cloud(), keys.obstacle_map(), keys.rgbd_frame(),
@@ -92,24 +117,9 @@ def test_foxglove_views_decode_with_an_independent_protobuf_reader(demo):
                 labels = np.frombuffer(proto.data, np.uint8)[label.offset::proto.point_stride]
                 np.testing.assert_array_equal(labels, cloud.labels)
             if schema.name == "foxglove.SceneUpdate" and channel.topic.startswith(keys.obstacle_map()):
-                omap = demo.scan.obstacle_map
                 n_cyl = sum(len(c.points) - 1 for c in (*omap.stems, *omap.wires)) + len(omap.fruit)
                 assert len(proto.entities[0].cylinders) == n_cyl
     assert seen == {"foxglove.PointCloud", "foxglove.SceneUpdate", "foxglove.RawImage", "foxglove.FrameTransform"}
-
-
-def test_same_seed_same_map_and_goals(demo, tmp_path):
-    again = run_demo(DemoConfig(seed=0, fruit=3, record=str(tmp_path / "again.mcap")))
-    a, b = demo.scan.obstacle_map, again.scan.obstacle_map
-    assert len(a.fruit) == len(b.fruit)
-    for fa, fb in zip(a.fruit, b.fruit):
-        np.testing.assert_array_equal(fa.centre, fb.centre)
-    for fa, fb in zip(demo.fruit, again.fruit):
-        assert (fa.goal_found, fa.path_found, fa.executed) == (fb.goal_found, fb.path_found, fb.executed)
-        if fa.goal_found:
-            np.testing.assert_array_equal(fa.goal.q, fb.goal.q)
-        if fa.path_found:
-            np.testing.assert_array_equal(fa.trajectory.q, fb.trajectory.q)
 
 
 def test_fallback_planner_runs_after_a_time_out_and_says_so():

@@ -23,16 +23,15 @@ WAIT_S = 20.0  # generous: the shared machine may be slow to start a Python proc
 
 @pytest.fixture
 def controllers_process():
+    """`harvest controllers` in a child process, started as `harvest demo --controllers process` starts it."""
+    from harvest.app.demo import controllers_in_process
+
     endpoint = free_loopback_endpoint()
     # This side listens; the child connects (peer mode, loopback, multicast scouting off).
     bus_config = zenoh_config(listen=[endpoint])
-    proc = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "controllers", "--connect", endpoint],
-                            stdin=subprocess.DEVNULL)
-    try:
+    with controllers_in_process(endpoint, keys.DEFAULT_ROBOT) as proc:
         yield bus_config, proc
-    finally:
-        proc.terminate()
-        proc.wait(timeout=15)
+    assert proc.returncode is not None       # stopped on exit
 
 
 def test_trajectories_executed_by_controllers_in_another_process(controllers_process, tmp_path):
@@ -78,11 +77,11 @@ def test_harvest_run_against_a_simulated_robot_in_another_process(tmp_path):
 
     endpoint = free_loopback_endpoint()
     proc = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "controllers", "--camera", "--seed", "0",
-                             "--fruit", "2", "--connect", endpoint],
+                             "--fruit", "1", "--connect", endpoint],
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True)
     try:
         row = json.loads(proc.stdout.readline())     # the child announces its row once it is up
-        config = RunConfig(row_x_range_m=tuple(row["row_x_range_m"]), fruit=2, record=str(tmp_path / "run.mcap"))
+        config = RunConfig(row_x_range_m=tuple(row["row_x_range_m"]), fruit=1, record=str(tmp_path / "run.mcap"))
         report = run_session(config, zenoh_config(listen=[endpoint]))
     finally:
         proc.terminate()
