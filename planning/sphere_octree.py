@@ -22,6 +22,7 @@ Reconciling the numbers (see :class:`SphereOctreeConfig`):
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,11 +84,21 @@ def _split(centre: np.ndarray, half: np.ndarray, axes: np.ndarray) -> list[tuple
 
 
 def build_sphere_octree(size: np.ndarray, config: SphereOctreeConfig | None = None) -> SphereOctree:
-    """The sphere tree of a box of full edge lengths ``size`` (3,) m, breadth first."""
+    """The sphere tree of a box of full edge lengths ``size`` (3,) m, breadth first.
+
+    Trees are pure functions of the box and the config and take about 0.1 s each, so they are built once
+    per (size, config) in a process and shared, read-only.
+    """
     cfg = config if config is not None else SphereOctreeConfig()
     size = np.asarray(size, dtype=float)
     if size.shape != (3,) or not np.all(size > 0):
         raise ValueError(f"build_sphere_octree: size must be 3 positive edge lengths, got {size}")
+    return _build(tuple(float(s) for s in size), cfg)
+
+
+@functools.lru_cache(maxsize=128)
+def _build(size_edges: tuple[float, float, float], cfg: SphereOctreeConfig) -> SphereOctree:
+    size = np.array(size_edges)
     centres, halves, levels = [np.zeros(3)], [size / 2.0], [1]
     first, count = [0], [0]
     frontier = [0]
@@ -120,4 +131,6 @@ def build_sphere_octree(size: np.ndarray, config: SphereOctreeConfig | None = No
     if cfg.safety_zone is not None and tree.safety_zone > cfg.safety_zone + 1e-12:
         raise ValueError(f"build_sphere_octree: {cfg.max_refinements} refinements cannot reach a "
                          f"{cfg.safety_zone * 1000:.1f} mm safety zone for a {size} m box")
+    for arr in (tree.size, tree.centre, tree.radius, tree.half, tree.first_child, tree.n_children, tree.level):
+        arr.flags.writeable = False    # shared between every arm that has a box of this size
     return tree

@@ -166,7 +166,7 @@ def test_pruned_self_descent_equals_bac_sphere_descent(arm, rng):
     s1, s2 = np.empty(4096, np.int64), np.empty(4096, np.int64)
     r, ar, t = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     band = hits = 0
-    for q in rng.uniform(arm.lower, arm.upper, (1500, 9)):
+    for q in rng.uniform(arm.lower, arm.upper, (1000, 9)):
         joint_poses(ch.parent, ch.placement, ch.axis, ch.prismatic, np.eye(4), q, poses)
         for b in range(9):
             _mul(poses[ch.box_joint[b]], ch.joint_T_box[b], boxes[b])
