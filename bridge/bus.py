@@ -1,6 +1,6 @@
 """Stage messages over Zenoh: a typed pub/sub + request/reply ``Bus`` over one session, with a recording hook.
 
-Every payload is the codec's bytes (:mod:`bridge.codec`) and carries its schema name in the Zenoh encoding
+Every payload is the codec's bytes (:mod:`harvest.bridge.codec`) and carries its schema name in the Zenoh encoding
 (``application/json;harvest.perception.LabelledCloud``), so a receiver decodes without guessing. Each
 message also carries an attachment with a unique message id (``<bus id>/<sequence>``); a Bus with a
 recorder writes every message it publishes, receives, requests or answers through one call site

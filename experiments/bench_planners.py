@@ -14,39 +14,9 @@ import sys
 
 import numpy as np
 
+from harvest.experiments.problems import planning_problems
+
 PLANNERS = ("region_guided", "rrt_connect", "rrt", "tsrrt", "kpiece")
-
-
-def _problems(seed: int, runs: int):
-    """Yield (arm, checker, start, goal) of ``runs`` non-trivial problems from seeded rows."""
-    from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
-    from harvest.planning.crops_arm import build_crops_arm
-    from harvest.planning.fast_collision import FastChecker
-    from harvest.planning.goal_configuration import home_configuration
-    from harvest.planning.goal_search import GoalSearch
-    from harvest.sim.crop_row import CropRowConfig, generate_crop_row
-
-    arm = build_crops_arm()
-    home = home_configuration(arm)
-    rng = np.random.default_rng(seed)
-    found = 0
-    for _ in range(50 * runs):
-        row = generate_crop_row(CropRowConfig(n_fruit=6), rng)
-        omap = row.as_obstacle_map()
-        search = GoalSearch(arm, CollisionScene(omap, CollisionSceneConfig(inflation=0.01)))
-        for fruit in row.fruit:
-            result = search.search(fruit, rng, start=home)
-            if not result.found:
-                continue
-            goal = result.goal
-            scene = CollisionScene(omap, CollisionSceneConfig(inflation=0.01), exclude_fruit=fruit.instance)
-            checker = FastChecker(arm, scene, goal.rail_position, fast_arm=search.fast_arm)
-            if checker.segment_free(home, goal.q, 0.01):
-                continue
-            yield arm, checker, home, goal.q
-            found += 1
-            if found == runs:
-                return
 
 
 def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None) -> dict:
@@ -57,7 +27,7 @@ def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progres
     from harvest.planning.types import PlanStatus
 
     results = {p: {"ok": [], "time": [], "tcp": [], "jaic": []} for p in planners}
-    for i, (arm, checker, start, goal) in enumerate(_problems(seed, runs)):
+    for i, (arm, checker, start, goal) in enumerate(planning_problems(seed, runs)):
         plan_seed = seed * 1000 + i + 1
         for name in planners:
             if name == "region_guided":

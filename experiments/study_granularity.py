@@ -12,14 +12,15 @@ import sys
 
 import numpy as np
 
+from harvest.experiments.problems import planning_problems
+
 
 def run_study(seed: int, runs: int, granularities: tuple[int, ...], timeout_s: float,
               progress=lambda i, n: None) -> dict:
-    from harvest.experiments.bench_planners import _problems
     from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
     from harvest.planning.types import PlanStatus
 
-    problems = list(_problems(seed, runs))
+    problems = list(planning_problems(seed, runs))
     table = {}
     for k, g in enumerate(granularities):
         times, ok = [], []

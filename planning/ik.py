@@ -5,7 +5,7 @@ flattened into a :class:`~harvest.planning.chain.Chain`:
 
 * :func:`ik_batch` — SE(3) targets, many (target, seed) problems in one call: the goal search's 104 or
   288 poses (:mod:`harvest.planning.goal_search`), ``harvest robot ik``;
-* :func:`solve_ik` — the distinct converged solutions of one pose from several seeds (:func:`find_goal`);
+* :func:`solve_ik` — the distinct converged solutions of one pose from several seeds (:func:`~harvest.planning.goal_configuration.find_goal`);
 * :func:`position_ik_towards` — position only, with the arm's redundancy pulled towards a reference
   configuration and the move bounded: the planners' projection of a workspace sample (Chen 2023 Alg. 2).
 

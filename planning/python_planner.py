@@ -2,7 +2,7 @@
 
 The region-guided planner (Chen 2023) and the task-space RRT baseline are ``ob.Planner`` subclasses that
 take their query as arrays (``set_query``) and keep ``stats``; this module gives them the same checks,
-smoother and dense final check as the OMPL baselines in :mod:`planning.ompl_planners`, so comparisons are fair.
+smoother and dense final check as the OMPL baselines in :mod:`harvest.planning.ompl_planners`, so comparisons are fair.
 """
 from __future__ import annotations
 

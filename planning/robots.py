@@ -1,5 +1,5 @@
 """The robots the stack knows: the CROPS 9-DOF arm (Bac 2015), the cucumber PPRR arm (Van Henten 2009), and
-any URDF arm, all as :class:`~planning.crops_arm.ArmModel` over a pinocchio model.
+any URDF arm, all as :class:`~harvest.planning.arm_model.ArmModel` over a pinocchio model.
 
 Van Henten et al. 2009 §4.1: a four-link PPRR manipulator, "the cart that moves between the rows is used as
 a first prismatic link on top of which a vertical prismatic link and two rotational links in the horizontal
