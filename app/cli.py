@@ -17,8 +17,8 @@ def _add_json(p: argparse.ArgumentParser) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from harvest.core.config_file import load_config_file
     from harvest.app.demo import DemoConfig, run_demo
+    from harvest.core.config_file import load_config_file
 
     config = load_config_file(DemoConfig, args.config) if args.config else DemoConfig()
     overrides = {name: getattr(args, name) for name in ("seed", "fruit", "record", "controllers")
@@ -44,8 +44,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_controllers(args: argparse.Namespace) -> int:
     """Run the simulated robot's controller nodes until SIGINT/SIGTERM."""
-    from harvest.bridge.controller_node import ControllerNode
     from harvest.bridge.bus import Bus
+    from harvest.bridge.controller_node import ControllerNode
     from harvest.bridge.zenoh_config import zenoh_config_from_args
     from harvest.sim.robot import SimRobot
 
@@ -59,8 +59,8 @@ def cmd_controllers(args: argparse.Namespace) -> int:
         if args.camera:
             import numpy as np
 
-            from harvest.bridge.camera_node import SimCameraNode
             from harvest.app.pipeline import PipelineConfig
+            from harvest.bridge.camera_node import SimCameraNode
             from harvest.sim.crop_row import CropRowConfig
             from harvest.sim.world import SimWorld, SimWorldConfig
 
@@ -77,9 +77,9 @@ def cmd_controllers(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from harvest.core.config_file import load_config_file
     from harvest.app.run import RunConfig, run_session
     from harvest.bridge.zenoh_config import zenoh_config_from_args
+    from harvest.core.config_file import load_config_file
 
     config = load_config_file(RunConfig, args.config) if args.config else RunConfig()
     if args.record:
@@ -241,11 +241,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(attach_negative_values(argv, _value_options(parser)))
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from harvest.bridge.bus import TransportError
     from harvest.bridge.codec import CodecError
     from harvest.core.config_file import ConfigError
-    from harvest.recordings.reader import ReplayError
-    from harvest.bridge.bus import TransportError
     from harvest.core.header import InvalidMessage
+    from harvest.recordings.reader import ReplayError
 
     try:
         return int(args.func(args) or 0)

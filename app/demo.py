@@ -13,12 +13,12 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from harvest.bridge.controller_node import ControllerNode
 from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
+from harvest.bridge.bus import Bus
+from harvest.bridge.controller_node import ControllerNode
+from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.recordings.foxglove_views import FoxgloveViews
 from harvest.recordings.recorder import McapRecorder
-from harvest.bridge.bus import Bus
-from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.sim.crop_row import CropRowConfig
 from harvest.sim.robot import SimRobot, SimRobotConfig
 from harvest.sim.world import SimWorld, SimWorldConfig

@@ -8,37 +8,37 @@ library calls; this module only wires them together. It is the deployment path: 
 """
 from __future__ import annotations
 
-import logging
-import time
 import dataclasses
 import itertools
+import logging
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from harvest.bridge import keys
-from harvest.bridge.controller_node import ControllerClient
 from harvest.bridge.bus import Bus
+from harvest.bridge.controller_node import ControllerClient
 from harvest.control.time_parameterisation import TimeParameterisationConfig, time_parameterise
 from harvest.control.types import ControllerGoal, ControllerResult, ControllerStatus, JointTrajectory
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
 from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
 from harvest.mapping.types import FruitPrimitive, ObstacleMap
 from harvest.perception.colour_segmenter import ColourSegmenter
-from harvest.core.header import Header
 from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
 from harvest.perception.segmentation import Segmenter
 from harvest.perception.types import RgbdFrame
-from harvest.planning.collision import FclChecker
 from harvest.planning.arm_model import ArmModel
+from harvest.planning.collision import FclChecker
 from harvest.planning.crops_arm import build_crops_arm
-from harvest.planning.goal_configuration import home_configuration
 from harvest.planning.fast_collision import FastChecker
+from harvest.planning.goal_configuration import home_configuration
 from harvest.planning.goal_search import GoalSearch, GoalSearchConfig
-from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
 from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
 from harvest.planning.rail import RAIL_JOINTS, RailConfig
+from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
 from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 
 log = logging.getLogger(__name__)
@@ -275,7 +275,7 @@ class HarvestPipeline:
 def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
                 progress: Callable[[str], None]) -> tuple[ScanOutcome, list[FruitOutcome]]:
     """Scan the row segment, then harvest up to ``fruit_limit`` mapped fruit (0 = all) in rail order."""
-    from harvest.planning.warmup import warm_up   # the numba kernels' disk cache: compile or load once
+    from harvest.planning.warmup import warm_up  # the numba kernels' disk cache: compile or load once
 
     # Load the compiled planning kernels first, so the per-fruit times below are the planners' own.
     progress(f"planning kernels loaded ({warm_up():.1f} s)")

@@ -8,11 +8,11 @@ from typing import Callable
 
 import numpy as np
 
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
+from harvest.bridge.bus import Bus
 from harvest.bridge.camera_node import ZenohCamera
 from harvest.recordings.foxglove_views import FoxgloveViews
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
 from harvest.recordings.recorder import McapRecorder
-from harvest.bridge.bus import Bus
 
 
 @dataclass(frozen=True, slots=True)

@@ -32,9 +32,9 @@ from typing import Any, Callable
 import numpy as np
 
 from harvest.control import types as control_types
+from harvest.core.header import InvalidMessage
 from harvest.mapping import types as mapping_types
 from harvest.perception import types as perception_types
-from harvest.core.header import InvalidMessage
 from harvest.planning import types as planning_types
 
 __all__ = [

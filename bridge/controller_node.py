@@ -16,8 +16,14 @@ from dataclasses import dataclass
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus, TransportTimeout
 from harvest.control.joint_trajectory_controller import JointTrajectoryController
-from harvest.control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
-                           JointState)
+from harvest.control.types import (
+    ControllerCancel,
+    ControllerFeedback,
+    ControllerGoal,
+    ControllerResult,
+    ControllerStatus,
+    JointState,
+)
 from harvest.core.header import Header
 
 log = logging.getLogger(__name__)

@@ -13,7 +13,14 @@ from __future__ import annotations
 import re
 from typing import NamedTuple
 
-from harvest.control.types import ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, JointState, JointTrajectory
+from harvest.control.types import (
+    ControllerCancel,
+    ControllerFeedback,
+    ControllerGoal,
+    ControllerResult,
+    JointState,
+    JointTrajectory,
+)
 from harvest.mapping.types import ObstacleMap
 from harvest.perception.types import CameraModel, LabelledCloud, RgbdFrame, StereoFrame
 from harvest.planning.types import GoalConfiguration, HarvestTarget, PlanResult

@@ -15,8 +15,14 @@ from typing import Callable
 import numpy as np
 
 from harvest.control.joint_driver import DriverFault, JointDriver
-from harvest.control.types import (ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus, JointState,
-                           JointTrajectory)
+from harvest.control.types import (
+    ControllerFeedback,
+    ControllerGoal,
+    ControllerResult,
+    ControllerStatus,
+    JointState,
+    JointTrajectory,
+)
 from harvest.core.header import Header
 
 log = logging.getLogger(__name__)

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 #: Stamps are signed 64-bit nanoseconds on the wire and in MCAP (until the year 2262).
 _STAMP_MAX_NS = 2**63 - 1
 

@@ -20,9 +20,9 @@ PLANNERS = ("region_guided", "rrt_connect", "rrt", "tsrrt", "kpiece")
 
 
 def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None) -> dict:
+    from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
     from harvest.planning.path_metrics import tcp_path_length
     from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
-    from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
     from harvest.planning.tsrrt import TsrrtConfig, plan_tsrrt
     from harvest.planning.types import PlanStatus
 

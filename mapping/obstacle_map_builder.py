@@ -5,11 +5,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harvest.core.header import Header, InvalidMessage
 from harvest.mapping.octomap_fusion import OctomapConfig, OctomapFusion
 from harvest.mapping.primitive_fitting import PrimitiveFitConfig, fit_fruit, fit_stem, fit_wire
 from harvest.mapping.types import ObstacleMap
 from harvest.perception.clustering import voxel_dbscan
-from harvest.core.header import Header, InvalidMessage
 from harvest.perception.types import Label, LabelledCloud
 
 

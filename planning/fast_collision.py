@@ -25,12 +25,12 @@ import numpy as np
 
 from harvest.mapping.collision_scene import CollisionScene, ObstacleId
 from harvest.perception.types import Label
+from harvest.planning.arm_model import ArmModel
 from harvest.planning.chain import Chain, chain_of
 from harvest.planning.collision import CollisionChecker, CollisionReport, EnvironmentContact, SelfContact
-from harvest.planning.arm_model import ArmModel
-from harvest.planning.rail import world_T_base
 from harvest.planning.fast_kernels import _check_kernel
 from harvest.planning.fast_scene import DEFAULT_GRID_CELL_M, FastScene
+from harvest.planning.rail import world_T_base
 from harvest.planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
 
 __all__ = ["FastCheckerConfig", "HitKind", "FastArm", "FastChecker", "check_many"]

@@ -12,7 +12,6 @@ import numpy as np
 from harvest.planning.chain import _mul, joint_poses
 
 
-
 @numba.njit(cache=True, inline="always")
 def _sphere_cylinder(px, py, pz, r, oc, oa, oh, orad, k):
     """Exact: does the ball (p, r) touch the solid capped cylinder k?"""

@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harvest.mapping.types import FruitPrimitive
 from harvest.core.header import Header
-from harvest.planning.collision import CollisionChecker, CollisionReport
+from harvest.mapping.types import FruitPrimitive
 from harvest.planning.arm_model import ArmModel
 from harvest.planning.chain import chain_of
+from harvest.planning.collision import CollisionChecker, CollisionReport
 from harvest.planning.harvest_pose import harvest_pose
 from harvest.planning.ik import IkConfig, solve_ik
 from harvest.planning.rail import world_T_base

@@ -26,17 +26,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import FruitPrimitive
-from harvest.core.header import Header
 from harvest.perception.types import Label
-from harvest.planning.ik import IkConfig, ik_batch
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.rail import world_T_base
 from harvest.planning.fast_collision import FastArm, FastCheckerConfig, HitKind, check_many
 from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration, phi_dev
 from harvest.planning.harvest_pose import harvest_poses
+from harvest.planning.ik import IkConfig, ik_batch
+from harvest.planning.rail import world_T_base
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",

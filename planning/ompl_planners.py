@@ -17,8 +17,8 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from harvest.core.header import Header
-from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel
+from harvest.planning.collision import CollisionChecker
 from harvest.planning.ompl_setup import joint_space_setup, set_ompl_seed, state_array
 from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.smoothing import shortcut

@@ -15,9 +15,9 @@ from ompl import base as ob
 from ompl import util as ou
 
 from harvest.core.header import Header
-from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel, make_workspace
 from harvest.planning.chain import chain_of
+from harvest.planning.collision import CollisionChecker
 from harvest.planning.ompl_setup import joint_space_setup, path_array
 from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.smoothing import shortcut

@@ -29,8 +29,8 @@ from ompl import geometric as og
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel
+from harvest.planning.collision import CollisionChecker
 from harvest.planning.ik import position_ik_towards
 from harvest.planning.kinematics import fk_tcp_position
 from harvest.planning.ompl_setup import state_of

@@ -19,8 +19,8 @@ import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
 
-from harvest.planning.collision import CollisionChecker
 from harvest.planning.arm_model import ArmModel
+from harvest.planning.collision import CollisionChecker
 from harvest.planning.ik import position_ik_towards
 from harvest.planning.kinematics import fk_tcp_position
 from harvest.planning.ompl_setup import state_of

@@ -6,8 +6,8 @@ from enum import Enum
 
 import numpy as np
 
-from harvest.mapping.types import FruitPrimitive
 from harvest.core.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
+from harvest.mapping.types import FruitPrimitive
 
 __all__ = ["HarvestTarget", "GoalConfiguration", "GoalStatus", "PlanStatus", "PlanResult"]
 

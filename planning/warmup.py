@@ -11,9 +11,9 @@ import numpy as np
 def warm_up() -> float:
     """Exercise IK (pose and position-only), FK and the checker entry points on a tiny scene; returns the
     seconds it took."""
+    from harvest.core.header import Header
     from harvest.mapping.collision_scene import CollisionScene
     from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-    from harvest.core.header import Header
     from harvest.perception.types import Label
     from harvest.planning.crops_arm import build_crops_arm
     from harvest.planning.fast_collision import FastChecker

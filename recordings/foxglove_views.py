@@ -19,7 +19,6 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message
 
 from harvest.bridge import keys
-from harvest.recordings.reader import VIEW_SUFFIX
 from harvest.control.types import JointState
 from harvest.mapping.collision_scene import cylinder_pose_along
 from harvest.mapping.types import ObstacleMap
@@ -27,6 +26,7 @@ from harvest.perception.types import LabelledCloud, RgbdFrame
 from harvest.planning.arm_model import link_poses, make_workspace
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.rail import world_T_base
+from harvest.recordings.reader import VIEW_SUFFIX
 
 ARM_BASE_FRAME = "arm_base"
 

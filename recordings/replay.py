@@ -5,9 +5,9 @@ from pathlib import Path
 
 from harvest.bridge import keys
 from harvest.bridge.codec import message_diff
-from harvest.recordings.reader import VIEW_SUFFIX, read_messages, summarise
 from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.rgbd_cloud import rgbd_to_cloud
+from harvest.recordings.reader import VIEW_SUFFIX, read_messages, summarise
 
 
 class SessionNotFound(FileNotFoundError):

@@ -16,9 +16,9 @@ from enum import Enum
 
 import numpy as np
 
+from harvest.core.header import Header, check_array, check_finite_scalar
 from harvest.mapping.fruit_geometry import SIDE_AZIMUTH_DEG, azimuth_direction, side_of_azimuth
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-from harvest.core.header import Header, check_array, check_finite_scalar
 from harvest.perception.types import Label
 
 # Bac 2015 §4: fruit sides by measured azimuth φ_Fruit. Counts of the 158 accessible fruit (Table 3).

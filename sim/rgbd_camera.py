@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import cylinder_pose_along
 from harvest.mapping.types import CylinderChain, FruitPrimitive
-from harvest.core.header import Header
 from harvest.perception.open3d_loader import o3d
 from harvest.perception.types import CameraModel, Label, RgbdFrame
 from harvest.sim.crop_row import CropRow, FruitColour, LeafPrimitive

@@ -9,10 +9,17 @@ from typing import Callable
 
 import numpy as np
 
-from harvest.control.types import (ControllerCancel, ControllerFeedback, ControllerGoal, ControllerResult, ControllerStatus,
-                           JointState, JointTrajectory)
-from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+from harvest.control.types import (
+    ControllerCancel,
+    ControllerFeedback,
+    ControllerGoal,
+    ControllerResult,
+    ControllerStatus,
+    JointState,
+    JointTrajectory,
+)
 from harvest.core.header import Header
+from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
 from harvest.perception.types import CameraModel, Label, LabelledCloud, RgbdFrame, StereoFrame
 from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 

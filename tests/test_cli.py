@@ -5,6 +5,7 @@ import json
 import pytest
 
 from harvest.app.cli import main
+
 from reference_sessions import DEMO_FRUIT, DEMO_REFERENCE
 
 

@@ -9,9 +9,10 @@ import pytest
 
 from harvest.bridge import codec
 from harvest.bridge.codec import CodecError, UnknownSchema, message_diff
-from message_examples import BUILDERS, example, labelled_cloud, rgbd_frame
 from harvest.core.header import Header, InvalidMessage
 from harvest.perception.types import LabelledCloud, RgbdFrame
+
+from message_examples import BUILDERS, example, labelled_cloud, rgbd_frame
 
 ALL_TYPES = codec.registered_types()
 

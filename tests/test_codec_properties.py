@@ -7,15 +7,16 @@ anywhere in a float array is refused naming its field.
 import dataclasses
 import json
 
+import hypothesis
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
-import hypothesis
 from hypothesis import strategies as st
 
 from harvest.bridge import codec
 from harvest.bridge.codec import DECODE_ERRORS, message_diff, registered_types
 from harvest.core.header import Header, InvalidMessage
+
 from message_examples import BUILDERS, example
 
 TYPES = registered_types()

@@ -3,10 +3,11 @@ import fcl
 import numpy as np
 import pytest
 
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig, ObstacleId, cylinder_pose_along
 from harvest.mapping.types import CylinderChain, ObstacleMap
-from harvest.core.header import Header
 from harvest.perception.types import Label
+
 from test_planning_scenes import make_row
 
 

@@ -1,8 +1,8 @@
 """The one config loader: files into frozen config dataclasses, unknown keys refused by name."""
 import pytest
 
-from harvest.core.config_file import ConfigError, build_config, load_config_file
 from harvest.app.demo import DemoConfig
+from harvest.core.config_file import ConfigError, build_config, load_config_file
 
 
 def test_yaml_overrides_nested_fields_and_keeps_defaults(tmp_path):

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from harvest.bridge.codec import registered_types
-from message_examples import example
 from harvest.core.header import Header, InvalidMessage
+
+from message_examples import example
 
 
 def _array_fields(msg):

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from harvest.core.header import Header, InvalidMessage
 from harvest.mapping.obstacle_map_builder import ObstacleMapBuilder
 from harvest.perception.colour_segmenter import ColourSegmenter
-from harvest.core.header import Header, InvalidMessage
 from harvest.perception.rgbd_cloud import rgbd_to_cloud
 from harvest.perception.types import Label, RgbdFrame
 from harvest.sim.crop_row import CropRowConfig, generate_crop_row

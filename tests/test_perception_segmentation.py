@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from harvest.core.header import Header
 from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.geometry_fits import ransac_line, ransac_sphere
-from harvest.core.header import Header
 from harvest.perception.segmentation import Segmenter
 from harvest.perception.types import Label, LabelledCloud
 

@@ -2,14 +2,22 @@
 import numpy as np
 import pytest
 
-from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.core.header import Header, InvalidMessage
+from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.rgbd_cloud import rgbd_to_cloud, rgbd_to_sensor_cloud
 from harvest.perception.stereo_cloud import StereoCloud, stereo_to_sensor_cloud
 from harvest.perception.types import CameraModel, RgbdFrame, StereoFrame
 from harvest.sim.crop_row import CropRowConfig, generate_crop_row
-from harvest.sim.rgbd_camera import (Lighting, RgbdCameraConfig, RgbdScene, SimRgbdCamera, cast_view, look_at_pose,
-                             platform_camera_pose, shade)
+from harvest.sim.rgbd_camera import (
+    Lighting,
+    RgbdCameraConfig,
+    RgbdScene,
+    SimRgbdCamera,
+    cast_view,
+    look_at_pose,
+    platform_camera_pose,
+    shade,
+)
 from harvest.sim.stereo_camera import SimStereoCamera, StereoCameraConfig
 
 
@@ -171,8 +179,8 @@ def test_rgbd_path_is_deterministic_and_row_major(scene):
 
 
 def test_end_effector_camera_sees_a_fruit_from_close(scene):
-    from harvest.sim.rgbd_camera import end_effector_camera_pose
     from harvest.perception.types import Label
+    from harvest.sim.rgbd_camera import end_effector_camera_pose
 
     row, rs = scene
     f = row.fruit[0]

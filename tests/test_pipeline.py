@@ -6,6 +6,7 @@ the true row is rebuilt from its seed.
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from harvest.app.demo import demo_world
 from harvest.bridge import keys
@@ -16,7 +17,7 @@ from harvest.planning.collision import FclChecker
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.types import PlanStatus
 from harvest.recordings.reader import VIEW_SUFFIX, read_messages
-from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+
 from reference_sessions import DEMO_FRUIT, DEMO_SEED
 
 # The boundaries of DESIGN.md, each of which must be a channel of its own in the session file.
@@ -130,6 +131,7 @@ def test_fallback_planner_runs_after_a_time_out_and_says_so():
     from harvest.planning.fast_collision import FastChecker
     from harvest.planning.region_guided import RegionGuidedConfig
     from harvest.planning.types import PlanStatus
+
     from planning_problems import blocked_problem
 
     arm, scene, rail, home, q_goal = blocked_problem()

@@ -2,15 +2,16 @@
 import numpy as np
 import pytest
 
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import CylinderChain, ObstacleMap
-from harvest.core.header import Header
 from harvest.perception.types import Label
-from harvest.planning.collision import FclChecker, interpolate_segment
 from harvest.planning.arm_model import link_poses, make_workspace
+from harvest.planning.collision import FclChecker, interpolate_segment
 from harvest.planning.crops_arm import build_crops_arm
-from harvest.planning.rail import world_T_base
 from harvest.planning.goal_configuration import home_configuration
+from harvest.planning.rail import world_T_base
+
 from test_planning_scenes import empty_map, make_row
 
 RAIL = 0.0

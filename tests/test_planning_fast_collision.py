@@ -3,16 +3,16 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene
+from harvest.mapping.types import ObstacleMap
 from harvest.planning.chain import chain_of, fk_batch
 from harvest.planning.collision import FclChecker
 from harvest.planning.crops_arm import build_crops_arm, dh_fk
-from harvest.planning.rail import world_T_base
 from harvest.planning.fast_collision import FastArm, FastChecker, HitKind, check_many
 from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration
-from harvest.mapping.types import ObstacleMap
-from harvest.core.header import Header
+from harvest.planning.rail import world_T_base
 from harvest.planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
 from harvest.sim.crop_row import CropRowConfig, generate_crop_row
 
@@ -153,7 +153,7 @@ def _plain_descent_source():
 
 def test_pruned_self_descent_equals_bac_sphere_descent(arm, rng):
     """The node-box pruning of the self-collision descent never changes its verdict (no work cap)."""
-    from harvest.planning.chain import joint_poses, _mul
+    from harvest.planning.chain import _mul, joint_poses
     from harvest.planning.fast_collision import _EPS
     from harvest.planning.fast_kernels import _boxes_touch, _obb_separated
 

@@ -5,15 +5,16 @@ import pytest
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import CylinderChain, ObstacleMap
 from harvest.perception.types import Label
-from harvest.planning.collision import FclChecker
 from harvest.planning.arm_model import fk, link_poses, make_workspace
+from harvest.planning.collision import FclChecker
 from harvest.planning.crops_arm import build_crops_arm
-from harvest.planning.rail import world_T_base
 from harvest.planning.goal_configuration import GoalConfig, find_goal, home_configuration
 from harvest.planning.harvest_pose import harvest_pose
 from harvest.planning.ik import IkConfig
 from harvest.planning.kinematics import pose_error
+from harvest.planning.rail import world_T_base
 from harvest.planning.types import GoalStatus
+
 from test_planning_scenes import make_row
 
 RAIL = 0.0

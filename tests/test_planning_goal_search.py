@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import FruitPrimitive, FruitSide, ObstacleMap
-from harvest.core.header import Header
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import phi_dev
 from harvest.planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch, choose_position

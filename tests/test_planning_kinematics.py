@@ -6,6 +6,7 @@ from harvest.planning.arm_model import fk, make_workspace
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.harvest_pose import approach_axis, harvest_pose, harvest_poses
 from harvest.planning.kinematics import jacobian
+
 from test_planning_scenes import make_row
 
 RAIL = 0.0

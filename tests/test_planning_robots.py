@@ -5,7 +5,7 @@ import pytest
 
 from harvest.planning.chain import chain_of, fk_batch
 from harvest.planning.ik import ik_batch
-from harvest.planning.robots import build_pprr_arm, build_robot, example_urdf_path, load_urdf_arm, UrdfArmConfig
+from harvest.planning.robots import UrdfArmConfig, build_pprr_arm, build_robot, example_urdf_path, load_urdf_arm
 
 
 @pytest.mark.parametrize("name", ["ur5", "pprr", "crops"])

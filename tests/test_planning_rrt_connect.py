@@ -9,6 +9,7 @@ from harvest.planning.goal_configuration import find_goal, home_configuration
 from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
 from harvest.planning.path_metrics import jaic, path_length
 from harvest.planning.types import GoalStatus, PlanStatus
+
 from test_planning_scenes import make_row
 
 RAIL = 0.0

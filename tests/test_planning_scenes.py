@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
 from harvest.core.header import Header
+from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
 from harvest.perception.types import Label
 
 STEM_Y = 0.65       # m, world y of the stem row

@@ -13,9 +13,10 @@ from mcap.stream_reader import CRCValidationError
 from harvest.bridge import codec, keys
 from harvest.bridge.codec import message_diff
 from harvest.bridge.keys import TopicTypeError
-from harvest.recordings.recorder import McapRecorder, RecorderClosed
-from harvest.recordings.reader import HarvestDecoderFactory, read_messages, session_metadata, summarise
 from harvest.control.types import JointState, JointTrajectory
+from harvest.recordings.reader import HarvestDecoderFactory, read_messages, session_metadata, summarise
+from harvest.recordings.recorder import McapRecorder, RecorderClosed
+
 from message_examples import example, joint_state
 
 TYPES = codec.registered_types()

@@ -4,6 +4,7 @@ import json
 
 from harvest.app.cli import main
 from harvest.recordings.reader import session_metadata
+
 from reference_sessions import DEMO_FRUIT, DEMO_REFERENCE, DEMO_SEED, REFERENCE_DIR, first_difference
 
 MAX_BYTES = 5 * 1024 * 1024

@@ -7,6 +7,7 @@ from harvest.planning.fast_collision import FastChecker
 from harvest.planning.path_metrics import tcp_path_length
 from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided
 from harvest.planning.types import PlanStatus
+
 from planning_problems import blocked_problem
 
 

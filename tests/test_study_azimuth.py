@@ -26,9 +26,9 @@ def test_study_config_file_changes_the_study(tmp_path, capsys):
     assert main(["study", "azimuth", "--json", "--fruit", "4", "--seed", "3", "--config", str(path)]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["config"] == str(path)
+    from harvest.core.config_file import load_config_file
     from harvest.experiments.study_azimuth import run_study
     from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
-    from harvest.core.config_file import load_config_file
 
     cfg = load_config_file(AzimuthStudyConfig, path)
     assert cfg.row.fruit_z_range_m == (0.90, 0.95) and cfg.goal.standoff == 0.0

@@ -6,6 +6,7 @@ from harvest.planning.collision import FclChecker
 from harvest.planning.fast_collision import FastChecker
 from harvest.planning.tsrrt import TsrrtConfig, plan_tsrrt
 from harvest.planning.types import PlanStatus
+
 from planning_problems import blocked_problem
 
 

@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 
 from harvest.bridge import keys
-from harvest.bridge.controller_node import ControllerClient
-from harvest.recordings.recorder import McapRecorder
-from harvest.recordings.reader import summarise
 from harvest.bridge.bus import Bus
+from harvest.bridge.controller_node import ControllerClient
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.control.time_parameterisation import time_parameterise
 from harvest.control.types import ControllerGoal, ControllerStatus
 from harvest.core.header import Header
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
+from harvest.recordings.reader import summarise
+from harvest.recordings.recorder import McapRecorder
 
 WAIT_S = 20.0  # generous: the shared machine may be slow to start a Python process
 
@@ -72,8 +72,8 @@ def test_harvest_run_against_a_simulated_robot_in_another_process(tmp_path):
     """`harvest run` drives a robot it reaches only over Zenoh: camera node and controllers in a child."""
     import json
 
-    from harvest.recordings.reader import read_messages
     from harvest.app.run import RunConfig, run_session
+    from harvest.recordings.reader import read_messages
 
     endpoint = free_loopback_endpoint()
     proc = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "controllers", "--camera", "--seed", "0",

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 
 from harvest.bridge import keys
+from harvest.bridge.bus import Bus, RemoteError, TransportTimeout, encoding_for, schema_from_encoding
 from harvest.bridge.codec import encode, message_diff
 from harvest.bridge.keys import TopicTypeError
-from harvest.recordings.recorder import McapRecorder
-from harvest.recordings.reader import read_messages, summarise
-from harvest.bridge.bus import Bus, RemoteError, TransportTimeout, encoding_for, schema_from_encoding
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.control.types import ControllerGoal, ControllerResult, ControllerStatus, JointState
+from harvest.recordings.reader import read_messages, summarise
+from harvest.recordings.recorder import McapRecorder
+
 from message_examples import controller_goal, controller_result, example, labelled_cloud
 
 WAIT_S = 10.0  # generous: the machine is shared; a healthy run takes milliseconds
