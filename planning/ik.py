@@ -118,6 +118,18 @@ def _solve_spd(a, rhs, low, y, m):
 
 
 @numba.njit(cache=True, inline="always")
+def _damped_normal(jac, m, damping, a):
+    """a[:m, :m] = J Jᵀ + λ²I over the first m rows of the Jacobian ``jac`` (m, n)."""
+    for i in range(m):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(jac.shape[1]):
+                s += jac[i, k] * jac[j, k]
+            a[i, j] = s + (damping if i == j else 0.0)
+            a[j, i] = a[i, j]
+
+
+@numba.njit(cache=True, inline="always")
 def _rotation_error(target, tcp, r, err):
     """err[3:6] = axis-angle vector of R_target · R_tcpᵀ (world frame); returns its angle θ (rad)."""
     for i in range(3):
@@ -191,13 +203,7 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
         _tcp_jacobian(poses, axis, prismatic, tcp, wrot, jac)
         for k in range(3, 6):
             err[k] *= wrot
-        for i in range(6):
-            for j in range(i + 1):
-                s = 0.0
-                for k in range(n):
-                    s += jac[i, k] * jac[j, k]
-                a[i, j] = s + (damping if i == j else 0.0)
-                a[j, i] = a[i, j]
+        _damped_normal(jac, 6, damping, a)
         if not _solve_spd(a, err, low, y, 6):
             y[:] = np.linalg.solve(a, err)
         big = 0.0
@@ -269,13 +275,7 @@ def _position_ik(parent, placement, axis, prismatic, lower, upper, tcp_joint, jo
         if np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2) <= ptol:
             break
         _tcp_jacobian(poses, axis, prismatic, tcp, 1.0, jac)
-        for i in range(3):
-            for j in range(i + 1):
-                s = 0.0
-                for k in range(n):
-                    s += jac[i, k] * jac[j, k]
-                a[i, j] = s + (damping if i == j else 0.0)
-                a[j, i] = a[i, j]
+        _damped_normal(jac, 3, damping, a)
         for k in range(n):
             rv[k] = q_ref[k] - q[k]
         for i in range(3):
