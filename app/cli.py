@@ -38,8 +38,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         print(f"{summary['executed']}/{summary['fruit_total']} fruit executed "
               f"(goal {summary['goal_found']}, path {summary['path_found']}) in {summary['wall_s']:.1f} s")
+        if summary["stopped"]:
+            print(f"job stopped: {summary['stopped']}")
         print(f"recorded: {summary['record']}")
-    return 0
+    return 1 if summary["stopped"] else 0
 
 
 def cmd_controllers(args: argparse.Namespace) -> int:
@@ -52,7 +54,11 @@ def cmd_controllers(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    robot = SimRobot.create()
+    from harvest.planning.platform import PlatformConfig
+    from harvest.sim.robot import SimRobotConfig
+
+    platform = PlatformConfig.rail_lift() if args.platform == "rail_lift" else PlatformConfig()
+    robot = SimRobot.create(SimRobotConfig(platform=platform))
     with Bus.open(zenoh_config_from_args(args)) as bus:
         nodes = [ControllerNode(bus, robot.arm_controller, args.robot),
                  ControllerNode(bus, robot.rail_controller, args.robot)]
@@ -170,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also stream the simulated platform camera of a seeded row (prints the row's x range)")
     p.add_argument("--seed", type=int, default=0, help="with --camera: seed of the simulated row")
     p.add_argument("--fruit", type=int, default=3, help="with --camera: fruit in the simulated row")
+    p.add_argument("--platform", choices=("rail", "rail_lift"), default="rail",
+                   help="the platform's axes: the CROPS rail (default; its lift is the arm's joint 1) or "
+                        "Chen 2023's rail-lifting chassis (rail and lift)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_controllers)
 
@@ -241,15 +250,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(attach_negative_values(argv, _value_options(parser)))
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from harvest.app.pipeline import PipelineError
     from harvest.bridge.bus import TransportError
     from harvest.bridge.codec import CodecError
+    from harvest.control.time_parameterisation import TrajectoryError
     from harvest.core.config_file import ConfigError
     from harvest.core.header import InvalidMessage
     from harvest.recordings.reader import ReplayError
 
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, TransportError) as exc:
+    except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, TransportError, PipelineError,
+            TrajectoryError) as exc:
         # Expected failures get one clear line; anything else is a bug and keeps its traceback.
         print(f"harvest {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

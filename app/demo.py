@@ -13,10 +13,11 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, JobStopped, PipelineConfig, ScanOutcome, harvest_row
 from harvest.bridge.bus import Bus
 from harvest.bridge.controller_node import ControllerNode
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
+from harvest.control.clock import Clock
 from harvest.recordings.foxglove_views import FoxgloveViews
 from harvest.recordings.recorder import McapRecorder
 from harvest.sim.crop_row import CropRowConfig
@@ -24,6 +25,8 @@ from harvest.sim.robot import SimRobot, SimRobotConfig
 from harvest.sim.world import SimWorld, SimWorldConfig
 
 log = logging.getLogger(__name__)
+
+GIL_SWITCH_S = 0.001
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +47,7 @@ class DemoReport:
     fruit: tuple[FruitOutcome, ...]
     world: SimWorld
     wall_s: float
+    stopped: str = ""          # why the job stopped before its last fruit ("" when it did not)
 
     @property
     def summary(self) -> dict:
@@ -67,6 +71,7 @@ class DemoReport:
                        "final_error": None if np.isnan(f.final_error) else f.final_error,
                        "reason": f.reason} for f in self.fruit],
             "wall_s": round(self.wall_s, 2),
+            "stopped": self.stopped,
         }
 
 
@@ -76,17 +81,26 @@ def default_record_path(seed: int) -> str:
 
 
 @contextlib.contextmanager
-def controllers_in_thread(endpoint: str, robot_config: SimRobotConfig, robot: str) -> Iterator[SimRobot]:
-    """The simulated robot's controller nodes on their own Zenoh session, connecting to ``endpoint``."""
-    sim_robot = SimRobot.create(robot_config)
-    with Bus.open(zenoh_config(listen=[], connect=[endpoint])) as bus:
-        nodes = [ControllerNode(bus, sim_robot.arm_controller, robot),
-                 ControllerNode(bus, sim_robot.rail_controller, robot)]
-        try:
-            yield sim_robot
-        finally:
-            for node in nodes:
-                node.close()
+def controllers_in_thread(endpoint: str, robot_config: SimRobotConfig, robot: str,
+                          clock: Clock | None = None) -> Iterator[SimRobot]:
+    """The simulated robot's controller nodes on their own Zenoh session, connecting to ``endpoint``;
+    their servo loops on ``clock`` (the wall clock; a faster one in in-process tests only)."""
+    sim_robot = SimRobot.create(robot_config, clock=clock)
+    # The servo threads share the interpreter with planning: hand the GIL over every 1 ms, not 5 ms, so a
+    # 100 Hz loop is not held up by a planner's Python (a separate process, --controllers process, is not).
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_S)
+    try:
+        with Bus.open(zenoh_config(listen=[], connect=[endpoint])) as bus:
+            nodes = [ControllerNode(bus, sim_robot.arm_controller, robot),
+                     ControllerNode(bus, sim_robot.rail_controller, robot)]
+            try:
+                yield sim_robot
+            finally:
+                for node in nodes:
+                    node.close()
+    finally:
+        sys.setswitchinterval(switch)
 
 
 @contextlib.contextmanager
@@ -111,8 +125,12 @@ def demo_world(seed: int, fruit: int) -> tuple[SimWorld, np.random.Generator]:
     return SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=fruit)), rng), rng
 
 
-def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: None) -> DemoReport:
-    """Generate the row, scan it, harvest up to ``config.fruit`` mapped fruit; everything recorded."""
+def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: None, *,
+             clock: Clock | None = None) -> DemoReport:
+    """Generate the row, scan it, harvest up to ``config.fruit`` mapped fruit; everything recorded.
+
+    ``clock``: the in-thread controllers' servo clock, the wall clock unless a test passes a faster one.
+    """
     t_start = time.perf_counter()
     world, rng = demo_world(config.seed, config.fruit)
     record = config.record or default_record_path(config.seed)
@@ -121,9 +139,15 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
     robot = config.pipeline.robot
     with McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
             Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus:
-        runner = controllers_in_thread(endpoint, config.robot, robot) if config.controllers == "thread" \
+        runner = controllers_in_thread(endpoint, config.robot, robot, clock) if config.controllers == "thread" \
             else controllers_in_process(endpoint, robot)
+        stopped = ""
         with runner:
             pipeline = HarvestPipeline(bus, world.capture, rng, config.pipeline)
-            scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
-    return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start)
+            try:
+                scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
+            except JobStopped as stop:
+                scan, outcomes, stopped = stop.scan, stop.outcomes, str(stop)
+            finally:
+                pipeline.close()
+    return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start, stopped)

@@ -9,7 +9,6 @@ library calls; this module only wires them together. It is the deployment path: 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -19,9 +18,9 @@ import numpy as np
 
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus
-from harvest.bridge.controller_node import ControllerClient
+from harvest.bridge.controller_node import Commander, ControllerClient
 from harvest.control.time_parameterisation import TimeParameterisationConfig, time_parameterise
-from harvest.control.types import ControllerGoal, ControllerResult, ControllerStatus, JointTrajectory
+from harvest.control.types import ControllerResult, ControllerStatus, JointTrajectory
 from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
 from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
@@ -37,7 +36,7 @@ from harvest.planning.fast_collision import FastChecker
 from harvest.planning.goal_configuration import home_configuration
 from harvest.planning.goal_search import GoalSearch, GoalSearchConfig
 from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
-from harvest.planning.rail import RAIL_JOINTS, RailConfig
+from harvest.planning.platform import PlatformConfig
 from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
 from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 
@@ -45,6 +44,8 @@ log = logging.getLogger(__name__)
 
 #: Per-joint step (rad or m) of the FCL reference check of every planned path, the planners' own step.
 FCL_CHECK_RESOLUTION = 0.01
+#: The arm counts as at home within this (rad or m, every joint): the controllers' goal tolerance.
+HOME_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,7 +63,8 @@ class PipelineConfig:
     region_guided: RegionGuidedConfig = field(default_factory=RegionGuidedConfig)
     rrt_connect: PlannerConfig = field(default_factory=PlannerConfig)
     timing: TimeParameterisationConfig = field(default_factory=TimeParameterisationConfig)
-    rail: RailConfig = field(default_factory=RailConfig)
+    timing_spacings: tuple[float, ...] = (0.4, 0.2, 0.1)   # spline corner rounding tried, widest first (rad)
+    platform: PlatformConfig = field(default_factory=PlatformConfig)
     controller_timeout_s: float = 30.0        # wall-clock allowance beyond a trajectory's duration
 
 
@@ -106,12 +108,21 @@ class ScanOutcome:
     obstacle_map: ObstacleMap
 
 
+class PipelineError(RuntimeError):
+    """The job cannot go on (the platform did not move, the arm could not be made safe); names why."""
+
+
+class ArmUnsafe(PipelineError):
+    """The arm could not be brought home after a failure; it is held where it stands and the job stops."""
+
+
 class HarvestPipeline:
-    """Runs the job on a robot reached through ``bus``.
+    """Runs the job on a robot reached through ``bus``, as one commander of its arm and platform.
 
     ``capture(camera_x, stamp_ns)`` supplies a camera frame once the platform stands still; with
     ``publish_frames`` the pipeline puts each frame on the bus (a local camera), otherwise the frame
-    came from the bus already (a camera node) and is recorded as received.
+    came from the bus already (a camera node) and is recorded as received. ``close()`` gives up the
+    controllers' leases.
     """
 
     def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame], rng: np.random.Generator,
@@ -124,36 +135,69 @@ class HarvestPipeline:
         self.config = config
         self.arm = arm if arm is not None else build_crops_arm()
         self.segmenter = segmenter if segmenter is not None else ColourSegmenter()
-        self.arm_client = ControllerClient(bus, "arm", config.robot)
-        self.rail_client = ControllerClient(bus, "rail", config.robot)
+        self.commander = Commander(bus, config.robot, "planner")
+        self.arm_client = ControllerClient(bus, "arm", self.commander)
+        self.rail_client = ControllerClient(bus, "rail", self.commander)
         self.home = home_configuration(self.arm)
-        self._goal_numbers = itertools.count(1)   # goal ids are deterministic, so replays compare
+        self._platform_at: np.ndarray | None = None   # where the last platform goal put it (nominal)
         self._world_for: ObstacleMap | None = None
         self._world: MapCollision | None = None
 
+    def close(self) -> None:
+        self.commander.close()
+
     # ------------------------------------------------------------------ motion through the controllers
-    def _execute(self, client: ControllerClient, path: np.ndarray, names: tuple[str, ...],
-                 vmax: np.ndarray, amax: np.ndarray) -> tuple[ControllerResult, JointTrajectory]:
-        """Time-parameterise ``path``, publish the trajectory, run it as a goal; the result and trajectory."""
+    def timed(self, path: np.ndarray, names: tuple[str, ...], vmax: np.ndarray, amax: np.ndarray,
+              fcl: FclChecker | None = None) -> JointTrajectory:
+        """The path timed within the limits. With ``fcl``, the toppra spline through the waypoints is
+        checked densely against it, with the corners rounded less and less (``timing_spacings``); the
+        exact straight segments (trapezoid, stopping at each waypoint) are kept when no spline is free or
+        when they are as fast."""
+        c = self.config
         header = Header(time.time_ns(), "base")
-        traj = time_parameterise(path, names, vmax, amax, header, self.config.timing)
+        if fcl is None or c.timing.method != "toppra":
+            return time_parameterise(path, names, vmax, amax, header, c.timing)
+        exact = time_parameterise(path, names, vmax, amax, header, dataclasses.replace(c.timing, method="trapezoid"))
+        for spacing in c.timing_spacings:
+            timing = dataclasses.replace(c.timing, waypoint_spacing=spacing)
+            traj = time_parameterise(path, names, vmax, amax, header, timing)
+            if traj.duration_s >= exact.duration_s:
+                break
+            if fcl.path_free(traj.q, FCL_CHECK_RESOLUTION):
+                return traj
+            log.info("timed path (spline, waypoint spacing %.2f) collides; rounding less", spacing)
+        return exact
+
+    def run(self, client: ControllerClient, traj: JointTrajectory) -> ControllerResult:
+        """Publish the trajectory, execute it as this commander's goal; the result."""
         self.bus.publish(client.keys.trajectory, traj)
-        goal = ControllerGoal(header, f"{client.name}-{next(self._goal_numbers):04d}", traj)
-        result = client.execute(goal, timeout_s=self.config.controller_timeout_s)
-        return result, traj
+        return client.execute(client.goal(traj), timeout_s=self.config.controller_timeout_s)
 
     def move_rail(self, target_m: float) -> ControllerResult | None:
-        """Drive the platform to ``target_m``; None when already there."""
-        state = self.rail_client.wait_for_state(self.config.controller_timeout_s)
-        now = float(state.position[0])
-        if abs(now - target_m) < 1e-4:
+        """Drive the platform's rail axis to ``target_m`` (other axes stay); None when already there."""
+        c = self.config
+        now = self.rail_client.wait_for_state(c.controller_timeout_s).position
+        if abs(float(now[0]) - target_m) < 1e-4:
             return None
-        rc = self.config.rail
-        result, _ = self._execute(self.rail_client, np.array([[now], [target_m]]), RAIL_JOINTS,
-                                  np.array([rc.velocity_m_s]), np.array([rc.acceleration_m_s2]))
+        # From where the last goal put it when the platform is still there: the same motion every run.
+        start = now if self._platform_at is None or np.max(np.abs(now - self._platform_at)) > 1e-3 \
+            else self._platform_at
+        target = start.copy()
+        target[0] = target_m
+        p = c.platform
+        traj = self.timed(np.stack([start, target]), p.joint_names, p.array("velocity_m_s"),
+                          p.array("acceleration_m_s2"))
+        result = self.run(self.rail_client, traj)
         if result.status is not ControllerStatus.SUCCEEDED:
-            raise RuntimeError(f"rail did not reach {target_m:.3f} m: {result.status.value} {result.reason}")
+            raise PipelineError(f"rail did not reach {target_m:.3f} m: {result.status.value} {result.reason}")
+        self._platform_at = target
         return result
+
+    def arm_start(self) -> np.ndarray:
+        """Where a new arm motion starts: home exactly when the arm stands there (Bac 2015's fixed start),
+        else its measured position."""
+        q = self.arm_client.wait_for_state(self.config.controller_timeout_s).position
+        return self.home.copy() if np.max(np.abs(q - self.home)) <= HOME_TOLERANCE else np.asarray(q, float)
 
     # ------------------------------------------------------------------ perception and mapping
     def scan(self, x_range: tuple[float, float]) -> ScanOutcome:
@@ -217,9 +261,31 @@ class HarvestPipeline:
                                    reason=f"{c.planner}: {first.reason}; then {c.fallback_planner}: {second.reason}")
 
     def harvest(self, omap: ObstacleMap, fruit: FruitPrimitive) -> FruitOutcome:
-        c = self.config
+        """One fruit, never raising for what goes wrong with it: a stage failure becomes the outcome's
+        reason and the arm is brought home (ArmUnsafe, stopping the job, when it cannot be)."""
         base = dict(instance=fruit.instance, side=fruit.side.name.lower(),
                     centre=tuple(round(float(v), 4) for v in fruit.centre))
+        try:
+            return self._harvest(omap, fruit, base)
+        except PipelineError:
+            raise
+        except Exception as exc:   # a stage failed for this fruit: report it, make the arm safe, go on
+            log.warning("fruit %d failed: %s: %s", fruit.instance, type(exc).__name__, exc)
+            log.debug("fruit %d failure", fruit.instance, exc_info=True)
+            self.make_safe(omap, fruit.instance)
+            return FruitOutcome(**base, goal_found=False, path_found=False, executed=False, goal_ms=0.0,
+                                plan_ms=0.0, execute_s=0.0, rail_position=float("nan"), final_error=float("nan"),
+                                reason=f"failed: {type(exc).__name__}: {exc}")
+
+    def _checkers(self, world: "MapCollision", rail: float, fruit: int) -> tuple[FastChecker, FclChecker]:
+        """The fast checker of the planners and the FCL reference at ``rail``, ignoring fruit ``fruit``."""
+        fast = FastChecker(self.arm, world.scene, rail, world.search.config.checker, fast_arm=world.search.fast_arm,
+                           fast_scene=world.search.fast_scene, skip_fruit=fruit)
+        world.fcl.retarget(rail, exclude_fruit=fruit)
+        return fast, world.fcl
+
+    def _harvest(self, omap: ObstacleMap, fruit: FruitPrimitive, base: dict) -> FruitOutcome:
+        c = self.config
         self.bus.publish(keys.target(c.robot), HarvestTarget(Header(time.time_ns(), "world"), fruit))
         world = self.collision_world(omap)   # built once per map (sphere octrees, scene grid): not goal time
         t0 = time.perf_counter()
@@ -232,17 +298,14 @@ class HarvestPipeline:
                                 final_error=float("nan"), reason=f"no goal: {goal.reason}", goal=goal)
 
         self.move_rail(goal.rail_position)
-        start = self.arm_client.wait_for_state(c.controller_timeout_s).position
+        start = self.arm_start()
         # Bac 2015 §2.3.2 leaves the target fruit out of the goal check; the end effector must reach it,
         # so the path is planned without it too (every other fruit, stem and wire stays an obstacle).
         # Planning runs on the fast conservative checker; FCL, the reference, checks the result densely.
-        checker = FastChecker(self.arm, world.scene, goal.rail_position, world.search.config.checker,
-                              fast_arm=world.search.fast_arm, fast_scene=world.search.fast_scene,
-                              skip_fruit=fruit.instance)
-        world.fcl.retarget(goal.rail_position, exclude_fruit=fruit.instance)
+        checker, fcl = self._checkers(world, goal.rail_position, fruit.instance)
         t0 = time.perf_counter()
         plan = self.plan(checker, start, goal.q)
-        if plan.status is PlanStatus.SUCCESS and not world.fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
+        if plan.status is PlanStatus.SUCCESS and not fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
             plan = PlanResult(plan.header, PlanStatus.INVALID_PATH, plan.joint_names, np.empty((0, self.arm.nq)),
                               plan.rail_position, plan.planning_time_s, 0.0, 0.0,
                               f"the path failed the FCL reference check at {FCL_CHECK_RESOLUTION} per joint")
@@ -254,22 +317,60 @@ class HarvestPipeline:
                                 final_error=float("nan"), reason=f"no path: {plan.reason}", goal=goal)
 
         arm = self.arm
-        result, traj = self._execute(self.arm_client, plan.path, arm.joint_names, arm.velocity_limit,
-                                     arm.acceleration_limit)
+        traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl)
+        result = self.run(self.arm_client, traj)
         final_error = float(np.max(np.abs(result.final_state.position - goal.q)))
         executed = result.status is ControllerStatus.SUCCEEDED
         reason = "" if executed else f"arm {result.status.value}: {result.reason}"
-        # Back to home along the same (checked) path, so the next fruit starts from the fixed start.
-        back = plan.path[::-1].copy()
-        back[0] = result.final_state.position
-        home_result, _ = self._execute(self.arm_client, back, arm.joint_names, arm.velocity_limit,
-                                       arm.acceleration_limit)
-        if home_result.status is not ControllerStatus.SUCCEEDED:
-            raise RuntimeError(f"arm did not return home: {home_result.status.value} {home_result.reason}")
+        if executed:
+            # Back home along the same timed path, run backwards (the limits are symmetric).
+            back = self.run(self.arm_client, reversed_trajectory(traj, Header(time.time_ns(), "base")))
+            if back.status is not ControllerStatus.SUCCEEDED:
+                reason = f"return home {back.status.value}: {back.reason}"
+                self.make_safe(omap, fruit.instance)
+        else:
+            self.make_safe(omap, fruit.instance)
         return FruitOutcome(**base, goal_found=True, path_found=True, executed=executed, goal_ms=goal_ms,
                             plan_ms=plan_ms, execute_s=traj.duration_s,
                             rail_position=goal.rail_position, final_error=final_error, reason=reason,
                             trajectory=traj, arm_goal_id=result.goal_id, goal=goal)
+
+    def make_safe(self, omap: ObstacleMap | None, fruit: int | None) -> None:
+        """Bring the arm home from wherever it stands, on a planned and checked path; ArmUnsafe (the arm
+        held where it is, the job to stop) when there is no way home or no controller to take it."""
+        c = self.config
+        try:
+            q = np.asarray(self.arm_client.wait_for_state(c.controller_timeout_s).position, float)
+        except Exception as exc:
+            raise ArmUnsafe(f"arm state unknown ({exc}); the job stops") from None
+        if np.max(np.abs(q - self.home)) <= HOME_TOLERANCE:
+            return
+        where = np.array2string(q, precision=3, separator=",")
+        if omap is None or self._platform_at is None:
+            raise ArmUnsafe(f"arm held at q={where}: no map to plan a way home in")
+        try:
+            start = np.clip(q, self.arm.lower, self.arm.upper)
+            checker, fcl = self._checkers(self.collision_world(omap), float(self._platform_at[0]),
+                                          -1 if fruit is None else fruit)
+            plan = self.plan(checker, start, self.home)
+            if plan.status is not PlanStatus.SUCCESS or not fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
+                raise ArmUnsafe(f"arm held at q={where}: no collision-free way home ({plan.reason})")
+            arm = self.arm
+            traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl)
+            result = self.run(self.arm_client, traj)
+        except ArmUnsafe:
+            raise
+        except Exception as exc:
+            raise ArmUnsafe(f"arm held at q={where}: could not bring it home ({type(exc).__name__}: {exc})") from None
+        if result.status is not ControllerStatus.SUCCEEDED:
+            raise ArmUnsafe(f"arm held near q={where}: the way home ended {result.status.value}: {result.reason}")
+
+
+def reversed_trajectory(traj: JointTrajectory, header: Header) -> JointTrajectory:
+    """The same motion backwards in time: positions reversed, velocities negated, accelerations kept."""
+    t = traj.times[-1] - traj.times[::-1]
+    return JointTrajectory(header, traj.joint_names, t.copy(), traj.q[::-1].copy(), -traj.qd[::-1],
+                           traj.qdd[::-1].copy())
 
 
 def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_limit: int,
@@ -288,10 +389,23 @@ def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_l
     targets = targets[:fruit_limit] if fruit_limit > 0 else targets
     outcomes = []
     for i, fruit in enumerate(targets):
-        out = pipeline.harvest(scan.obstacle_map, fruit)
+        try:
+            out = pipeline.harvest(scan.obstacle_map, fruit)
+        except PipelineError as exc:
+            progress(f"job stopped at fruit {i + 1}/{len(targets)}: {exc}")
+            raise JobStopped(str(exc), scan, outcomes) from None
         outcomes.append(out)
         progress(describe(i, len(targets), out))
     return scan, outcomes
+
+
+class JobStopped(PipelineError):
+    """The job stopped before its last fruit; carries the scan and the outcomes so far."""
+
+    def __init__(self, reason: str, scan: ScanOutcome, outcomes: list[FruitOutcome]):
+        super().__init__(reason)
+        self.scan = scan
+        self.outcomes = outcomes
 
 
 def describe(i: int, n: int, f: FruitOutcome) -> str:

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, PipelineConfig, ScanOutcome, harvest_row
+from harvest.app.pipeline import FruitOutcome, HarvestPipeline, JobStopped, PipelineConfig, ScanOutcome, harvest_row
 from harvest.bridge.bus import Bus
 from harvest.bridge.camera_node import ZenohCamera
 from harvest.recordings.foxglove_views import FoxgloveViews
@@ -33,12 +33,14 @@ class RunReport:
     scan: ScanOutcome
     fruit: tuple[FruitOutcome, ...]
     wall_s: float
+    stopped: str = ""          # why the job stopped before its last fruit ("" when it did not)
 
     @property
     def summary(self) -> dict:
         return {"fruit_total": len(self.fruit), "goal_found": sum(f.goal_found for f in self.fruit),
                 "path_found": sum(f.path_found for f in self.fruit), "executed": sum(f.executed for f in self.fruit),
                 "record": self.record, "frames": self.scan.frames, "wall_s": round(self.wall_s, 2),
+                "stopped": self.stopped,
                 "fruit": [{"instance": f.instance, "side": f.side, "centre": list(f.centre),
                            "executed": f.executed, "reason": f.reason} for f in self.fruit]}
 
@@ -51,5 +53,11 @@ def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] =
         camera = ZenohCamera(bus, config.pipeline.robot, config.camera_timeout_s)
         pipeline = HarvestPipeline(bus, camera.capture, np.random.default_rng(config.seed), config.pipeline,
                                    publish_frames=False)
-        scan, outcomes = harvest_row(pipeline, config.row_x_range_m, config.fruit, progress)
-    return RunReport(record, scan, tuple(outcomes), time.perf_counter() - t0)
+        stopped = ""
+        try:
+            scan, outcomes = harvest_row(pipeline, config.row_x_range_m, config.fruit, progress)
+        except JobStopped as stop:
+            scan, outcomes, stopped = stop.scan, stop.outcomes, str(stop)
+        finally:
+            pipeline.close()
+    return RunReport(record, scan, tuple(outcomes), time.perf_counter() - t0, stopped)

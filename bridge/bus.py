@@ -22,7 +22,7 @@ from typing import Any, Callable, Protocol
 import zenoh
 
 from harvest.bridge import codec as codec_mod
-from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type
+from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type, is_command, is_stream
 from harvest.bridge.zenoh_config import zenoh_config
 
 __all__ = [
@@ -167,6 +167,7 @@ class Bus:
         self._queriers: dict[str, tuple[zenoh.Querier, _Matching]] = {}
         self._entities: list[Declared] = []
         self._closed = False
+        self.bad_requests = 0     # requests refused before their handler (too large, undecodable)
 
     @classmethod
     def open(cls, config: zenoh.Config | None = None, *, recorder: MessageSink | None = None) -> "Bus":
@@ -207,10 +208,18 @@ class Bus:
             self._check_open()
             entry = self._publishers.get(key)
             if entry is None:
-                # BLOCK, not Zenoh's default DROP: a stage message (a frame, a trajectory) must not vanish
-                # under load; the bus carries a few messages per second, not a sensor firehose.
-                publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                           reliability=zenoh.Reliability.RELIABLE)
+                if is_stream(key):
+                    # A stream (state, feedback, health): the newest sample is what matters, and a stalled
+                    # subscriber must never hold the publisher back.
+                    publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+                                                               priority=zenoh.Priority.DATA)
+                else:
+                    # BLOCK, not Zenoh's default DROP: a stage message (a frame, a trajectory, a result, an
+                    # e-stop) must not vanish under load; commands go first.
+                    priority = zenoh.Priority.INTERACTIVE_HIGH if is_command(key) else zenoh.Priority.DATA
+                    publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                               reliability=zenoh.Reliability.RELIABLE,
+                                                               priority=priority)
                 entry = self._publishers[key] = (publisher, _Matching(publisher))
             return entry
 
@@ -286,23 +295,37 @@ class Bus:
     # Request/reply
     # ---------------------------------------------------------------------------------------------
 
-    def serve(self, key: str, handler: Callable[[Any], Any]) -> Declared:
+    def serve(self, key: str, handler: Callable[[Any], Any], *, max_payload_bytes: int | None = None,
+              on_bad_request: Callable[[str], Any] | None = None) -> Declared:
         """Answer requests on ``key`` with ``handler(request) -> reply`` (a Zenoh queryable).
 
-        A request that fails to decode, or a handler that raises, is answered with an error reply, which
-        the requester raises as RemoteError.
+        A request larger than ``max_payload_bytes`` or failing to decode is answered with
+        ``on_bad_request(problem)`` when given (a typed refusal, e.g. a REJECTED result), else with an error
+        reply; a handler that raises gets an error reply. The requester raises error replies as RemoteError.
         """
+        def refuse(query: zenoh.Query, query_key: str, problem: str) -> None:
+            log.error("bad request on %s: %s", query_key, problem)
+            self.bad_requests += 1
+            reply = on_bad_request(problem) if on_bad_request is not None else None
+            if reply is None:
+                query.reply_err(f"bad request: {problem}")
+                return
+            reply_codec = codec_mod.codec_for(type(reply))
+            query.reply(query.key_expr, reply_codec.encode(reply), encoding=encoding_for(reply_codec.schema_name))
+
         def on_query(query: zenoh.Query) -> None:
             try:
                 if self._closed:
                     return
                 query_key = str(query.key_expr)
+                payload = _zbytes(query.payload)
+                if max_payload_bytes is not None and payload is not None and len(payload) > max_payload_bytes:
+                    refuse(query, query_key, f"payload of {len(payload)} bytes (at most {max_payload_bytes})")
+                    return
                 try:
-                    schema_name, data, request = self._decode_or_raise(query_key, query.encoding,
-                                                                       _zbytes(query.payload))
+                    schema_name, data, request = self._decode_or_raise(query_key, query.encoding, payload)
                 except (*codec_mod.DECODE_ERRORS, TopicTypeError, TransportError) as exc:
-                    log.error("bad request on %s: %s", query_key, exc)
-                    query.reply_err(f"bad request: {exc}")
+                    refuse(query, query_key, str(exc))
                     return
                 self._record(query_key, schema_name, data, request, _attachment_id(query.attachment))
                 try:
@@ -328,6 +351,36 @@ class Bus:
             service = Declared(key, self.session.declare_queryable(key, on_query))
             self._entities.append(service)
         return service
+
+    # ---------------------------------------------------------------------------------------------
+    # Liveliness
+    # ---------------------------------------------------------------------------------------------
+
+    def declare_token(self, key: str) -> Declared:
+        """Hold a Zenoh liveliness token on ``key`` until closed (or until this process dies)."""
+        with self._lock:
+            self._check_open()
+            token = Declared(key, self.session.liveliness().declare_token(key))
+            self._entities.append(token)
+        return token
+
+    def watch_liveliness(self, key_expr: str, callback: Callable[[str, bool], None]) -> Declared:
+        """``callback(key, alive)`` for every token on ``key_expr``: True when one appears (also for those
+        already there), False when one vanishes."""
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self._closed:
+                return
+            try:
+                callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                log.exception("liveliness callback for %s raised", sample.key_expr)
+
+        with self._lock:
+            self._check_open()
+            watcher = Declared(key_expr, self.session.liveliness().declare_subscriber(key_expr, on_sample,
+                                                                                       history=True))
+            self._entities.append(watcher)
+        return watcher
 
     def _querier(self, key: str) -> tuple[zenoh.Querier, _Matching]:
         with self._lock:

@@ -558,6 +558,9 @@ MESSAGE_TYPES: tuple[type, ...] = (
     control_types.ControllerCancel,
     control_types.ControllerFeedback,
     control_types.ControllerResult,
+    control_types.Heartbeat,
+    control_types.EStop,
+    control_types.ControllerHealth,
 )
 for _cls in MESSAGE_TYPES:
     register(_cls)

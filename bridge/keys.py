@@ -17,7 +17,10 @@ from harvest.control.types import (
     ControllerCancel,
     ControllerFeedback,
     ControllerGoal,
+    ControllerHealth,
     ControllerResult,
+    EStop,
+    Heartbeat,
     JointState,
     JointTrajectory,
 )
@@ -28,7 +31,8 @@ from harvest.planning.types import GoalConfiguration, HarvestTarget, PlanResult
 __all__ = [
     "PREFIX", "DEFAULT_ROBOT", "CONTROLLERS", "UnknownKey", "TopicTypeError", "ControllerKeys", "key",
     "camera_model", "rgbd_frame", "stereo_frame", "labelled_cloud", "obstacle_map", "target", "goal", "plan",
-    "controller", "arm", "rail", "channel_type", "check_type", "parse", "known_keys", "robot_wildcard",
+    "controller", "arm", "rail", "estop", "heartbeat", "channel_type", "check_type", "parse", "known_keys",
+    "robot_wildcard", "commander_token", "commander_tokens", "controller_token",
 ]
 
 PREFIX = "harvest"
@@ -44,6 +48,8 @@ OBSTACLE_MAP_TOPIC = "mapping/obstacle_map"
 TARGET_TOPIC = "planning/target"
 GOAL_TOPIC = "planning/goal"
 PLAN_TOPIC = "planning/plan"
+ESTOP_TOPIC = "control/estop"            # every controller of the robot listens; latched until reset
+HEARTBEAT_TOPIC = "control/heartbeat"    # commanders' heartbeats (each names its commander)
 
 # Per controller (``control/<controller>/<name>``).
 TRAJECTORY = "trajectory"
@@ -53,6 +59,7 @@ FEEDBACK = "feedback"
 RESULT = "result"
 STATE = "state"
 CANCEL = "cancel"
+HEALTH = "health"
 
 _CONTROLLER_TYPES: dict[str, type] = {
     TRAJECTORY: JointTrajectory,
@@ -62,6 +69,7 @@ _CONTROLLER_TYPES: dict[str, type] = {
     RESULT: ControllerResult,
     STATE: JointState,
     CANCEL: ControllerCancel,
+    HEALTH: ControllerHealth,
 }
 
 TOPIC_TYPES: dict[str, type] = {
@@ -73,6 +81,8 @@ TOPIC_TYPES: dict[str, type] = {
     TARGET_TOPIC: HarvestTarget,
     GOAL_TOPIC: GoalConfiguration,
     PLAN_TOPIC: PlanResult,
+    ESTOP_TOPIC: EStop,
+    HEARTBEAT_TOPIC: Heartbeat,
     **{f"control/{c}/{name}": t for c in CONTROLLERS for name, t in _CONTROLLER_TYPES.items()},
 }
 
@@ -146,6 +156,30 @@ def plan(robot: str = DEFAULT_ROBOT) -> str:
     return key(PLAN_TOPIC, robot)
 
 
+def estop(robot: str = DEFAULT_ROBOT) -> str:
+    return key(ESTOP_TOPIC, robot)
+
+
+def heartbeat(robot: str = DEFAULT_ROBOT) -> str:
+    return key(HEARTBEAT_TOPIC, robot)
+
+
+# Liveliness tokens (Zenoh liveliness, not pub/sub): a commander and a controller node each hold one while
+# alive; the other side watches it, and sees it vanish when the process dies or its link breaks.
+def commander_token(commander: str, robot: str = DEFAULT_ROBOT) -> str:
+    return f"{PREFIX}/{_check_robot(robot)}/alive/commander/{_check_robot(commander)}"
+
+
+def commander_tokens(robot: str = DEFAULT_ROBOT) -> str:
+    return f"{PREFIX}/{_check_robot(robot)}/alive/commander/*"
+
+
+def controller_token(name: str, robot: str = DEFAULT_ROBOT) -> str:
+    if name not in CONTROLLERS:
+        raise UnknownKey(f"control/{name}", f"unknown controller (known: {CONTROLLERS})")
+    return f"{PREFIX}/{_check_robot(robot)}/alive/controller/{name}"
+
+
 class ControllerKeys(NamedTuple):
     """Every key of one controller (``arm`` or ``rail``)."""
 
@@ -156,6 +190,7 @@ class ControllerKeys(NamedTuple):
     result: str
     state: str
     cancel: str
+    health: str
 
 
 def controller(name: str, robot: str = DEFAULT_ROBOT) -> ControllerKeys:
@@ -163,7 +198,8 @@ def controller(name: str, robot: str = DEFAULT_ROBOT) -> ControllerKeys:
     if name not in CONTROLLERS:
         raise UnknownKey(f"control/{name}", f"unknown controller (known: {CONTROLLERS})")
     return ControllerKeys(*(key(f"control/{name}/{t}", robot) for t in
-                            (TRAJECTORY, CONTROLLER_GOAL, CONTROLLER_GOAL_REPLY, FEEDBACK, RESULT, STATE, CANCEL)))
+                            (TRAJECTORY, CONTROLLER_GOAL, CONTROLLER_GOAL_REPLY, FEEDBACK, RESULT, STATE, CANCEL,
+                             HEALTH)))
 
 
 def arm(robot: str = DEFAULT_ROBOT) -> ControllerKeys:
@@ -204,6 +240,31 @@ def check_type(key_expr: str, msg: object) -> None:
         return
     if type(msg) is not expected:
         raise TopicTypeError(key_expr, expected.__name__, type(msg).__name__)
+
+
+#: Controller topics that are streams (the newest sample matters; dropped rather than queued under load).
+STREAM_NAMES = frozenset({STATE, FEEDBACK, HEALTH})
+#: Topics that command motion or stop it: sent reliably at the highest priority.
+COMMAND_TOPICS = frozenset({ESTOP_TOPIC, HEARTBEAT_TOPIC, *(f"control/{c}/{n}" for c in CONTROLLERS
+                                                           for n in (CONTROLLER_GOAL, CANCEL, RESULT))})
+
+
+def _topic_of(key_expr: str) -> str | None:
+    try:
+        return parse(key_expr)[1]
+    except UnknownKey:
+        return None
+
+
+def is_stream(key_expr: str) -> bool:
+    """Whether a stack key is a stream (controller state, feedback, health)."""
+    topic = _topic_of(key_expr)
+    return topic is not None and topic.startswith("control/") and topic.rsplit("/", 1)[-1] in STREAM_NAMES
+
+
+def is_command(key_expr: str) -> bool:
+    """Whether a stack key commands or stops motion (goal, cancel, result, e-stop, heartbeat)."""
+    return _topic_of(key_expr) in COMMAND_TOPICS
 
 
 def known_keys(robot: str = DEFAULT_ROBOT) -> dict[str, type]:

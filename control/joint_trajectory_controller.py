@@ -1,152 +1,482 @@
-"""Joint trajectory controller: validates a goal, streams it to a driver, watches tracking, reports.
+"""Joint trajectory controller: a wall-clock servo loop that executes goals only for a live commander and
+stops the one controlled way on any doubt.
 
-Behaves like ros2_control's joint_trajectory_controller in the respects that matter here: goals are
-rejected before motion if they break limits or do not start at the current state; a tracking error
-beyond the path tolerance aborts; the goal succeeds once the final point is held within the goal
-tolerance; cancel stops at the current position.
+Anchored on ros2_control's joint trajectory controller (goal checks, path and goal tolerances, hold after
+a goal) and on industrial stop practice: every stop source (cancel, lost commander, e-stop, tracking error,
+shutdown) runs :class:`~harvest.control.stop.PathStop` — a deceleration along the current path within the
+acceleration limits — then holds; a driver fault or a stop that cannot run hands over to the drive's own
+quick stop. The e-stop latches until an explicit reset.
+
+The servo loop runs every ``period_s`` (100 Hz) on its :class:`~harvest.control.clock.Clock`, counts the
+cycles that miss their deadline, and never blocks on anything outside it: what it reports goes to an
+:class:`Outbox` (streams keep the newest, results are never dropped) that a publisher thread drains.
+Requests (``submit``, ``cancel``, ``estop``) come from other threads; they are decided under one lock
+and take effect at the next cycle, so a cancel that follows an acceptance can never be lost.
 """
 from __future__ import annotations
 
+import collections
 import logging
 import threading
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from harvest.control.clock import Clock, WallClock
+from harvest.control.goal_checks import GoalCaps, JointLimits, check_goal
 from harvest.control.joint_driver import DriverFault, JointDriver
+from harvest.control.lease import CommanderLease
+from harvest.control.stop import PathStop, sample, stop_bound
 from harvest.control.types import (
     ControllerFeedback,
     ControllerGoal,
+    ControllerHealth,
+    ControllerMode,
     ControllerResult,
     ControllerStatus,
     JointState,
-    JointTrajectory,
 )
 from harvest.core.header import Header
+
+__all__ = ["ControllerConfig", "JointLimits", "Outbox", "JointTrajectoryController"]
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
-class JointLimits:
-    """Per-joint limits, (n,) each: position (rad or m), velocity (/s), acceleration (/s²)."""
-
-    lower: np.ndarray
-    upper: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-
-
-@dataclass(frozen=True, slots=True)
 class ControllerConfig:
-    start_tolerance: float = 0.02       # rad or m: the trajectory must start this close to the current state
-    path_tolerance: float = 0.08        # tracking error that aborts the goal
-    goal_tolerance: float = 1e-3        # final-point error for success
-    settle_timeout_s: float = 2.0       # time allowed after the last point to reach the goal tolerance
-    limit_slack: float = 1.02           # trajectory velocity/acceleration may exceed limits by 2 % (sampling)
-    feedback_every: int = 10            # cycles between feedback/state messages
+    """Servo loop and tolerances (ASSUMPTION: values for the simulated CROPS servos; adjust per robot).
+
+    ``path_tolerance``: tracking error (rad or m) that aborts a goal (with a controlled stop).
+    ``goal_tolerance``: final error for success; ``settle_timeout_s`` to reach it after the last sample.
+    ``max_stop_time_s``: goals whose worst-case controlled stop would take longer are refused.
+    ``standstill_speed``: measured speed below which a stopped axis counts as at standstill.
+    ``close_timeout_s``: how long ``close`` waits for the controlled stop before the drive's quick stop.
+    ``*_every``: cycles between feedback (10 Hz), state (20 Hz) and health (5 Hz) messages.
+    """
+
+    period_s: float = 0.01
+    path_tolerance: float = 0.08
+    goal_tolerance: float = 1e-3
+    settle_timeout_s: float = 2.0
+    max_stop_time_s: float = 1.5
+    standstill_speed: float = 2e-3
+    standstill_timeout_s: float = 1.0
+    close_timeout_s: float = 3.0
+    feedback_every: int = 10
+    state_every: int = 5
+    health_every: int = 20
+    caps: GoalCaps = field(default_factory=GoalCaps)
+
+    def __post_init__(self):
+        for f in ("period_s", "path_tolerance", "goal_tolerance", "max_stop_time_s", "close_timeout_s"):
+            if not getattr(self, f) > 0:
+                raise ValueError(f"ControllerConfig.{f}: must be > 0, got {getattr(self, f)}")
+        for f in ("feedback_every", "state_every", "health_every"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"ControllerConfig.{f}: must be >= 1 cycle, got {getattr(self, f)}")
+
+
+class Outbox:
+    """What a servo loop reports, waiting for a publisher: streams (state, feedback, health) keep the newest
+    ``capacity`` and count what they drop; results are never dropped."""
+
+    def __init__(self, capacity: int = 64):
+        self._streams: collections.deque = collections.deque()
+        self._results: collections.deque = collections.deque()
+        self._capacity = capacity
+        self._cond = threading.Condition()
+        self.dropped = 0
+
+    def stream(self, kind: str, msg) -> None:
+        with self._cond:
+            if len(self._streams) >= self._capacity:
+                self._streams.popleft()
+                self.dropped += 1
+            self._streams.append((kind, msg))
+            self._cond.notify()
+
+    def result(self, msg: ControllerResult) -> None:
+        with self._cond:
+            self._results.append(("result", msg))
+            self._cond.notify()
+
+    def empty(self) -> bool:
+        with self._cond:
+            return not self._streams and not self._results
+
+    def take(self, timeout_s: float) -> list[tuple[str, object]]:
+        """Everything waiting (results first), after waiting up to ``timeout_s`` for something."""
+        with self._cond:
+            if not self._streams and not self._results:
+                self._cond.wait(timeout_s)
+            out = list(self._results) + list(self._streams)
+            self._results.clear()
+            self._streams.clear()
+            return out
+
+
+@dataclass
+class _Active:
+    goal: ControllerGoal
+    start: float                     # clock time the motion began
+    overruns_at_start: int
+    stop_travel: float
+    stop: PathStop | None = None     # set once a stop began
+    stop_status: ControllerStatus = ControllerStatus.ABORTED
+    stop_reason: str = ""
+    stopped_at: float = 0.0          # clock time the stop's setpoint came to rest
+    last_tau: float = 0.0            # trajectory time of the last setpoint written
 
 
 class JointTrajectoryController:
-    """Executes ControllerGoals on one JointDriver; one goal at a time."""
+    """Executes ControllerGoals on one JointDriver, one goal at a time, from a servo thread (``start``)."""
 
     def __init__(self, name: str, driver: JointDriver, limits: JointLimits,
-                 config: ControllerConfig = ControllerConfig()):
+                 config: ControllerConfig = ControllerConfig(), *, clock: Clock | None = None,
+                 lease: CommanderLease | None = None, interlock=None):
         self.name = name
         self.driver = driver
         self.limits = limits
         self.config = config
-        self._busy = threading.Lock()
-        self._cancel = threading.Event()
+        self.clock = clock if clock is not None else WallClock()
+        self.lease = lease if lease is not None else CommanderLease()
+        self.interlock = interlock
+        self.outbox = Outbox()
+        self._lock = threading.RLock()
+        self._mode = ControllerMode.IDLE
+        self._active: _Active | None = None
+        self._pending: tuple[ControllerGoal, float] | None = None       # accepted, starts next cycle
+        self._cancel_pending = False
+        self._estop = ""
+        self._fault = ""
+        self._last_refusal = ""
+        self._closing = False
+        self._pos = np.zeros(len(driver.joint_names))
+        self._vel = np.zeros(len(driver.joint_names))
+        self._hold = self._pos.copy()
+        self._cycles = 0
+        self._overruns = 0
+        self._worst_cycle_s = 0.0
+        self._thread: threading.Thread | None = None
+        self._stopped = threading.Event()
+        self._started = False
 
+    # ------------------------------------------------------------------ properties and reads
     @property
     def joint_names(self) -> tuple[str, ...]:
         return tuple(self.driver.joint_names)
 
+    @property
+    def mode(self) -> ControllerMode:
+        return self._mode
+
+    @property
+    def running(self) -> bool:
+        """Whether the servo loop has been started (and not yet shut down)."""
+        return self._started and not self._stopped.is_set()
+
+    @property
+    def busy(self) -> bool:
+        """Executing or stopping a goal, or about to start one."""
+        with self._lock:
+            return self._active is not None or self._pending is not None
+
+    def measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest measured (position, velocity), from the last servo cycle."""
+        with self._lock:
+            return self._pos.copy(), self._vel.copy()
+
     def state(self) -> JointState:
-        pos, vel = self.driver.read()
-        return JointState(Header(self.driver.now_ns(), self.name), self.joint_names, pos.copy(), vel.copy())
+        pos, vel = self.measured()
+        return JointState(Header(self.clock.time_ns(), self.name), self.joint_names, pos, vel)
 
-    def validate(self, goal: ControllerGoal) -> str:
-        """Empty string when the goal is acceptable, else the reason it is rejected."""
-        tr: JointTrajectory = goal.trajectory
-        lim, c = self.limits, self.config
-        if tr.joint_names != self.joint_names:
-            return f"joint names {tr.joint_names} do not match controller joints {self.joint_names}"
-        low = np.flatnonzero(np.any(tr.q < lim.lower - 1e-9, axis=0))
-        high = np.flatnonzero(np.any(tr.q > lim.upper + 1e-9, axis=0))
-        if len(low) or len(high):
-            bad = [self.joint_names[i] for i in (*low, *high)]
-            return f"positions outside joint limits on {bad}"
-        vel = np.flatnonzero(np.any(np.abs(tr.qd) > lim.velocity * c.limit_slack, axis=0))
-        if len(vel):
-            return f"velocity limit exceeded on {[self.joint_names[i] for i in vel]}"
-        acc = np.flatnonzero(np.any(np.abs(tr.qdd) > lim.acceleration * c.limit_slack, axis=0))
-        if len(acc):
-            return f"acceleration limit exceeded on {[self.joint_names[i] for i in acc]}"
-        pos, _ = self.driver.read()
-        err = float(np.max(np.abs(tr.q[0] - pos)))
-        if err > c.start_tolerance:
-            return f"trajectory starts {err:.4f} from the current state (tolerance {c.start_tolerance})"
-        return ""
+    def health(self) -> ControllerHealth:
+        with self._lock:
+            return ControllerHealth(Header(self.clock.time_ns(), self.name), self.name, self._mode,
+                                    self.lease.holder, self._estop, self._cycles, self._overruns,
+                                    1e3 * self._worst_cycle_s, self._last_refusal)
 
-    def cancel(self) -> None:
-        self._cancel.set()
+    @property
+    def overruns(self) -> int:
+        return self._overruns
 
-    def execute(self, goal: ControllerGoal,
-                on_feedback: Callable[[ControllerFeedback], None] = lambda fb: None) -> ControllerResult:
-        """Run the goal to completion (blocking); never raises for a bad goal or a fault: it reports."""
-        if not self._busy.acquire(blocking=False):
-            return self._result(goal, ControllerStatus.REJECTED, "controller busy with another goal")
-        try:
-            reason = self.validate(goal)
+    @property
+    def cycles(self) -> int:
+        return self._cycles
+
+    # ------------------------------------------------------------------ requests (any thread)
+    def _reply(self, goal: ControllerGoal, status: ControllerStatus, reason: str) -> ControllerResult:
+        return ControllerResult(Header(self.clock.time_ns(), self.name), goal.goal_id, status, self.state(), reason)
+
+    def submit(self, goal: ControllerGoal) -> ControllerResult:
+        """ACCEPTED (motion begins at the next cycle) or REJECTED with the reason; never blocks on motion,
+        and never holds up the servo loop (the stop bound, tens of ms, is computed outside its lock)."""
+        with self._lock:
+            reason = self._refusal(goal)
+        if not reason:
+            bound = stop_bound(goal.trajectory, self.limits.acceleration, self.config.period_s)
+            if bound.time_s > self.config.max_stop_time_s:
+                reason = (f"its controlled stop could take {bound.time_s:.2f} s "
+                          f"(at most {self.config.max_stop_time_s:g} s)")
+        with self._lock:
+            reason = reason or self._refusal(goal)        # again: the world may have moved meanwhile
             if reason:
+                self._last_refusal = f"goal {goal.goal_id} from {goal.commander}: {reason}"
                 log.warning("%s rejected goal %s: %s", self.name, goal.goal_id, reason)
-                return self._result(goal, ControllerStatus.REJECTED, reason)
-            self._cancel.clear()
-            return self._track(goal, on_feedback)
-        finally:
-            self._busy.release()
+                return self._reply(goal, ControllerStatus.REJECTED, reason)
+            self.lease.acquire(goal.commander)
+            self._pending = (goal, bound.travel)
+            self._cancel_pending = False
+            return self._reply(goal, ControllerStatus.ACCEPTED,
+                               f"stop within {bound.time_s:.2f} s and {bound.travel:.3f} of travel")
 
-    def _track(self, goal: ControllerGoal, on_feedback) -> ControllerResult:
-        tr, c, drv = goal.trajectory, self.config, self.driver
-        t, k = 0.0, 0
-        end = tr.duration_s
+    def _refusal(self, goal: ControllerGoal) -> str:
+        if not self._started:
+            return "controller not running"
+        if self._closing:
+            return "controller shutting down"
+        if self._estop:
+            return f"e-stop engaged ({self._estop}); a reset is required"
+        if self._fault:
+            return f"driver fault: {self._fault}"
+        lease = self.lease.refusal(goal.commander)
+        if lease:
+            return lease
+        if self._active is not None or self._pending is not None:
+            current = self._active.goal if self._active is not None else self._pending[0]
+            return f"busy with goal {current.goal_id}"
+        if self.interlock is not None:
+            reason = self.interlock.refusal(self.name)
+            if reason:
+                return reason
+        return check_goal(goal, self.joint_names, self._pos, self.limits, self.config.caps, self.clock.time_ns())
+
+    def cancel(self, goal_id: str, commander: str) -> str:
+        """Stop goal ``goal_id`` (controlled stop, then CANCELLED); the reason when refused, else ""."""
+        with self._lock:
+            if not self.lease.owns(commander):
+                holder = self.lease.holder
+                reason = (f"cancel from {commander} refused: lease held by {holder}" if holder
+                          else f"cancel from {commander} refused: it holds no lease")
+                self._last_refusal = reason
+                return reason
+            if self._pending is not None and self._pending[0].goal_id == goal_id:
+                self._cancel_pending = True
+                return ""
+            if self._active is not None and self._active.goal.goal_id == goal_id:
+                self._begin_stop(ControllerStatus.CANCELLED, f"cancelled by {commander}")
+                return ""
+            return f"no goal {goal_id} to cancel"
+
+    def estop(self, source: str, reason: str = "") -> None:
+        """Engage the latched e-stop: every goal stops (controlled), new goals are refused until reset."""
+        with self._lock:
+            if not self._estop:
+                self._estop = f"by {source}" + (f": {reason}" if reason else "")
+                log.warning("%s e-stop %s", self.name, self._estop)
+            self._cancel_pending = True
+            if self._active is not None:
+                self._begin_stop(ControllerStatus.ABORTED, f"e-stop {self._estop}")
+
+    def reset_estop(self, source: str) -> str:
+        """Release the e-stop latch once the axes stand still; the reason when it cannot, else ""."""
+        with self._lock:
+            if not self._estop:
+                return ""
+            if self._active is not None:
+                return "still stopping"
+            log.warning("%s e-stop reset by %s", self.name, source)
+            self._estop = ""
+            self._mode = ControllerMode.IDLE
+            return ""
+
+    # ------------------------------------------------------------------ the servo loop
+    def start(self, thread: bool = True) -> "JointTrajectoryController":
+        """Read the hardware, hold where it stands, and start the servo thread (``thread=False``: the
+        caller runs ``cycle(now)`` itself, as in-process tests do on a virtual clock)."""
+        now = self.clock.now()
+        self.driver.update(now)
+        self._pos, self._vel = (np.array(a, float) for a in self.driver.read())
+        self._hold = self._pos.copy()
+        self.driver.write(self._hold, np.zeros_like(self._hold))
+        self._started = True
+        if thread:
+            self._thread = threading.Thread(target=self._run, name=f"{self.name}-servo", daemon=True)
+            self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        period = self.config.period_s
+        deadline = self.clock.now()
         try:
             while True:
-                if self._cancel.is_set():
-                    pos, _ = drv.read()
-                    drv.write(pos, np.zeros_like(pos))
-                    return self._result(goal, ControllerStatus.CANCELLED, "cancelled on request")
-                if t <= end:
-                    q_ref = np.array([np.interp(t, tr.times, tr.q[:, j]) for j in range(tr.q.shape[1])])
-                    qd_ref = np.array([np.interp(t, tr.times, tr.qd[:, j]) for j in range(tr.q.shape[1])])
+                began = self.clock.now()
+                if not self.cycle(began):
+                    break
+                done = self.clock.now()
+                self._worst_cycle_s = max(self._worst_cycle_s, done - began)
+                deadline += period
+                if done > deadline:
+                    self._overruns += 1          # this cycle ended after its deadline: count it, catch up
+                    deadline = done
                 else:
-                    q_ref, qd_ref = tr.q[-1], np.zeros(tr.q.shape[1])
-                drv.write(q_ref, qd_ref)
-                drv.wait_cycle()
-                t += drv.period_s
-                k += 1
-                pos, vel = drv.read()
-                err = float(np.max(np.abs(pos - q_ref)))
-                if err > c.path_tolerance:
-                    drv.write(pos, np.zeros_like(pos))
-                    return self._result(goal, ControllerStatus.ABORTED,
-                                        f"tracking error {err:.4f} > path tolerance {c.path_tolerance} at t={t:.2f} s")
-                if k % c.feedback_every == 0:
-                    on_feedback(ControllerFeedback(Header(drv.now_ns(), self.name), goal.goal_id, self.state(),
-                                                   float(min(t / end, 1.0)) if end > 0 else 1.0))
-                if t > end:
-                    final_err = float(np.max(np.abs(pos - tr.q[-1])))
-                    if final_err <= c.goal_tolerance:
-                        return self._result(goal, ControllerStatus.SUCCEEDED, "")
-                    if t > end + c.settle_timeout_s:
-                        return self._result(goal, ControllerStatus.ABORTED,
-                                            f"final error {final_err:.4f} > goal tolerance {c.goal_tolerance} "
-                                            f"after {c.settle_timeout_s} s")
-        except DriverFault as fault:
-            return self._result(goal, ControllerStatus.ABORTED, f"driver fault: {fault}")
+                    self.clock.sleep_until(deadline)
+        except Exception as exc:   # a bug in the loop: the drive must not keep the last setpoint
+            log.exception("%s servo loop failed; quick stop", self.name)
+            self._fault = f"servo loop failed: {exc}"
+            self.driver.stop()
+        finally:
+            self._stopped.set()
 
-    def _result(self, goal: ControllerGoal, status: ControllerStatus, reason: str) -> ControllerResult:
-        return ControllerResult(Header(self.driver.now_ns(), self.name), goal.goal_id, status, self.state(), reason)
+    def cycle(self, now: float) -> bool:
+        """One servo period at clock time ``now``; False once the controller has shut down."""
+        try:
+            self.driver.update(now)
+            pos, vel = self.driver.read()
+        except DriverFault as fault:
+            self._on_fault(str(fault))
+            return not self._closing
+        with self._lock:
+            self._fault = ""
+            self._pos, self._vel = np.array(pos, float), np.array(vel, float)
+            q_set, v_set = self._advance(now)
+            self.driver.write(q_set, v_set)
+            self._cycles += 1
+            self._report(now)
+            if self._closing and self._active is None and self._pending is None:
+                self.driver.hold()
+                return False
+        return True
+
+    def _advance(self, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """Apply requests and compute the setpoint of this cycle (under the lock)."""
+        c = self.config
+        if self._pending is not None:
+            goal, travel = self._pending
+            self._pending = None
+            if self._cancel_pending:
+                reason = f"e-stop {self._estop}" if self._estop else "cancelled before it started"
+                status = ControllerStatus.ABORTED if self._estop else ControllerStatus.CANCELLED
+                self._finish_result(goal, status, reason)
+            else:
+                self._active = _Active(goal, now, self._overruns, travel)
+                self._mode = ControllerMode.EXECUTING
+        if self._active is None:
+            if self.lease.holder and self.lease.check():
+                log.info("%s: %s; lease released", self.name, self.lease.check())
+                self.lease.release()
+            return self._hold, np.zeros_like(self._hold)
+        act = self._active
+        tr = act.goal.trajectory
+        if act.stop is None:
+            lost = self.lease.check()
+            if lost:
+                self._begin_stop(ControllerStatus.ABORTED, lost)
+        if act.stop is not None:
+            q_set, v_set = act.stop.step(c.period_s)
+            if act.stop.done:
+                if not act.stopped_at:
+                    act.stopped_at = now
+                still = float(np.max(np.abs(self._vel))) <= c.standstill_speed
+                if still or now - act.stopped_at > c.standstill_timeout_s:
+                    self._hold = q_set.copy()
+                    self._finish(act.stop_status, act.stop_reason)
+            return q_set, v_set
+        t = now - act.start
+        end = tr.duration_s
+        if t <= end:
+            tau = np.array([t])
+            q_ref, qd_ref = sample(tr, tau, tr.q)[0], sample(tr, tau, tr.qd)[0]
+        else:
+            q_ref, qd_ref = tr.q[-1], np.zeros(tr.q.shape[1])
+        err = float(np.max(np.abs(self._pos - q_ref)))
+        if err > c.path_tolerance:
+            self._begin_stop(ControllerStatus.ABORTED,
+                             f"tracking error {err:.4f} > path tolerance {c.path_tolerance} at t={t:.2f} s")
+            return act.stop.step(c.period_s)
+        if t > end:
+            final_err = float(np.max(np.abs(self._pos - tr.q[-1])))
+            if final_err <= c.goal_tolerance:
+                self._hold = tr.q[-1].copy()
+                self._finish(ControllerStatus.SUCCEEDED, "")
+            elif t > end + c.settle_timeout_s:
+                self._hold = tr.q[-1].copy()
+                self._finish(ControllerStatus.ABORTED,
+                             f"final error {final_err:.4f} > goal tolerance {c.goal_tolerance} after "
+                             f"{c.settle_timeout_s} s")
+        act.last_tau = min(max(t, 0.0), end)
+        return q_ref, qd_ref
+
+    def _begin_stop(self, status: ControllerStatus, reason: str) -> None:
+        """The one stop routine: decelerate along the current path from where the setpoint is now."""
+        act = self._active
+        if act is None or act.stop is not None:
+            return
+        # From the last setpoint sent, so that the first stop setpoint follows it by one period, no jump.
+        act.stop = PathStop(act.goal.trajectory, act.last_tau, 1.0, np.asarray(self.limits.acceleration, float))
+        act.stop_status, act.stop_reason = status, reason
+        self._mode = ControllerMode.STOPPING
+        log.info("%s stopping goal %s: %s", self.name, act.goal.goal_id, reason)
+
+    def _finish(self, status: ControllerStatus, reason: str) -> None:
+        act = self._active
+        assert act is not None
+        self._active = None
+        self._mode = ControllerMode.ESTOPPED if self._estop else ControllerMode.IDLE
+        self._finish_result(act.goal, status, reason)
+        if self.lease.check():
+            self.lease.release()
+
+    def _finish_result(self, goal: ControllerGoal, status: ControllerStatus, reason: str) -> None:
+        self.outbox.stream("state", self.state())
+        self.outbox.result(self._reply(goal, status, reason))
+
+    def _on_fault(self, fault: str) -> None:
+        """The drive faulted: it stops by its own means; the goal ends ABORTED with the fault."""
+        log.error("%s driver fault: %s", self.name, fault)
+        try:
+            self.driver.stop()
+        except Exception:
+            log.exception("%s: quick stop failed", self.name)
+        with self._lock:
+            self._fault = fault
+            pending = self._pending
+            self._pending = None
+            if pending is not None:
+                self._finish_result(pending[0], ControllerStatus.ABORTED, f"driver fault: {fault}")
+            if self._active is not None:
+                self._finish(ControllerStatus.ABORTED, f"driver fault: {fault}")
+            self._hold = self._pos.copy()
+
+    def _report(self, now: float) -> None:
+        c, k = self.config, self._cycles
+        act = self._active
+        if act is not None and k % c.feedback_every == 0:
+            end = act.goal.trajectory.duration_s
+            progress = 1.0 if end <= 0 else float(min(max(now - act.start, 0.0) / end, 1.0))
+            self.outbox.stream("feedback", ControllerFeedback(Header(self.clock.time_ns(), self.name),
+                                                              act.goal.goal_id, self.state(), progress,
+                                                              self._overruns - act.overruns_at_start))
+        if k % c.state_every == 0:
+            self.outbox.stream("state", self.state())
+        if k % c.health_every == 0:
+            self.outbox.stream("health", self.health())
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self) -> None:
+        """Stop any goal (controlled), hold, and end the servo thread; the drive's quick stop if the
+        controlled stop does not finish within ``close_timeout_s``."""
+        with self._lock:
+            if not self._started:
+                return
+            self._closing = True
+            self._cancel_pending = True
+            if self._active is not None:
+                self._begin_stop(ControllerStatus.ABORTED, "controller shutting down")
+        if not self._stopped.wait(self.config.close_timeout_s):
+            log.error("%s: controlled stop did not finish in %.1f s; quick stop", self.name,
+                      self.config.close_timeout_s)
+            self.driver.stop()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)

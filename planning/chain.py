@@ -20,9 +20,16 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["Chain", "UnsupportedJoint", "chain_of", "fk_batch", "joint_poses", "mounts_of"]
+__all__ = ["Chain", "UnsupportedJoint", "chain_of", "fk_batch", "joint_poses", "mounts_of", "kernel_array"]
 
 log = logging.getLogger(__name__)
+
+
+def kernel_array(x, dtype=np.float64) -> np.ndarray:
+    """``x`` as a C-contiguous, writeable array of ``dtype`` (copied only when it is not one). numba compiles
+    one specialisation per array type, and a read-only array (every message's) is another type: without
+    this, a kernel warmed up on writeable arrays compiles again, for seconds, on the first read-only one."""
+    return np.require(x, dtype, ["C_CONTIGUOUS", "WRITEABLE", "ALIGNED"])
 
 
 class UnsupportedJoint(ValueError):
@@ -90,7 +97,7 @@ def chain_of(arm) -> Chain:
     box_joint = np.array([b.joint_id - 1 for b in boxes], np.int64)
     joint_T_box = np.array([b.joint_T_box for b in boxes]).reshape(-1, 4, 4)
     tcp = model.frames[arm.tcp_frame_id]
-    return Chain(parent, placement, axis, prismatic, np.asarray(arm.lower, float), np.asarray(arm.upper, float),
+    return Chain(parent, placement, axis, prismatic, kernel_array(arm.lower), kernel_array(arm.upper),
                  box_joint, joint_T_box, int(tcp.parentJoint) - 1, tcp.placement.homogeneous)
 
 
@@ -191,7 +198,7 @@ def joint_poses(parent, placement, axis, prismatic, world_T_base, q, out):
         _mul(tmp, mot, out[j])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)   # other threads (a servo loop) run meanwhile
 def _fk_batch(parent, placement, axis, prismatic, world_T_bases, qs, tcp_joint, joint_T_tcp, out):
     poses = np.empty((len(parent), 4, 4))
     for m in range(qs.shape[0]):
@@ -201,7 +208,7 @@ def _fk_batch(parent, placement, axis, prismatic, world_T_bases, qs, tcp_joint, 
 
 def fk_batch(chain: Chain, qs: np.ndarray, world_T_bases: np.ndarray | None = None) -> np.ndarray:
     """world_T_tcp (M, 4, 4) of configurations ``qs`` (M, n); mounts (M, 4, 4) or (4, 4), default identity."""
-    qs = np.ascontiguousarray(np.atleast_2d(qs), dtype=float)
+    qs = kernel_array(np.atleast_2d(qs))
     if qs.shape[1] != chain.nq:
         raise ValueError(f"fk_batch: configurations need {chain.nq} joints, got {qs.shape[1]}")
     mounts = mounts_of(world_T_bases, len(qs))
@@ -219,4 +226,4 @@ def mounts_of(world_T_bases: np.ndarray | None, m: int) -> np.ndarray:
         return np.broadcast_to(w, (m, 4, 4)).copy()
     if w.shape != (m, 4, 4):
         raise ValueError(f"world_T_bases: need (4, 4) or ({m}, 4, 4), got {w.shape}")
-    return np.ascontiguousarray(w)
+    return kernel_array(w)

@@ -18,7 +18,7 @@ import pinocchio as pin
 from harvest.mapping.collision_scene import CollisionScene, ObstacleId
 from harvest.perception.types import Label
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 
 __all__ = ["EnvironmentContact", "SelfContact", "CollisionReport", "CollisionChecker", "FclChecker",
            "interpolate_segment"]

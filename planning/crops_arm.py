@@ -9,7 +9,7 @@ from the table: d1 = 0.796 + q1, θ_i = θ_i(table) + q_i, so q = 0 reproduces t
 TransZ about/along the same axis commute, every joint placement (the constant part) is
 RotX(α)·TransX(a)·RotZ(θ_table)·TransZ(d_table), followed by a pinocchio PZ / RZ joint.
 
-Frames: ``base`` is DH frame 0, mounted on the rail platform by :func:`harvest.planning.rail.world_T_base`. ``tcp`` is the
+Frames: ``base`` is DH frame 0, mounted on the rail platform by :func:`harvest.planning.platform.world_T_base`. ``tcp`` is the
 tool centre point at the far face centre of the end-effector box (z9 = +0.26 m, same orientation as
 frame 9); ``ee`` is the end-effector box centre (z9 = +0.13 m). At q = 0 the arm is stretched along
 the rail, frame 9's y axis points down, so the end-effector's 110 mm height runs along y9 and its

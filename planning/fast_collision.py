@@ -26,11 +26,11 @@ import numpy as np
 from harvest.mapping.collision_scene import CollisionScene, ObstacleId
 from harvest.perception.types import Label
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.chain import Chain, chain_of
+from harvest.planning.chain import Chain, chain_of, kernel_array
 from harvest.planning.collision import CollisionChecker, CollisionReport, EnvironmentContact, SelfContact
 from harvest.planning.fast_kernels import _check_kernel
 from harvest.planning.fast_scene import DEFAULT_GRID_CELL_M, FastScene
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
 
 __all__ = ["FastCheckerConfig", "HitKind", "FastArm", "FastChecker", "check_many"]
@@ -116,14 +116,14 @@ def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_base
     ``self_budget``: sphere-pair tests allowed per link pair whose boxes are closer than the safety zone
     but do not overlap; past it the pair counts as colliding (conservative, bounds the time per check).
     """
-    qs = np.ascontiguousarray(np.atleast_2d(qs), dtype=float)
+    qs = kernel_array(np.atleast_2d(qs))
     m = len(qs)
     ch = fast_arm.chain
     if qs.shape[1] != ch.nq:
         raise ValueError(f"check_many: configurations need {ch.nq} joints, got {qs.shape[1]}")
-    mounts = np.ascontiguousarray(np.broadcast_to(np.asarray(world_T_bases, float), (m, 4, 4)))
+    mounts = kernel_array(np.broadcast_to(np.asarray(world_T_bases, float), (m, 4, 4)))
     skip = (np.full(m, -1, np.int64) if skip_fruit is None
-            else np.ascontiguousarray(np.broadcast_to(np.asarray(skip_fruit, np.int64), (m,))))
+            else kernel_array(np.broadcast_to(np.asarray(skip_fruit, np.int64), (m,)), np.int64))
     kind = np.empty(m, np.int8)
     a = np.empty(m, np.int64)
     b = np.empty(m, np.int64)

@@ -212,7 +212,7 @@ def _boxes_touch(pose_a, root_a, pose_b, root_b, nc, nr, nf, nn, nh, zone, stack
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)   # other threads (a servo loop) run meanwhile
 def _check_kernel(qs, mounts, skip_fruit, fruit_label, self_collision,
                   parent, placement, axis, prismatic, box_joint, joint_T_box, box_root, box_half, box_bound, zone,
                   self_budget, nc, nr, nf, nn, nh, pair_i, pair_j,

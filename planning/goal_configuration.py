@@ -21,7 +21,7 @@ from harvest.planning.chain import chain_of
 from harvest.planning.collision import CollisionChecker, CollisionReport
 from harvest.planning.harvest_pose import harvest_pose
 from harvest.planning.ik import IkConfig, solve_ik
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["GoalConfig", "home_configuration", "find_goal", "phi_dev"]

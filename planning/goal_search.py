@@ -36,7 +36,7 @@ from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration, phi_dev
 from harvest.planning.harvest_pose import harvest_poses
 from harvest.planning.ik import IkConfig, ik_batch
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.planning.types import GoalConfiguration, GoalStatus
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",

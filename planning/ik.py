@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from harvest.planning.chain import Chain, _mul, joint_poses, mounts_of
+from harvest.planning.chain import Chain, _mul, joint_poses, kernel_array, mounts_of
 
 __all__ = ["IkConfig", "IkBatchResult", "IkResult", "ik_batch", "solve_ik", "position_ik_towards",
            "tcp_jacobian", "ik_error"]
@@ -220,7 +220,7 @@ def _ik_one(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T
     return dp, dr
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)   # other threads (a servo loop) run meanwhile
 def _ik_batch(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, mounts, targets, seeds,
               max_iter, damping, max_step, ptol, rtol, wrot, stall_window, stall_ratio, q_out, pe, re):
     n = len(parent)
@@ -245,7 +245,7 @@ def _ik_batch(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint
             re[p, s] = dr
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)   # other threads (a servo loop) run meanwhile
 def _position_ik(parent, placement, axis, prismatic, lower, upper, tcp_joint, joint_T_tcp, world_T_base, target,
                  seed, q_ref, max_iter, damping, max_step, ptol, null_gain, max_move, q):
     """Position-only damped least squares from ``seed`` towards ``target`` (3,), into q (n,).
@@ -337,14 +337,14 @@ def ik_batch(chain: Chain, world_T_targets: np.ndarray, seeds: np.ndarray, world
              config: IkConfig | None = None) -> IkBatchResult:
     """Solve P target poses (P, 4, 4) from S seeds each ((P, S, n) or (S, n) shared), mounts (P, 4, 4)."""
     cfg = config if config is not None else IkConfig()
-    targets = np.ascontiguousarray(np.asarray(world_T_targets, float).reshape(-1, 4, 4))
+    targets = kernel_array(np.asarray(world_T_targets, float).reshape(-1, 4, 4))
     p = len(targets)
     seeds = np.asarray(seeds, float)
     if seeds.ndim == 2:
         seeds = np.broadcast_to(seeds, (p, *seeds.shape))
     if seeds.ndim != 3 or seeds.shape[0] != p or seeds.shape[2] != chain.nq:
         raise ValueError(f"ik_batch: seeds need shape ({p}, S, {chain.nq}) or (S, {chain.nq}), got {seeds.shape}")
-    seeds = np.ascontiguousarray(seeds)
+    seeds = kernel_array(seeds)
     mounts = mounts_of(world_T_bases, p)
     q = np.empty_like(seeds)
     pe = np.empty(seeds.shape[:2])
@@ -391,10 +391,10 @@ def position_ik_towards(chain: Chain, seed: np.ndarray, target: np.ndarray, q_re
     ``iterations`` and ``tolerance_m`` are the caller's budget; damping and step come from ``config``.
     """
     cfg = config if config is not None else IkConfig()
-    seed = np.ascontiguousarray(seed, dtype=float)
+    seed = kernel_array(seed)
     q = np.empty_like(seed)
-    _position_ik(*_kernel_args(chain), _IDENTITY, np.ascontiguousarray(target, dtype=float), seed,
-                 np.ascontiguousarray(q_ref, dtype=float), int(iterations), cfg.damping, cfg.max_step,
+    _position_ik(*_kernel_args(chain), _IDENTITY, kernel_array(target), seed,
+                 kernel_array(q_ref), int(iterations), cfg.damping, cfg.max_step,
                  float(tolerance_m), float(null_space_gain), float(max_move), q)
     return q
 
@@ -407,7 +407,7 @@ def tcp_jacobian(chain: Chain, q: np.ndarray, world_T_base: np.ndarray | None = 
     solvers' own; pinocchio's ``LOCAL_WORLD_ALIGNED`` frame Jacobian of the mounted arm)."""
     jac = np.empty((6, chain.nq))
     _jacobian_and_error(chain.parent, chain.placement, chain.axis, chain.prismatic, chain.tcp_joint,
-                        chain.joint_T_tcp, mounts_of(world_T_base, 1)[0], np.ascontiguousarray(q, dtype=float),
+                        chain.joint_T_tcp, mounts_of(world_T_base, 1)[0], kernel_array(q),
                         _IDENTITY, jac, np.empty(6))
     return jac
 
@@ -417,6 +417,6 @@ def ik_error(chain: Chain, q: np.ndarray, world_T_target: np.ndarray,
     """(6,) the solvers' error of configuration q: [target − tcp position; axis-angle of R_target · R_tcpᵀ]."""
     err = np.empty(6)
     _jacobian_and_error(chain.parent, chain.placement, chain.axis, chain.prismatic, chain.tcp_joint,
-                        chain.joint_T_tcp, mounts_of(world_T_base, 1)[0], np.ascontiguousarray(q, dtype=float),
-                        np.ascontiguousarray(world_T_target, dtype=float), np.empty((6, chain.nq)), err)
+                        chain.joint_T_tcp, mounts_of(world_T_base, 1)[0], kernel_array(q),
+                        kernel_array(world_T_target), np.empty((6, chain.nq)), err)
     return err

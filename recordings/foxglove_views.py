@@ -25,7 +25,7 @@ from harvest.mapping.types import ObstacleMap
 from harvest.perception.types import LabelledCloud, RgbdFrame
 from harvest.planning.arm_model import link_poses, make_workspace
 from harvest.planning.crops_arm import build_crops_arm
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.recordings.reader import VIEW_SUFFIX
 
 ARM_BASE_FRAME = "arm_base"

@@ -1,11 +1,9 @@
 """Root test configuration: every test gets seeded generators; nothing reseeds global state.
 
-``demo_session`` is the suite's one full `harvest demo` run (in-process, on the seed of the committed
-reference session); tests that need a recorded session read it or the reference files.
+``demo_session`` is the suite's one full demo run (in-process, on the seed of the committed reference
+session, its controllers' servo loops on a clock 8× faster than the wall: the in-process-test mode);
+tests that need a recorded session read it or the reference files.
 """
-import contextlib
-import io
-import json
 import os
 import sys
 
@@ -22,14 +20,16 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20261214)
 
 
+DEMO_CLOCK_SPEED = 8.0
+
+
 @pytest.fixture(scope="session")
 def demo_session(tmp_path_factory):
-    """(summary JSON, session path) of `harvest demo --seed 2 --fruit 2 --json` run once, as the CLI runs it."""
-    from harvest.app.cli import main
+    """(summary JSON, session path) of the demo of the reference session's seed, run once: the JSON is
+    what `harvest demo --json` prints (DemoReport.summary)."""
+    from harvest.app.demo import DemoConfig, run_demo
+    from harvest.control.clock import ScaledClock
 
     path = tmp_path_factory.mktemp("demo") / "demo.mcap"
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        code = main(["demo", "--json", "--seed", str(DEMO_SEED), "--fruit", str(DEMO_FRUIT), "--record", str(path)])
-    assert code == 0
-    return json.loads(out.getvalue()), path
+    report = run_demo(DemoConfig(seed=DEMO_SEED, fruit=DEMO_FRUIT, record=str(path)), clock=ScaledClock(DEMO_CLOCK_SPEED))
+    return report.summary, path

@@ -13,8 +13,12 @@ from harvest.control.types import (
     ControllerCancel,
     ControllerFeedback,
     ControllerGoal,
+    ControllerHealth,
+    ControllerMode,
     ControllerResult,
     ControllerStatus,
+    EStop,
+    Heartbeat,
     JointState,
     JointTrajectory,
 )
@@ -105,15 +109,28 @@ def joint_state(rng: np.random.Generator, names: tuple[str, ...] = ARM_JOINTS) -
 
 
 def controller_goal(rng: np.random.Generator, goal_id: str = "goal-1") -> ControllerGoal:
-    return ControllerGoal(header(), goal_id, joint_trajectory(rng))
+    return ControllerGoal(header(), goal_id, "planner-1", joint_trajectory(rng))
 
 
 def controller_cancel(rng: np.random.Generator) -> ControllerCancel:
-    return ControllerCancel(header(), "goal-1")
+    return ControllerCancel(header(), "goal-1", "planner-1")
 
 
 def controller_feedback(rng: np.random.Generator) -> ControllerFeedback:
-    return ControllerFeedback(header(), "goal-1", joint_state(rng), 0.5)
+    return ControllerFeedback(header(), "goal-1", joint_state(rng), 0.5, 3)
+
+
+def heartbeat(rng: np.random.Generator) -> Heartbeat:
+    return Heartbeat(header(), "planner-1", int(rng.integers(0, 10**6)))
+
+
+def estop(rng: np.random.Generator) -> EStop:
+    return EStop(header(), "operator", True, "person in the row")
+
+
+def controller_health(rng: np.random.Generator) -> ControllerHealth:
+    return ControllerHealth(header(), "arm", ControllerMode.EXECUTING, "planner-1", "", 1200, 2, 1.7,
+                            "cancel from viewer-1 refused: lease held by planner-1")
 
 
 def controller_result(rng: np.random.Generator, goal_id: str = "goal-1",
@@ -134,6 +151,9 @@ BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
     JointState: joint_state,
     ControllerGoal: controller_goal,
     ControllerCancel: controller_cancel,
+    Heartbeat: heartbeat,
+    EStop: estop,
+    ControllerHealth: controller_health,
     ControllerFeedback: controller_feedback,
     ControllerResult: controller_result,
 }

@@ -21,7 +21,11 @@ def test_demo_json_has_the_public_keys(demo_session):
                 "execute_s", "rail_position", "final_error", "reason"} <= set(f)
 
 
-def test_demo_text_prints_a_line_per_fruit(tmp_path, capsys):
+def test_demo_text_prints_a_line_per_fruit(tmp_path, capsys, monkeypatch):
+    from harvest.control.clock import ScaledClock
+
+    # In-process: the simulated servo loops may run faster than the wall clock (tests only).
+    monkeypatch.setattr("harvest.sim.robot.WallClock", lambda: ScaledClock(8.0))
     assert main(["demo", "--fruit", "1", "--seed", "5", "--record", str(tmp_path / "t.mcap")]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert sum(line.startswith("fruit 1/1") for line in lines) == 1

@@ -16,9 +16,9 @@ def test_yaml_overrides_nested_fields_and_keeps_defaults(tmp_path):
 
 def test_toml_with_tuples(tmp_path):
     path = tmp_path / "demo.toml"
-    path.write_text("[robot.rail]\nvelocity_m_s = 0.2\n[pipeline.mapping.fit]\nfruit_radius_range_m = [0.02, 0.08]\n")
+    path.write_text("[robot.controller]\npath_tolerance = 0.05\n[pipeline.mapping.fit]\nfruit_radius_range_m = [0.02, 0.08]\n")
     cfg = load_config_file(DemoConfig, path)
-    assert cfg.robot.rail.velocity_m_s == 0.2
+    assert cfg.robot.controller.path_tolerance == 0.05
     assert cfg.pipeline.mapping.fit.fruit_radius_range_m == (0.02, 0.08)
 
 
@@ -51,3 +51,18 @@ def test_bad_files(tmp_path):
     ini.write_text("")
     with pytest.raises(ConfigError, match="unknown config format"):
         load_config_file(DemoConfig, ini)
+
+
+def test_platform_axes_from_a_file(tmp_path):
+    """Chen 2023's rail-lifting chassis as a config file: a tuple of axis tables."""
+    path = tmp_path / "rail_lift.yaml"
+    path.write_text("robot:\n  platform:\n    axes:\n"
+                    "      - {name: rail, lower_m: -1.0, upper_m: 8.0, velocity_m_s: 0.3, acceleration_m_s2: 0.5}\n"
+                    "      - {name: lift, lower_m: 0.0, upper_m: 0.8, velocity_m_s: 0.1, acceleration_m_s2: 0.2}\n")
+    cfg = load_config_file(DemoConfig, path)
+    assert cfg.robot.platform.joint_names == ("rail", "lift") and cfg.robot.platform.axes[1].upper_m == 0.8
+    bad = tmp_path / "lift_only.yaml"
+    bad.write_text("robot:\n  platform:\n    axes:\n"
+                   "      - {name: lift, lower_m: 0.0, upper_m: 0.8, velocity_m_s: 0.1, acceleration_m_s2: 0.2}\n")
+    with pytest.raises(ConfigError, match="axes"):
+        load_config_file(DemoConfig, bad)

@@ -10,7 +10,7 @@ from harvest.planning.arm_model import link_poses, make_workspace
 from harvest.planning.collision import FclChecker, interpolate_segment
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 
 from test_planning_scenes import empty_map, make_row
 

@@ -5,7 +5,7 @@ import pytest
 
 from harvest.planning.arm_model import fk, frame_pose, link_poses, make_workspace
 from harvest.planning.crops_arm import ArmConfig, build_crops_arm, dh_fk
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from harvest.planning.crops_arm import build_crops_arm, dh_fk
 from harvest.planning.fast_collision import FastArm, FastChecker, HitKind, check_many
 from harvest.planning.fast_scene import FastScene
 from harvest.planning.goal_configuration import home_configuration
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.planning.sphere_octree import SphereOctreeConfig, build_sphere_octree
 from harvest.sim.crop_row import CropRowConfig, generate_crop_row
 

@@ -12,7 +12,7 @@ from harvest.planning.goal_configuration import GoalConfig, find_goal, home_conf
 from harvest.planning.harvest_pose import harvest_pose
 from harvest.planning.ik import IkConfig
 from harvest.planning.kinematics import pose_error
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.planning.types import GoalStatus
 
 from test_planning_scenes import make_row

@@ -6,7 +6,7 @@ import pytest
 from harvest.planning.chain import chain_of, fk_batch
 from harvest.planning.harvest_pose import harvest_pose
 from harvest.planning.ik import IkConfig, ik_batch, ik_error, position_ik_towards, solve_ik, tcp_jacobian
-from harvest.planning.rail import world_T_base
+from harvest.planning.platform import world_T_base
 from harvest.planning.robots import build_robot
 
 from test_planning_scenes import make_row

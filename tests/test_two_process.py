@@ -8,10 +8,10 @@ import pytest
 
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus
-from harvest.bridge.controller_node import ControllerClient
+from harvest.bridge.controller_node import Commander, ControllerClient
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.control.time_parameterisation import time_parameterise
-from harvest.control.types import ControllerGoal, ControllerStatus
+from harvest.control.types import ControllerStatus
 from harvest.core.header import Header
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
@@ -38,7 +38,8 @@ def test_trajectories_executed_by_controllers_in_another_process(controllers_pro
     bus_config, proc = controllers_process
     arm = build_crops_arm()
     with McapRecorder(tmp_path / "two.mcap") as rec, Bus.open(bus_config, recorder=rec) as bus:
-        arm_client, rail_client = ControllerClient(bus, "arm"), ControllerClient(bus, "rail")
+        commander = Commander(bus, name="test")
+        arm_client, rail_client = ControllerClient(bus, "arm", commander), ControllerClient(bus, "rail", commander)
         start = arm_client.wait_for_state(WAIT_S)     # event with time-out, no fixed sleep
         np.testing.assert_allclose(start.position, home_configuration(arm), atol=1e-4)
         assert proc.poll() is None
@@ -46,7 +47,7 @@ def test_trajectories_executed_by_controllers_in_another_process(controllers_pro
         rail_now = rail_client.wait_for_state(WAIT_S).position
         rail_traj = time_parameterise(np.array([rail_now, rail_now + 0.2]), ("rail",), np.array([0.3]),
                                       np.array([0.5]), Header(time.time_ns(), "base"))
-        res = rail_client.execute(ControllerGoal(Header(time.time_ns(), "test"), "rail-1", rail_traj), WAIT_S)
+        res = rail_client.execute(rail_client.goal(rail_traj), WAIT_S)
         assert res.status is ControllerStatus.SUCCEEDED, res.reason
         assert abs(res.final_state.position[0] - (rail_now[0] + 0.2)) <= 1e-3
 
@@ -54,16 +55,18 @@ def test_trajectories_executed_by_controllers_in_another_process(controllers_pro
         traj = time_parameterise(np.stack([start.position, goal_q]), arm.joint_names, arm.velocity_limit,
                                  arm.acceleration_limit, Header(time.time_ns(), "base"))
         bus.publish(keys.arm().trajectory, traj)
-        res = arm_client.execute(ControllerGoal(Header(time.time_ns(), "test"), "arm-1", traj), WAIT_S)
+        goal = arm_client.goal(traj)
+        res = arm_client.execute(goal, WAIT_S)
         assert res.status is ControllerStatus.SUCCEEDED, res.reason
         assert np.max(np.abs(res.final_state.position - goal_q)) <= 1e-3
-        assert arm_client.feedback and arm_client.feedback[-1].goal_id == "arm-1"
+        assert arm_client.feedback and arm_client.feedback[-1].goal_id == goal.goal_id
 
         # A goal that breaks the joint limits is refused by the remote controller, with the reason.
         bad = time_parameterise(np.stack([res.final_state.position, arm.upper + 0.1]), arm.joint_names,
                                 arm.velocity_limit, arm.acceleration_limit, Header(time.time_ns(), "base"))
-        res = arm_client.execute(ControllerGoal(Header(time.time_ns(), "test"), "arm-2", bad), WAIT_S)
+        res = arm_client.execute(arm_client.goal(bad), WAIT_S)
         assert res.status is ControllerStatus.REJECTED and "joint limits" in res.reason
+        commander.close()
     channels = summarise(tmp_path / "two.mcap")
     assert channels[keys.arm().result]["count"] >= 1 and channels[keys.arm().goal]["count"] == 2
 
