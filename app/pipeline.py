@@ -19,7 +19,12 @@ import numpy as np
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus
 from harvest.bridge.controller_node import Commander, ControllerClient
-from harvest.control.time_parameterisation import TimeParameterisationConfig, time_parameterise
+from harvest.control.time_parameterisation import (
+    SPLINE_SPACINGS,
+    TimeParameterisationConfig,
+    time_parameterise,
+    time_parameterise_checked,
+)
 from harvest.control.types import ControllerResult, ControllerStatus, JointTrajectory
 from harvest.core.header import Header
 from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
@@ -30,7 +35,7 @@ from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
 from harvest.perception.segmentation import Segmenter
 from harvest.perception.types import RgbdFrame
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.collision import FclChecker
+from harvest.planning.collision import DENSE_CHECK_RESOLUTION, FclChecker
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.fast_collision import FastChecker
 from harvest.planning.goal_configuration import home_configuration
@@ -42,8 +47,7 @@ from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget,
 
 log = logging.getLogger(__name__)
 
-#: Per-joint step (rad or m) of the FCL reference check of every planned path, the planners' own step.
-FCL_CHECK_RESOLUTION = 0.01
+FCL_CHECK_RESOLUTION = DENSE_CHECK_RESOLUTION
 #: The arm counts as at home within this (rad or m, every joint): the controllers' goal tolerance.
 HOME_TOLERANCE = 1e-3
 
@@ -63,7 +67,7 @@ class PipelineConfig:
     region_guided: RegionGuidedConfig = field(default_factory=RegionGuidedConfig)
     rrt_connect: PlannerConfig = field(default_factory=PlannerConfig)
     timing: TimeParameterisationConfig = field(default_factory=TimeParameterisationConfig)
-    timing_spacings: tuple[float, ...] = (0.4, 0.2, 0.1)   # spline corner rounding tried, widest first (rad)
+    timing_spacings: tuple[float, ...] = SPLINE_SPACINGS   # spline corner rounding tried, widest first (rad)
     platform: PlatformConfig = field(default_factory=PlatformConfig)
     controller_timeout_s: float = 30.0        # wall-clock allowance beyond a trajectory's duration
 
@@ -148,25 +152,17 @@ class HarvestPipeline:
 
     # ------------------------------------------------------------------ motion through the controllers
     def timed(self, path: np.ndarray, names: tuple[str, ...], vmax: np.ndarray, amax: np.ndarray,
-              fcl: FclChecker | None = None) -> JointTrajectory:
-        """The path timed within the limits. With ``fcl``, the toppra spline through the waypoints is
-        checked densely against it, with the corners rounded less and less (``timing_spacings``); the
-        exact straight segments (trapezoid, stopping at each waypoint) are kept when no spline is free or
-        when they are as fast."""
+              fcl: FclChecker | None = None,
+              limits: tuple[np.ndarray, np.ndarray] | None = None) -> JointTrajectory:
+        """The path timed within the limits: with ``fcl``, the fastest of the toppra splines through the
+        waypoints that FCL finds free, densely (``timing_spacings``), else the exact straight segments."""
         c = self.config
         header = Header(time.time_ns(), "base")
-        if fcl is None or c.timing.method != "toppra":
-            return time_parameterise(path, names, vmax, amax, header, c.timing)
-        exact = time_parameterise(path, names, vmax, amax, header, dataclasses.replace(c.timing, method="trapezoid"))
-        for spacing in c.timing_spacings:
-            timing = dataclasses.replace(c.timing, waypoint_spacing=spacing)
-            traj = time_parameterise(path, names, vmax, amax, header, timing)
-            if traj.duration_s >= exact.duration_s:
-                break
-            if fcl.path_free(traj.q, FCL_CHECK_RESOLUTION):
-                return traj
-            log.info("timed path (spline, waypoint spacing %.2f) collides; rounding less", spacing)
-        return exact
+        if fcl is None:
+            return time_parameterise(path, names, vmax, amax, header, c.timing, limits)
+        return time_parameterise_checked(path, names, vmax, amax, header,
+                                         lambda q: fcl.path_free(q, FCL_CHECK_RESOLUTION), c.timing,
+                                         c.timing_spacings, limits)
 
     def run(self, client: ControllerClient, traj: JointTrajectory) -> ControllerResult:
         """Publish the trajectory, execute it as this commander's goal; the result."""
@@ -178,6 +174,8 @@ class HarvestPipeline:
         c = self.config
         now = self.rail_client.wait_for_state(c.controller_timeout_s).position
         if abs(float(now[0]) - target_m) < 1e-4:
+            if self._platform_at is None:
+                self._platform_at = np.asarray(now, float).copy()
             return None
         # From where the last goal put it when the platform is still there: the same motion every run.
         start = now if self._platform_at is None or np.max(np.abs(now - self._platform_at)) > 1e-3 \
@@ -186,7 +184,7 @@ class HarvestPipeline:
         target[0] = target_m
         p = c.platform
         traj = self.timed(np.stack([start, target]), p.joint_names, p.array("velocity_m_s"),
-                          p.array("acceleration_m_s2"))
+                          p.array("acceleration_m_s2"), limits=(p.array("lower_m"), p.array("upper_m")))
         result = self.run(self.rail_client, traj)
         if result.status is not ControllerStatus.SUCCEEDED:
             raise PipelineError(f"rail did not reach {target_m:.3f} m: {result.status.value} {result.reason}")
@@ -317,7 +315,8 @@ class HarvestPipeline:
                                 final_error=float("nan"), reason=f"no path: {plan.reason}", goal=goal)
 
         arm = self.arm
-        traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl)
+        traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl,
+                          (arm.lower, arm.upper))
         result = self.run(self.arm_client, traj)
         final_error = float(np.max(np.abs(result.final_state.position - goal.q)))
         executed = result.status is ControllerStatus.SUCCEEDED
@@ -346,17 +345,19 @@ class HarvestPipeline:
         if np.max(np.abs(q - self.home)) <= HOME_TOLERANCE:
             return
         where = np.array2string(q, precision=3, separator=",")
-        if omap is None or self._platform_at is None:
+        if omap is None:
             raise ArmUnsafe(f"arm held at q={where}: no map to plan a way home in")
         try:
+            rail = float(self._platform_at[0]) if self._platform_at is not None else \
+                float(self.rail_client.wait_for_state(c.controller_timeout_s).position[0])
             start = np.clip(q, self.arm.lower, self.arm.upper)
-            checker, fcl = self._checkers(self.collision_world(omap), float(self._platform_at[0]),
-                                          -1 if fruit is None else fruit)
+            checker, fcl = self._checkers(self.collision_world(omap), rail, -1 if fruit is None else fruit)
             plan = self.plan(checker, start, self.home)
             if plan.status is not PlanStatus.SUCCESS or not fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
                 raise ArmUnsafe(f"arm held at q={where}: no collision-free way home ({plan.reason})")
             arm = self.arm
-            traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl)
+            traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl,
+                              (arm.lower, arm.upper))
             result = self.run(self.arm_client, traj)
         except ArmUnsafe:
             raise

@@ -6,7 +6,11 @@ functions prefix ``harvest/<robot>/``. One message type per topic (:func:`channe
 the recorder and replay all know what a key carries without looking at the payload.
 
 Controllers (``arm``, ``rail``) take goals on a queryable (``.../goal``; its reply, the acceptance or
-rejection, is recorded on ``.../goal/reply``) and report on feedback/result/state topics, with cancel.
+rejection, is recorded on ``.../goal/reply``) and report on feedback/result/state/health topics, with
+cancel. Robot-wide: ``control/estop`` (every controller listens) and ``control/heartbeat`` (commanders'
+heartbeats). Liveliness tokens live under ``harvest/<robot>/alive/{commander,controller}/<name>``.
+QoS follows the key: streams (state, feedback, health) drop the oldest; commands (goal, cancel, result,
+e-stop, heartbeat) are reliable at the highest priority (:func:`is_stream`, :func:`is_command`).
 """
 from __future__ import annotations
 

@@ -28,7 +28,8 @@ class _Controller(Protocol):
 @dataclass(frozen=True, slots=True)
 class InterlockConfig:
     stowed_tolerance: float = 0.05   # rad or m, max over joints, from the stowed configuration
-    still_speed: float = 1e-3        # m/s (or rad/s): an axis slower than this stands still
+    still_speed: float = 5e-3        # m/s (or rad/s): an axis slower than this stands still (above the
+                                     # controllers' standstill speed, 2e-3, at which a goal ends)
 
 
 class PlatformInterlock:

@@ -48,7 +48,8 @@ class ControllerConfig:
     """Servo loop and tolerances (ASSUMPTION: values for the simulated CROPS servos; adjust per robot).
 
     ``path_tolerance``: tracking error (rad or m) that aborts a goal (with a controlled stop).
-    ``goal_tolerance``: final error for success; ``settle_timeout_s`` to reach it after the last sample.
+    ``goal_tolerance``: final error for success (at rest: below ``standstill_speed``); ``settle_timeout_s``
+    to reach it after the last sample.
     ``max_stop_time_s``: goals whose worst-case controlled stop would take longer are refused.
     ``standstill_speed``: measured speed below which a stopped axis counts as at standstill.
     ``close_timeout_s``: how long ``close`` waits for the controlled stop before the drive's quick stop.
@@ -397,7 +398,9 @@ class JointTrajectoryController:
             return act.stop.step(c.period_s)
         if t > end:
             final_err = float(np.max(np.abs(self._pos - tr.q[-1])))
-            if final_err <= c.goal_tolerance:
+            still = float(np.max(np.abs(self._vel))) <= c.standstill_speed
+            if final_err <= c.goal_tolerance and still:     # at the goal and at rest (ros2_control's
+                                                            # stopped-velocity tolerance)
                 self._hold = tr.q[-1].copy()
                 self._finish(ControllerStatus.SUCCEEDED, "")
             elif t > end + c.settle_timeout_s:

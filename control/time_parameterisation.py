@@ -16,16 +16,21 @@ Neither limits jerk (toppra has no jerk constraint).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from harvest.control.types import JointTrajectory
 from harvest.core.header import Header
 
-__all__ = ["TrajectoryError", "TimeParameterisationConfig", "time_parameterise", "METHODS"]
+__all__ = ["TrajectoryError", "TimeParameterisationConfig", "time_parameterise", "time_parameterise_checked",
+           "METHODS", "SPLINE_SPACINGS"]
 
 METHODS = ("toppra", "trapezoid")
+#: Waypoint spacings (rad or m) tried for the spline, the widest corner rounding first.
+SPLINE_SPACINGS: tuple[float, ...] = (0.4, 0.2, 0.1)
 #: toppra's grid: points per resampled waypoint, within [200, MAX_GRIDPOINTS] (finer: closer to optimal
 #: and fewer overshoots between gridpoints, slower; 1000 points take ~20 ms).
 GRID_PER_WAYPOINT = 10
@@ -95,8 +100,12 @@ def time_parameterise(
     max_acceleration: np.ndarray,
     header: Header,
     config: TimeParameterisationConfig = TimeParameterisationConfig(),
+    position_limits: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> JointTrajectory:
-    """A JointTrajectory through every waypoint of ``path`` (K×n), from rest to rest, by ``config.method``."""
+    """A JointTrajectory through every waypoint of ``path`` (K×n), from rest to rest, by ``config.method``.
+
+    With ``position_limits`` (lower, upper), a toppra spline that would leave them (it can overshoot a
+    waypoint that lies at a limit) gives way to the trapezoid, which never leaves the waypoints' hull."""
     path = np.asarray(path, np.float64)
     vmax = np.asarray(max_velocity, np.float64)
     amax = np.asarray(max_acceleration, np.float64)
@@ -112,6 +121,10 @@ def time_parameterise(
     path = path[keep]
     if config.method == "toppra" and len(path) >= 2:
         traj = _toppra(path, joint_names, vmax, amax, header, config)
+        if traj is not None and position_limits is not None:
+            lower, upper = (np.asarray(x, np.float64) for x in position_limits)
+            if np.any(traj.q < lower) or np.any(traj.q > upper):
+                traj = None
         if traj is not None:
             return traj
     return _trapezoid_parameterise(path, joint_names, vmax, amax, header, config)
@@ -220,3 +233,26 @@ def _trapezoid_parameterise(path: np.ndarray, joint_names: tuple[str, ...], vmax
     qd = np.concatenate(qds)
     qd[-1] = 0.0
     return JointTrajectory(header, tuple(joint_names), np.concatenate(times), q, qd, np.concatenate(qdds))
+
+
+def time_parameterise_checked(path: np.ndarray, joint_names: tuple[str, ...], max_velocity: np.ndarray,
+                              max_acceleration: np.ndarray, header: Header, path_free: Callable[[np.ndarray], bool],
+                              config: TimeParameterisationConfig = TimeParameterisationConfig(),
+                              spacings: tuple[float, ...] = SPLINE_SPACINGS,
+                              position_limits: tuple[np.ndarray, np.ndarray] | None = None) -> JointTrajectory:
+    """The fastest timing whose samples ``path_free`` accepts (e.g. a dense FCL check of the samples):
+    the toppra spline with the corners rounded less and less (``spacings``), else the exact straight
+    segments (trapezoid), which are also kept whenever they are as fast. With ``config.method ==
+    "trapezoid"``, simply the trapezoid."""
+    exact = time_parameterise(path, joint_names, max_velocity, max_acceleration, header,
+                              dataclasses.replace(config, method="trapezoid"))
+    if config.method != "toppra":
+        return exact
+    for spacing in spacings:
+        spline = time_parameterise(path, joint_names, max_velocity, max_acceleration, header,
+                                   dataclasses.replace(config, waypoint_spacing=spacing), position_limits)
+        if spline.duration_s >= exact.duration_s:
+            break        # rounding less only makes it slower
+        if path_free(spline.q):
+            return spline
+    return exact

@@ -21,7 +21,11 @@ from harvest.planning.arm_model import ArmModel
 from harvest.planning.platform import world_T_base
 
 __all__ = ["EnvironmentContact", "SelfContact", "CollisionReport", "CollisionChecker", "FclChecker",
-           "interpolate_segment"]
+           "interpolate_segment", "DENSE_CHECK_RESOLUTION"]
+
+#: Per-joint step (rad or m) of the dense FCL check of every planned or timed path: the planners' own
+#: edge-check step, so what they found free is checked at least as finely.
+DENSE_CHECK_RESOLUTION = 0.01
 
 log = logging.getLogger(__name__)
 

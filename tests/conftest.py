@@ -20,7 +20,7 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20261214)
 
 
-DEMO_CLOCK_SPEED = 8.0
+DEMO_CLOCK_SPEED = 4.0
 
 
 @pytest.fixture(scope="session")

@@ -22,8 +22,10 @@ ALLOWED: dict[str, set[str]] = {
     "bridge": set(STAGES),
     "recordings": set(STAGES) | {"bridge"},
     "sim": set(STAGES),
-    "experiments": set(STAGES) | {"sim", "bridge", "recordings"},
-    "app": set(STAGES) | {"sim", "bridge", "recordings", "experiments"},
+    # The benches and studies run the application's pieces (a child `harvest controllers`); the CLI
+    # registers the experiments by module name only, so there is no import cycle.
+    "experiments": set(STAGES) | {"sim", "bridge", "recordings", "app"},
+    "app": set(STAGES) | {"sim", "bridge", "recordings"},
 }
 ROOMS = tuple(ALLOWED)
 #: Middleware no stage may import: the stages are library calls, the bus and the files are elsewhere.

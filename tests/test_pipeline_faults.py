@@ -1,0 +1,64 @@
+"""The harvest job never crashes on one fruit: a stage failure is reported for that fruit, the arm is made
+safe and the job goes on; when the arm cannot be made safe, the job stops with the reason, the arm held.
+
+In-process, the simulated controllers on a clock 8× faster than the wall (tests only).
+"""
+import numpy as np
+import pytest
+
+from harvest.app.demo import DemoConfig, controllers_in_thread, run_demo
+from harvest.app.pipeline import ArmUnsafe, HarvestPipeline, PipelineConfig
+from harvest.bridge.bus import Bus
+from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
+from harvest.control.clock import ScaledClock
+from harvest.control.time_parameterisation import time_parameterise
+from harvest.control.types import ControllerStatus
+from harvest.core.header import Header
+from harvest.mapping.types import CylinderChain, ObstacleMap
+from harvest.perception.types import Label
+from harvest.planning.arm_model import link_poses, make_workspace
+from harvest.planning.platform import world_T_base
+from harvest.sim.robot import SimRobotConfig
+
+
+def test_a_stage_that_fails_for_one_fruit_is_reported_and_the_job_goes_on(tmp_path, monkeypatch):
+    real_plan = HarvestPipeline.plan
+    calls = []
+
+    def flaky_plan(self, checker, start, goal):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("planner crashed on purpose")
+        return real_plan(self, checker, start, goal)
+
+    monkeypatch.setattr(HarvestPipeline, "plan", flaky_plan)
+    report = run_demo(DemoConfig(seed=2, fruit=2, record=str(tmp_path / "f.mcap")), clock=ScaledClock(4.0))
+    first, second = report.fruit
+    assert not first.executed and first.reason == "failed: RuntimeError: planner crashed on purpose"
+    assert second.executed, second.reason
+    assert report.summary["stopped"] == ""
+
+
+def test_an_arm_with_no_way_home_is_held_and_the_job_stops_with_the_reason():
+    endpoint = free_loopback_endpoint()
+    with Bus.open(zenoh_config(listen=[endpoint])) as bus, \
+            controllers_in_thread(endpoint, SimRobotConfig(), "r1", ScaledClock(4.0)):
+        pipe = HarvestPipeline(bus, lambda x, t: None, np.random.default_rng(0), PipelineConfig())
+        try:
+            arm = pipe.arm
+            pipe.move_rail(0.0)
+            away = pipe.home + np.r_[0.0, -0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            traj = time_parameterise(np.stack([pipe.home, away]), arm.joint_names, arm.velocity_limit,
+                                     arm.acceleration_limit, Header(0, "base"))
+            assert pipe.run(pipe.arm_client, traj).status is ControllerStatus.SUCCEEDED
+            # A stem right through where the arm's fourth link stands at home: no way home exists.
+            box = (world_T_base(0.0) @ link_poses(arm, make_workspace(arm), pipe.home))[3, :3, 3]
+            stem = CylinderChain(Label.STEM, 9, np.array([[box[0], box[1], 0.0], [box[0], box[1], 2.5]]), 0.02)
+            blocked = ObstacleMap(Header(0, "world"), b"", 0.01, (stem,), (), ())
+            with pytest.raises(ArmUnsafe, match="arm held at q=") as info:
+                pipe.make_safe(blocked, None)
+            assert "no collision-free way home" in str(info.value)
+            held = pipe.arm_client.wait_for_state(5).position
+            np.testing.assert_allclose(held, away, atol=2e-3)              # held where it stood
+        finally:
+            pipe.close()
