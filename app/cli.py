@@ -46,6 +46,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_controllers(args: argparse.Namespace) -> int:
     """Run the simulated robot's controller nodes until SIGINT/SIGTERM."""
+    import dataclasses
+
     from harvest.bridge.bus import Bus
     from harvest.bridge.controller_node import ControllerNode
     from harvest.bridge.zenoh_config import zenoh_config_from_args
@@ -54,11 +56,15 @@ def cmd_controllers(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    from harvest.core.config_file import load_config_file
     from harvest.planning.platform import PlatformConfig
     from harvest.sim.robot import SimRobotConfig
 
-    platform = PlatformConfig.rail_lift() if args.platform == "rail_lift" else PlatformConfig()
-    robot = SimRobot.create(SimRobotConfig(platform=platform))
+    robot_config = load_config_file(SimRobotConfig, args.robot_config) if args.robot_config else SimRobotConfig()
+    if args.platform is not None:
+        platform = PlatformConfig.rail_lift() if args.platform == "rail_lift" else PlatformConfig()
+        robot_config = dataclasses.replace(robot_config, platform=platform)
+    robot = SimRobot.create(robot_config)
     with Bus.open(zenoh_config_from_args(args)) as bus:
         nodes = [ControllerNode(bus, robot.arm_controller, args.robot),
                  ControllerNode(bus, robot.rail_controller, args.robot)]
@@ -165,8 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fruit", type=int, help="number of fruit in the row to harvest (default 3)")
     p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/demo-<time>-seed<S>.mcap)")
     p.add_argument("--controllers", choices=("thread", "process"),
-                   help="run the simulated controllers in this process (own Zenoh session, the default) "
-                        "or in a child process")
+                   help="run the simulated controllers in a child process (`harvest controllers`, the "
+                        "default, as on a robot) or in a thread of this process (own Zenoh session)")
     _add_json(p)
     p.set_defaults(func=cmd_demo)
 
@@ -177,9 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also stream the simulated platform camera of a seeded row (prints the row's x range)")
     p.add_argument("--seed", type=int, default=0, help="with --camera: seed of the simulated row")
     p.add_argument("--fruit", type=int, default=3, help="with --camera: fruit in the simulated row")
-    p.add_argument("--platform", choices=("rail", "rail_lift"), default="rail",
+    p.add_argument("--platform", choices=("rail", "rail_lift"),
                    help="the platform's axes: the CROPS rail (default; its lift is the arm's joint 1) or "
                         "Chen 2023's rail-lifting chassis (rail and lift)")
+    p.add_argument("--robot-config", metavar="FILE",
+                   help="YAML or TOML file of SimRobotConfig fields (servo model, controller, lease, faults)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_controllers)
 

@@ -6,6 +6,7 @@ import logging
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ from harvest.bridge.bus import Bus
 from harvest.bridge.controller_node import ControllerNode
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.control.clock import Clock
+from harvest.core.config_file import save_config_file
 from harvest.recordings.foxglove_views import FoxgloveViews
 from harvest.recordings.recorder import McapRecorder
 from harvest.sim.crop_row import CropRowConfig
@@ -34,7 +36,10 @@ class DemoConfig:
     seed: int = 0
     fruit: int = 3
     record: str = ""                       # MCAP path; "" = sessions/demo-<time>-seed<S>.mcap
-    controllers: str = "thread"            # "thread": in this process, own Zenoh session; "process": a child
+    # "process": `harvest controllers` in a child process, as on a robot (the default: their servo loops
+    # keep time); "thread": in this process on their own Zenoh session (they then share the interpreter
+    # with planning and miss about 5 of 1000 deadlines).
+    controllers: str = "process"
     robot: SimRobotConfig = field(default_factory=SimRobotConfig)
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
@@ -104,18 +109,25 @@ def controllers_in_thread(endpoint: str, robot_config: SimRobotConfig, robot: st
 
 
 @contextlib.contextmanager
-def controllers_in_process(endpoint: str, robot: str) -> Iterator[subprocess.Popen]:
-    """`harvest controllers` in a child process, connecting to ``endpoint``; stopped on exit."""
+def controllers_in_process(endpoint: str, robot: str,
+                           robot_config: SimRobotConfig | None = None) -> Iterator[subprocess.Popen]:
+    """`harvest controllers` in a child process, connecting to ``endpoint`` (with ``robot_config`` handed
+    over in a file); stopped on exit."""
     cmd = [sys.executable, "-m", "harvest.app.cli", "controllers", "--connect", endpoint, "--robot", robot]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=dict(os.environ))
-    try:
-        yield proc
-    finally:
-        proc.terminate()
+    with tempfile.TemporaryDirectory(prefix="harvest-") as tmp:
+        if robot_config is not None and robot_config != SimRobotConfig():
+            path = Path(tmp) / "robot.yaml"
+            save_config_file(robot_config, path)
+            cmd += ["--robot-config", str(path)]
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=dict(os.environ))
         try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+            yield proc
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
 
 
 def demo_world(seed: int, fruit: int) -> tuple[SimWorld, np.random.Generator]:
@@ -140,7 +152,7 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
     with McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
             Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus:
         runner = controllers_in_thread(endpoint, config.robot, robot, clock) if config.controllers == "thread" \
-            else controllers_in_process(endpoint, robot)
+            else controllers_in_process(endpoint, robot, config.robot)
         stopped = ""
         with runner:
             pipeline = HarvestPipeline(bus, world.capture, rng, config.pipeline)

@@ -7,6 +7,7 @@ become tuples. Everything not given keeps the paper-derived default.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import tomllib
 import types
 import typing
@@ -20,6 +21,20 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """A config file or value is wrong; the text names the file, the dotted key and the problem."""
+
+
+def save_config_file(config: Any, path: str | Path) -> None:
+    """Write a config dataclass as YAML that :func:`load_config_file` reads back into an equal config
+    (to hand one process's configuration to another)."""
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, (tuple, list)):
+            return [plain(v) for v in value]
+        if isinstance(value, enum.Enum):
+            return value.value
+        return value
+    Path(path).write_text(yaml.safe_dump(plain(config), sort_keys=False))
 
 
 def load_config_file(cls: type[T], path: str | Path) -> T:

@@ -31,5 +31,6 @@ def demo_session(tmp_path_factory):
     from harvest.control.clock import ScaledClock
 
     path = tmp_path_factory.mktemp("demo") / "demo.mcap"
-    report = run_demo(DemoConfig(seed=DEMO_SEED, fruit=DEMO_FRUIT, record=str(path)), clock=ScaledClock(DEMO_CLOCK_SPEED))
+    report = run_demo(DemoConfig(seed=DEMO_SEED, fruit=DEMO_FRUIT, record=str(path), controllers="thread"),
+                      clock=ScaledClock(DEMO_CLOCK_SPEED))
     return report.summary, path

@@ -26,7 +26,8 @@ def test_demo_text_prints_a_line_per_fruit(tmp_path, capsys, monkeypatch):
 
     # In-process: the simulated servo loops may run faster than the wall clock (tests only).
     monkeypatch.setattr("harvest.sim.robot.WallClock", lambda: ScaledClock(4.0))
-    assert main(["demo", "--fruit", "1", "--seed", "5", "--record", str(tmp_path / "t.mcap")]) == 0
+    assert main(["demo", "--fruit", "1", "--seed", "5", "--controllers", "thread", "--record",
+                 str(tmp_path / "t.mcap")]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert sum(line.startswith("fruit 1/1") for line in lines) == 1
     assert any(line.startswith("recorded: ") for line in lines)

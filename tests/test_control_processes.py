@@ -37,9 +37,10 @@ HOME = home_configuration(ARM)
 #: A long arm move from home (joint 2 swings 1.4 rad), and the same back.
 AWAY = HOME + np.r_[0.0, -1.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 STANDSTILL = 2e-3         # rad/s
-#: Beyond the documented bounds, what observing from a third process adds: the drive's latency and
-#: interpolation (30 ms), the state stream's period (50 ms), scheduling on a shared machine.
-OBSERVATION_S = 0.15
+#: Beyond the documented stop bound: the reaction (one servo cycle, the drive's latency and interpolation,
+#: delivery: 50 ms), the state stream's period seen from a third process (50 ms), and scheduling on a
+#: shared machine (150 ms).
+OBSERVATION_S = 0.05 + 0.05 + 0.15
 
 
 def _timed(a, b, duration=None):

@@ -443,3 +443,35 @@ def test_config_refuses_nonsense():
         ControllerConfig(period_s=0)
     with pytest.raises(ValueError, match="feedback_every"):
         ControllerConfig(feedback_every=0)
+
+
+def test_a_rail_lift_platform_has_both_axes_and_moves_them():
+    """Chen 2023's rail-lifting chassis: the platform controller's axes come from the robot's config."""
+    from harvest.planning.platform import PlatformConfig
+    from harvest.sim.robot import SimRobot, SimRobotConfig
+
+    clock = ManualClock()
+    crops = SimRobot.create(SimRobotConfig(), clock=clock)
+    assert crops.rail_controller.joint_names == ("rail",)
+    robot = SimRobot.create(SimRobotConfig(platform=PlatformConfig.rail_lift()), clock=clock)
+    ctl = robot.rail_controller
+    assert ctl.joint_names == ("rail", "lift")
+    ctl.lease = CommanderLease(clock=clock)
+    ctl.lease.liveliness("A", True)
+    robot.arm_controller.start(thread=False)     # the interlock reads the arm: stowed at home
+    ctl.start(thread=False)
+    limits = ctl.limits
+    tr = time_parameterise(np.array([[0.0, 0.0], [0.6, 0.4]]), ctl.joint_names, limits.velocity,
+                           limits.acceleration, Header(0, "base"))
+    reply = ctl.submit(ControllerGoal(Header(clock.time_ns(), "A"), "lift", "A", tr))
+    assert reply.status is ControllerStatus.ACCEPTED, reply.reason
+    result = None
+    for _ in range(2000):
+        clock.t += PERIOD
+        ctl.lease.heartbeat("A")
+        ctl.cycle(clock.t)
+        result = next((m for k, m in ctl.outbox.take(0.0) if k == "result"), result)
+        if result is not None:
+            break
+    assert result is not None and result.status is ControllerStatus.SUCCEEDED, result
+    np.testing.assert_allclose(result.final_state.position, [0.6, 0.4], atol=1e-3)

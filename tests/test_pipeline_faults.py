@@ -32,7 +32,8 @@ def test_a_stage_that_fails_for_one_fruit_is_reported_and_the_job_goes_on(tmp_pa
         return real_plan(self, checker, start, goal)
 
     monkeypatch.setattr(HarvestPipeline, "plan", flaky_plan)
-    report = run_demo(DemoConfig(seed=2, fruit=2, record=str(tmp_path / "f.mcap")), clock=ScaledClock(4.0))
+    report = run_demo(DemoConfig(seed=2, fruit=2, record=str(tmp_path / "f.mcap"), controllers="thread"),
+                      clock=ScaledClock(4.0))
     first, second = report.fruit
     assert not first.executed and first.reason == "failed: RuntimeError: planner crashed on purpose"
     assert second.executed, second.reason

@@ -92,3 +92,19 @@ def test_harvest_run_against_a_simulated_robot_in_another_process(tmp_path):
     assert report.summary["executed"] >= 1
     frames = [m for _, _, m in read_messages(report.record, topics=[keys.rgbd_frame()])]
     assert len(frames) >= report.scan.frames   # frames arrived over Zenoh and were recorded as received
+
+
+def test_the_demos_robot_config_reaches_the_child_controllers(tmp_path):
+    """`harvest demo --controllers process` hands its robot config (here Chen's rail-lift platform) to the
+    child, which serves it."""
+    from harvest.app.demo import controllers_in_process
+    from harvest.planning.platform import PlatformConfig
+    from harvest.sim.robot import SimRobotConfig
+
+    cfg = SimRobotConfig(platform=PlatformConfig.rail_lift())
+    endpoint = free_loopback_endpoint()
+    with Bus.open(zenoh_config(listen=[endpoint])) as bus, controllers_in_process(endpoint, "r1", cfg):
+        commander = Commander(bus, name="test")
+        rail = ControllerClient(bus, "rail", commander)
+        assert rail.wait_for_state(WAIT_S).joint_names == ("rail", "lift")
+        commander.close()
