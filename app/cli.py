@@ -117,9 +117,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
             def progress(n, total):
                 if not args.json and (n % 100 == 0 or n == total):
                     print(f"\rpublished {n}/{total}", end="", file=sys.stderr, flush=True)
-            sent = play_session(args.file, bus, args.speed, progress=progress)
+            sent = play_session(args.file, bus, args.speed, progress=progress, include_control=args.include_control)
         if args.json:
-            print(json.dumps({"file": args.file, "published": sent, "speed": args.speed}))
+            print(json.dumps({"file": args.file, "published": sent, "speed": args.speed,
+                              "control": args.include_control}))
         else:
             print(f"\n{args.file}: published {sent} messages at {args.speed} speed")
         return 0
@@ -208,6 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="the .mcap session")
     p.add_argument("--publish", action="store_true",
                    help="instead of re-running perception, play the session onto Zenoh on its recorded keys")
+    p.add_argument("--include-control", action="store_true",
+                   help="with --publish: also play the control messages (goals, cancels, e-stops, states); "
+                        "refused while any controller of the robot is up")
     p.add_argument("--speed", choices=("recorded", "max"), default="recorded",
                    help="with --publish: keep the recorded timing (default) or send as fast as possible")
     add_zenoh_arguments(p)
@@ -266,11 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     from harvest.core.config_file import ConfigError
     from harvest.core.header import InvalidMessage
     from harvest.recordings.reader import ReplayError
+    from harvest.recordings.replay import ReplayRefused
 
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, TransportError, PipelineError,
-            TrajectoryError) as exc:
+    except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, ReplayRefused, TransportError,
+            PipelineError, TrajectoryError) as exc:
         # Expected failures get one clear line; anything else is a bug and keeps its traceback.
         print(f"harvest {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

@@ -382,6 +382,15 @@ class Bus:
             self._entities.append(watcher)
         return watcher
 
+    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
+        """The keys of the liveliness tokens alive on ``key_expr`` now (a liveliness query)."""
+        self._check_open()
+        found = []
+        for reply in self.session.liveliness().get(key_expr, timeout=timeout_s):
+            if reply.ok is not None:
+                found.append(str(reply.ok.key_expr))
+        return found
+
     def _querier(self, key: str) -> tuple[zenoh.Querier, _Matching]:
         with self._lock:
             self._check_open()

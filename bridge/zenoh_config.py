@@ -1,8 +1,11 @@
 """Zenoh session configuration: the embedded default (peer, loopback, no scouting), JSON5 files and
 command-line overrides in the manner of zenoh-python's examples.
 
-Embedded default (DESIGN.md): peer mode, multicast scouting off, explicit endpoints only, so nodes find
-each other only where they are told to.
+Embedded default (DESIGN.md, issue #10): peer mode, listening on ``tcp/127.0.0.1`` only (Zenoh's own
+default is every interface), multicast scouting off: a node is reachable from this machine only and finds
+others only through the endpoints it is given. Gossip stays on, single-hop: it only tells peers already
+connected to a node about each other (so two nodes that both connect to a third can talk), it never
+probes the network. Anything wider is configured explicitly (``--listen``, ``--connect``, a JSON5 file).
 """
 from __future__ import annotations
 
@@ -17,6 +20,8 @@ import zenoh
 __all__ = ["DEFAULT_MODE", "free_loopback_endpoint", "zenoh_config", "add_zenoh_arguments", "zenoh_config_from_args"]
 
 DEFAULT_MODE = "peer"
+#: Where a node listens when nothing says otherwise: loopback, a port of the OS's choosing.
+DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 
 
 
@@ -34,9 +39,10 @@ def zenoh_config(mode: str | None = None, listen: Sequence[str] | None = None, c
                  overrides: Iterable[str] = ()) -> zenoh.Config:
     """Build a ``zenoh.Config``: a JSON5 file (optional), then these arguments, then ``key:value`` overrides.
 
-    Without a file the embedded default applies: ``mode="peer"`` and multicast scouting off, so nodes find
-    each other only through the ``listen``/``connect`` endpoints (e.g. ``tcp/127.0.0.1:7447``). With a
-    file, an argument left at None keeps the file's value. ``overrides`` are zenoh-python's ``--cfg``
+    Without a file the embedded default applies: ``mode="peer"``, listening on loopback only
+    (``listen=None``; ``listen=[]`` listens nowhere) and multicast scouting off, so nodes find each other
+    only through the ``listen``/``connect`` endpoints (e.g. ``tcp/127.0.0.1:7447``). With a file, an
+    argument left at None keeps the file's value. ``overrides`` are zenoh-python's ``--cfg``
     strings: ``"connect/endpoints:[\\"tcp/10.0.0.2:7447\\"]"`` (the value is JSON5); they win over all else.
     """
     if config_file is not None:
@@ -48,6 +54,8 @@ def zenoh_config(mode: str | None = None, listen: Sequence[str] | None = None, c
         conf = zenoh.Config()
         mode = DEFAULT_MODE if mode is None else mode
         multicast_scouting = False if multicast_scouting is None else multicast_scouting
+        if listen is None and mode != "client":
+            listen = DEFAULT_LISTEN
     settings: list[tuple[str, Any]] = []
     if mode is not None:
         if mode not in ("peer", "client", "router"):

@@ -49,8 +49,9 @@ def test_bad_arguments_are_refused_clearly(tmp_path, capsys):
     assert info.value.code == 0 and "demo" in capsys.readouterr().out
 
 
-def test_replay_publishes_the_reference_session_onto_zenoh(capsys):
-    """`harvest replay --publish` onto a live Zenoh session; a second session subscribes to every key."""
+def test_replay_publishes_the_reference_session_onto_zenoh_without_its_control_messages(capsys):
+    """`harvest replay --publish` onto a live Zenoh session; a second session subscribes to every key.
+    Control messages stay out unless asked for, and with them the playback refuses while controllers run."""
     import collections
     import threading
 
@@ -58,8 +59,11 @@ def test_replay_publishes_the_reference_session_onto_zenoh(capsys):
     from harvest.bridge.bus import Bus
     from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
     from harvest.recordings.reader import VIEW_SUFFIX, summarise
+    from harvest.recordings.replay import is_control_key
 
-    expected = {t: c["count"] for t, c in summarise(DEMO_REFERENCE).items() if not t.endswith(VIEW_SUFFIX)}
+    channels = {t: c["count"] for t, c in summarise(DEMO_REFERENCE).items() if not t.endswith(VIEW_SUFFIX)}
+    expected = {t: n for t, n in channels.items() if not is_control_key(t)}
+    assert len(expected) < len(channels) and any("control/arm/goal" in t for t in channels)
     total = sum(expected.values())
     endpoint = free_loopback_endpoint()
     got, done = [], threading.Event()
@@ -73,4 +77,9 @@ def test_replay_publishes_the_reference_session_onto_zenoh(capsys):
                      str(DEMO_REFERENCE)]) == 0
         assert json.loads(capsys.readouterr().out)["published"] == total
         assert done.wait(20.0), f"received {len(got)} of {total}"
-    assert dict(collections.Counter(got)) == expected
+        assert dict(collections.Counter(got)) == expected
+        # A controller announces itself: replaying control messages is refused.
+        bus.declare_token(keys.controller_token("arm"))
+        assert main(["replay", "--publish", "--include-control", "--speed", "max", "--connect", endpoint,
+                     str(DEMO_REFERENCE)]) == 1
+        assert "controllers are up" in capsys.readouterr().err

@@ -30,11 +30,48 @@ def _json(conf, key):
     return json.loads(conf.get_json(key))
 
 
-def test_default_config_is_peer_without_multicast():
-    conf = zenoh_config(listen=["tcp/127.0.0.1:0"], connect=[])
-    assert _json(conf, "mode") == "peer"
-    assert _json(conf, "scouting/multicast/enabled") is False
-    assert _json(conf, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+def test_default_config_is_peer_on_loopback_without_multicast():
+    """With no options a node listens on loopback only (Zenoh's own default: every interface)."""
+    for conf in (zenoh_config(), zenoh_config(connect=["tcp/127.0.0.1:7447"])):
+        assert _json(conf, "mode") == "peer"
+        assert _json(conf, "scouting/multicast/enabled") is False
+        assert _json(conf, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _json(zenoh_config(listen=[]), "listen/endpoints") == []
+    assert _json(zenoh_config(listen=["tcp/0.0.0.0:7447"]), "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+
+
+def _listening_addresses() -> list[str]:
+    """Local addresses (hex, as /proc/net/tcp* writes them) of this process's listening TCP sockets."""
+    import os
+
+    inodes = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = []
+    for table in ("/proc/self/net/tcp", "/proc/self/net/tcp6"):
+        with open(table) as fh:
+            for line in fh.readlines()[1:]:
+                cols = line.split()
+                if cols[3] == "0A" and cols[9] in inodes:          # 0A = LISTEN
+                    out.append(cols[1].split(":")[0])
+    return out
+
+
+def test_a_node_with_no_options_opens_its_port_on_loopback_only():
+    """What the kernel says this process listens on, with one default session open: loopback only."""
+    import zenoh
+
+    before = set(_listening_addresses())
+    with zenoh.open(zenoh_config()):
+        opened = [a for a in _listening_addresses() if a not in before] or _listening_addresses()
+    assert opened, "the session listens somewhere"
+    loopback = {"0100007F", "00000000000000000000000001000000"}      # 127.0.0.1, ::1
+    assert all(a in loopback for a in opened), opened
 
 
 def test_config_file_and_cfg_overrides(tmp_path):
