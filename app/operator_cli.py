@@ -140,8 +140,8 @@ def cmd_estop(args: argparse.Namespace) -> int:
     from harvest.control.types import EStop
     from harvest.core.header import Header
 
-    key = keys.estop(args.robot)
     engage = not args.reset
+    key = keys.estop(args.robot) if engage else keys.estop_reset(args.robot)
     confirmed: dict[str, str] = {}
     done = threading.Event()
     sent_at = [float("inf")]

@@ -8,7 +8,8 @@ Protocol per controller (keys in :mod:`harvest.bridge.keys`):
   decode; execution then publishes feedback, joint states and health, and one final result;
 * a ControllerCancel on ``.../cancel`` stops a goal (a controlled stop), from its commander only;
 * an EStop on ``harvest/<robot>/control/estop`` stops every controller of the robot and latches until an
-  EStop with ``engage=False``;
+  EStop with ``engage=False`` on ``.../control/estop/reset`` (its own key, so that access control can let
+  every node stop the robot and only commanders reset it);
 * a commander holds a liveliness token (``harvest/<robot>/alive/commander/<id>``) and publishes a
   Heartbeat every 50 ms on ``harvest/<robot>/control/heartbeat``; the controller stops its goal once
   either is gone for 200 ms (control.lease), and the node holds a token of its own
@@ -76,6 +77,7 @@ class ControllerNode:
                       on_bad_request=self._bad_goal),
             bus.subscribe(self.keys.cancel, self._on_cancel),
             bus.subscribe(keys.estop(robot), self._on_estop),
+            bus.subscribe(keys.estop_reset(robot), self._on_estop_reset),
             bus.subscribe(keys.heartbeat(robot), lambda hb: lease.heartbeat(hb.commander)),
             bus.watch_liveliness(keys.commander_tokens(robot), self._on_commander_token),
         ]
@@ -101,12 +103,17 @@ class ControllerNode:
             log.warning("%s: %s", self.controller.name, refused)
 
     def _on_estop(self, msg: EStop) -> None:
+        """Any EStop on the e-stop key stops: a message saying engage=False there is still a stop request."""
+        self.controller.estop(msg.source, msg.reason if msg.engage else f"{msg.reason} (sent as a reset on the "
+                                                                       "e-stop key)".strip())
+
+    def _on_estop_reset(self, msg: EStop) -> None:
         if msg.engage:
-            self.controller.estop(msg.source, msg.reason)
-        else:
-            refused = self.controller.reset_estop(msg.source)
-            if refused:
-                log.warning("%s: e-stop reset by %s refused: %s", self.controller.name, msg.source, refused)
+            log.warning("%s: an engaging EStop on the reset key is ignored", self.controller.name)
+            return
+        refused = self.controller.reset_estop(msg.source)
+        if refused:
+            log.warning("%s: e-stop reset by %s refused: %s", self.controller.name, msg.source, refused)
 
     def _on_commander_token(self, key: str, alive: bool) -> None:
         self.controller.lease.liveliness(key.rsplit("/", 1)[-1], alive)

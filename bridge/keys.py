@@ -35,7 +35,7 @@ from harvest.planning.types import GoalConfiguration, HarvestTarget, PlanResult
 __all__ = [
     "PREFIX", "DEFAULT_ROBOT", "CONTROLLERS", "UnknownKey", "TopicTypeError", "ControllerKeys", "key",
     "camera_model", "rgbd_frame", "stereo_frame", "labelled_cloud", "obstacle_map", "target", "goal", "plan",
-    "controller", "arm", "rail", "estop", "heartbeat", "channel_type", "check_type", "parse", "known_keys",
+    "controller", "arm", "rail", "estop", "estop_reset", "heartbeat", "channel_type", "check_type", "parse", "known_keys",
     "robot_wildcard", "commander_token", "commander_tokens", "controller_token",
 ]
 
@@ -53,6 +53,7 @@ TARGET_TOPIC = "planning/target"
 GOAL_TOPIC = "planning/goal"
 PLAN_TOPIC = "planning/plan"
 ESTOP_TOPIC = "control/estop"            # every controller of the robot listens; latched until reset
+ESTOP_RESET_TOPIC = "control/estop/reset"  # its own key, so access control can let anyone stop, few reset
 HEARTBEAT_TOPIC = "control/heartbeat"    # commanders' heartbeats (each names its commander)
 
 # Per controller (``control/<controller>/<name>``).
@@ -86,6 +87,7 @@ TOPIC_TYPES: dict[str, type] = {
     GOAL_TOPIC: GoalConfiguration,
     PLAN_TOPIC: PlanResult,
     ESTOP_TOPIC: EStop,
+    ESTOP_RESET_TOPIC: EStop,
     HEARTBEAT_TOPIC: Heartbeat,
     **{f"control/{c}/{name}": t for c in CONTROLLERS for name, t in _CONTROLLER_TYPES.items()},
 }
@@ -162,6 +164,10 @@ def plan(robot: str = DEFAULT_ROBOT) -> str:
 
 def estop(robot: str = DEFAULT_ROBOT) -> str:
     return key(ESTOP_TOPIC, robot)
+
+
+def estop_reset(robot: str = DEFAULT_ROBOT) -> str:
+    return key(ESTOP_RESET_TOPIC, robot)
 
 
 def heartbeat(robot: str = DEFAULT_ROBOT) -> str:
@@ -249,7 +255,7 @@ def check_type(key_expr: str, msg: object) -> None:
 #: Controller topics that are streams (the newest sample matters; dropped rather than queued under load).
 STREAM_NAMES = frozenset({STATE, FEEDBACK, HEALTH})
 #: Topics that command motion or stop it: sent reliably at the highest priority.
-COMMAND_TOPICS = frozenset({ESTOP_TOPIC, HEARTBEAT_TOPIC, *(f"control/{c}/{n}" for c in CONTROLLERS
+COMMAND_TOPICS = frozenset({ESTOP_TOPIC, ESTOP_RESET_TOPIC, HEARTBEAT_TOPIC, *(f"control/{c}/{n}" for c in CONTROLLERS
                                                            for n in (CONTROLLER_GOAL, CANCEL, RESULT))})
 
 

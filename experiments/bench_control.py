@@ -148,7 +148,7 @@ def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, p
             bus.publish(keys.estop(), EStop(Header(time.time_ns(), "bench"), "bench", True, "bench"))
             arm.wait(goal, 30.0)
             estop_ms.append(1e3 * (standstill_after(t0) - t0))
-            bus.publish(keys.estop(), EStop(Header(time.time_ns(), "bench"), "bench", False, ""))
+            bus.publish(keys.estop_reset(), EStop(Header(time.time_ns(), "bench"), "bench", False, ""))
             while "arm" not in health or health["arm"].estop:
                 time.sleep(0.02)
             home_arm()

@@ -168,7 +168,7 @@ def test_estop_mid_goal_stops_within_the_bound_without_exceeding_the_limits(robo
     here = arm.wait_for_state(5).position
     refused = arm.execute(arm.goal(_timed(here, HOME)), WAIT_S)
     assert refused.status is ControllerStatus.REJECTED and "e-stop engaged" in refused.reason
-    bus.publish(keys.estop(), EStop(Header(time.time_ns(), "test"), "test", False, ""))
+    bus.publish(keys.estop_reset(), EStop(Header(time.time_ns(), "test"), "test", False, ""))
     deadline = time.monotonic() + 5
     while arm.health is None or arm.health.estop:
         assert time.monotonic() < deadline, "the reset was not confirmed"
