@@ -1,7 +1,7 @@
 """Stage messages over Zenoh: a typed pub/sub + request/reply ``Bus`` over one session, with a recording hook.
 
-Every payload is the codec's bytes (:mod:`harvest.bridge.codec`) and carries its schema name in the Zenoh encoding
-(``application/json;harvest.perception.LabelledCloud``), so a receiver decodes without guessing. Each
+Every payload is the codec's bytes (:mod:`harvest.bridge.codec`, protobuf) and carries its schema name in the Zenoh
+encoding (``application/protobuf;harvest.perception.LabelledCloud``), so a receiver decodes without guessing. Each
 message also carries an attachment with a unique message id (``<bus id>/<sequence>``); a Bus with a
 recorder writes every message it publishes, receives, requests or answers through one call site
 (:meth:`Bus._record`), and the id keeps a message seen by two Buses on one recorder from being written twice.
@@ -12,6 +12,7 @@ recorder of :mod:`harvest.recordings` is one): the bus does not depend on how me
 """
 from __future__ import annotations
 
+import collections
 import itertools
 import logging
 import threading
@@ -22,17 +23,20 @@ from typing import Any, Callable, Protocol
 import zenoh
 
 from harvest.bridge import codec as codec_mod
-from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type, is_command, is_stream
+from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type
+from harvest.bridge.qos import qos_for
 from harvest.bridge.zenoh_config import zenoh_config
 
 __all__ = [
-    "TransportError", "TransportTimeout", "RemoteError", "MessageSink", "encoding_for", "schema_from_encoding",
+    "TransportError", "TransportTimeout", "RemoteError", "PayloadTooLarge", "MessageSink", "encoding_for", "schema_from_encoding",
     "reply_key", "Bus", "Declared",
 ]
 
 log = logging.getLogger(__name__)
 
 _RETRY_WAIT_S = (0.01, 0.02, 0.05, 0.1, 0.2)  # between request attempts that found no queryable
+_LOG_FIRST_DROPS = 20       # per key and reason, then one line every _LOG_EVERY_DROPS (all are counted)
+_LOG_EVERY_DROPS = 1000
 
 
 class TransportError(RuntimeError):
@@ -46,6 +50,16 @@ class TransportTimeout(TransportError, TimeoutError):
         self.key = key
         self.timeout_s = timeout_s
         super().__init__(f"{key}: {what} within {timeout_s:g} s")
+
+
+class PayloadTooLarge(TransportError):
+    """A message larger than its topic's size cap (:mod:`harvest.bridge.qos`)."""
+
+    def __init__(self, key: str, size: int, cap: int):
+        self.key = key
+        self.size = size
+        self.cap = cap
+        super().__init__(f"{key}: payload of {size} bytes exceeds the topic's cap of {cap} bytes")
 
 
 class RemoteError(TransportError):
@@ -62,9 +76,12 @@ class RemoteError(TransportError):
 # --------------------------------------------------------------------------------------------------
 
 
+_ENCODING_BASE = "application/protobuf"
+
+
 def encoding_for(schema_name: str) -> zenoh.Encoding:
-    """``application/json;<schema name>``: the codec's message encoding with the schema as Zenoh's schema."""
-    return zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name)
+    """``application/protobuf;<schema name>``: the codec's message encoding with the schema as Zenoh's schema."""
+    return zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(schema_name)
 
 
 def schema_from_encoding(encoding: zenoh.Encoding | None) -> str | None:
@@ -73,7 +90,7 @@ def schema_from_encoding(encoding: zenoh.Encoding | None) -> str | None:
         return None
     text = str(encoding)
     base, sep, schema = text.partition(";")
-    if not sep or base != "application/json" or not schema:
+    if not sep or base != _ENCODING_BASE or not schema:
         return None
     return schema
 
@@ -97,6 +114,14 @@ def _attachment_id(value: Any) -> str | None:
         return raw.decode("ascii")
     except UnicodeDecodeError:
         return None
+
+
+class _NoPayload(TransportError):
+    """A sample or query without a payload."""
+
+
+class _ForeignEncoding(TransportError):
+    """A payload whose Zenoh encoding names no harvest schema, on a key outside the stack's layout."""
 
 
 class _Matching:
@@ -132,9 +157,10 @@ class MessageSink(Protocol):
 class Declared:
     """A live subscriber or queryable; ``close()`` undeclares it (idempotent)."""
 
-    def __init__(self, key: str, entity: zenoh.Subscriber | zenoh.Queryable):
+    def __init__(self, key: str, entity: zenoh.Subscriber | zenoh.Queryable, on_close: Callable[[], None] | None = None):
         self.key = key
         self._entity = entity
+        self._on_close = on_close
         self._closed = False
 
     def close(self) -> None:
@@ -144,6 +170,52 @@ class Declared:
                 self._entity.undeclare()
             except zenoh.ZError as exc:  # session already closed
                 log.debug("undeclare %s: %s", self.key, exc)
+            if self._on_close is not None:
+                self._on_close()
+
+
+class _LatestOnly:
+    """Hands samples to a callback on its own thread, keeping only the newest ``depth`` (drop-oldest).
+
+    Zenoh's thread only appends to a bounded deque, so a slow callback can never hold the session (or,
+    through it, a publisher) back; what it has not taken yet is replaced by newer samples and counted.
+    """
+
+    def __init__(self, name: str, depth: int, deliver: Callable[[zenoh.Sample], None],
+                 on_dropped: Callable[[], None]):
+        self._queue: collections.deque = collections.deque()
+        self._depth = depth
+        self._deliver = deliver
+        self._on_dropped = on_dropped
+        self._cond = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"latest:{name}", daemon=True)
+        self._thread.start()
+
+    def push(self, sample: zenoh.Sample) -> None:
+        with self._cond:
+            if len(self._queue) >= self._depth:
+                self._queue.popleft()
+                self._on_dropped()
+            self._queue.append(sample)
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                if self._closed:
+                    return
+                sample = self._queue.popleft()
+            self._deliver(sample)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5.0)
 
 
 class Bus:
@@ -168,6 +240,8 @@ class Bus:
         self._entities: list[Declared] = []
         self._closed = False
         self.bad_requests = 0     # requests refused before their handler (too large, undecodable)
+        self._drops: collections.Counter[tuple[str, str]] = collections.Counter()
+        self._drops_lock = threading.Lock()
 
     @classmethod
     def open(cls, config: zenoh.Config | None = None, *, recorder: MessageSink | None = None) -> "Bus":
@@ -200,6 +274,37 @@ class Bus:
             log.warning("%s not recorded: %s", key, exc)
 
     # ---------------------------------------------------------------------------------------------
+    # What was dropped, and why
+    # ---------------------------------------------------------------------------------------------
+
+    def _dropped(self, key: str, reason: str, problem: str = "") -> None:
+        """Count (and log, rate-limited) a received message that was not delivered."""
+        with self._drops_lock:
+            self._drops[(key, reason)] += 1
+            n = self._drops[(key, reason)]
+        if problem and (n <= _LOG_FIRST_DROPS or n % _LOG_EVERY_DROPS == 0):
+            log.error("dropped %s #%d on %s: %s", reason, n, key, problem)
+
+    def drops(self) -> dict[str, dict[str, int]]:
+        """Received messages not delivered, by reason then key: ``{"undecodable": {key: n}, ...}``.
+
+        Reasons: ``oversize`` (beyond the topic's cap), ``undecodable`` (the codec's CodecError),
+        ``invalid`` (the message's own validation), ``unsupported_version``, ``wrong_type``, ``no_payload``,
+        ``foreign_encoding``, ``superseded`` (a stream sample replaced by a newer one before delivery) and
+        ``callback_error`` (the subscriber's callback raised).
+        """
+        out: dict[str, dict[str, int]] = {}
+        with self._drops_lock:
+            for (key, reason), n in sorted(self._drops.items()):
+                out.setdefault(reason, {})[key] = n
+        return out
+
+    def drop_count(self, reason: str | None = None) -> int:
+        """How many received messages were not delivered (for one reason, or all)."""
+        with self._drops_lock:
+            return sum(n for (_, r), n in self._drops.items() if reason is None or r == reason)
+
+    # ---------------------------------------------------------------------------------------------
     # Pub/sub
     # ---------------------------------------------------------------------------------------------
 
@@ -208,18 +313,8 @@ class Bus:
             self._check_open()
             entry = self._publishers.get(key)
             if entry is None:
-                if is_stream(key):
-                    # A stream (state, feedback, health): the newest sample is what matters, and a stalled
-                    # subscriber must never hold the publisher back.
-                    publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
-                                                               priority=zenoh.Priority.DATA)
-                else:
-                    # BLOCK, not Zenoh's default DROP: a stage message (a frame, a trajectory, a result, an
-                    # e-stop) must not vanish under load; commands go first.
-                    priority = zenoh.Priority.INTERACTIVE_HIGH if is_command(key) else zenoh.Priority.DATA
-                    publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                               reliability=zenoh.Reliability.RELIABLE,
-                                                               priority=priority)
+                # Per-topic QoS (harvest.bridge.qos): streams drop rather than wait, commands go first.
+                publisher = self.session.declare_publisher(key, **qos_for(key).publisher_options())
                 entry = self._publishers[key] = (publisher, _Matching(publisher))
             return entry
 
@@ -227,11 +322,14 @@ class Bus:
         """Encode ``msg`` with the codec and put it on ``key`` (recorded first, if recording).
 
         Raises TopicTypeError if ``key`` is a stack key of another message type, UnknownSchema if ``msg``
-        is not a registered type.
+        is not a registered type, PayloadTooLarge beyond the topic's size cap.
         """
         codec = codec_mod.codec_for(type(msg))
         check_type(key, msg)
         data = codec.encode(msg)
+        cap = qos_for(key).max_bytes
+        if len(data) > cap:
+            raise PayloadTooLarge(key, len(data), cap)
         message_id = self._next_id()
         self._record(key, codec.schema_name, data, msg, message_id)
         publisher, _ = self._publisher(key)
@@ -246,13 +344,22 @@ class Bus:
     def subscribe(self, key: str, callback: Callable[..., None], *, with_key: bool = False) -> Declared:
         """Call ``callback(msg)`` (or ``callback(key, msg)`` with ``with_key``) for each valid message on ``key``.
 
-        ``key`` may be a wildcard (``harvest/r1/**``): each sample is decoded by the schema in its encoding.
+        ``key`` may be a wildcard (``harvest/r1/**``): each sample is decoded by the schema in its encoding,
+        and every sample is delivered in order on Zenoh's thread. On a concrete stream key (state, feedback,
+        health, camera frames) the callback runs on a thread of its own and sees only the newest samples
+        (:mod:`harvest.bridge.qos`). A sample beyond its topic's size cap, undecodable, of another type or
+        of another schema version is dropped, logged and counted (:meth:`drops`), never delivered.
         """
-        def on_sample(sample: zenoh.Sample) -> None:
+        def deliver(sample: zenoh.Sample) -> None:
             if self._closed:
                 return
             sample_key = str(sample.key_expr)
-            decoded = self._decode(sample_key, sample.encoding, _zbytes(sample.payload), "sample")
+            payload = sample.payload
+            cap = qos_for(sample_key).max_bytes
+            if payload is not None and len(payload) > cap:
+                self._dropped(sample_key, "oversize", f"payload of {len(payload)} bytes (cap {cap})")
+                return
+            decoded = self._decode(sample_key, sample.encoding, _zbytes(payload))
             if decoded is None:
                 return
             schema_name, data, msg = decoded
@@ -260,33 +367,61 @@ class Bus:
             try:
                 callback(sample_key, msg) if with_key else callback(msg)
             except Exception:  # never let a user callback kill Zenoh's thread
+                self._dropped(sample_key, "callback_error")
                 log.exception("subscriber callback for %s raised", sample_key)
+
+        depth = qos_for(key).latest_depth if "*" not in key else 0
+        latest = (_LatestOnly(key, depth, deliver, lambda: self._dropped(key, "superseded"))
+                  if depth > 0 else None)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                latest.push(sample) if latest is not None else deliver(sample)
+            except Exception:  # nothing may escape into Zenoh's thread
+                log.exception("subscriber for %s failed", key)
 
         with self._lock:
             self._check_open()
-            subscription = Declared(key, self.session.declare_subscriber(key, on_sample))
+            subscription = Declared(key, self.session.declare_subscriber(key, on_sample),
+                                    on_close=latest.close if latest is not None else None)
             self._entities.append(subscription)
         return subscription
 
-    def _decode(self, key: str, encoding: zenoh.Encoding | None, data: bytes | None,
-                what: str) -> tuple[str, bytes, Any] | None:
-        """(schema, bytes, message) of a received payload, or None after logging why it was dropped."""
+    _DROP_REASONS: tuple[tuple[type[Exception], str], ...] = (
+        (codec_mod.UnsupportedVersion, "unsupported_version"),
+        (codec_mod.CodecError, "undecodable"),
+        (TopicTypeError, "wrong_type"),
+    )
+
+    def _decode(self, key: str, encoding: zenoh.Encoding | None, data: bytes | None) -> tuple[str, bytes, Any] | None:
+        """(schema, bytes, message) of a received payload, or None after counting and logging why it was dropped."""
         try:
             return self._decode_or_raise(key, encoding, data)
         except (*codec_mod.DECODE_ERRORS, TopicTypeError, TransportError) as exc:
-            log.error("dropped %s on %s: %s", what, key, exc)
+            self._dropped(key, self._drop_reason(exc), str(exc))
             return None
+
+    @classmethod
+    def _drop_reason(cls, exc: Exception) -> str:
+        for kind, reason in cls._DROP_REASONS:
+            if isinstance(exc, kind):
+                return reason
+        if isinstance(exc, _NoPayload):
+            return "no_payload"
+        if isinstance(exc, _ForeignEncoding):
+            return "foreign_encoding"
+        return "invalid"    # the message's own validation (InvalidMessage)
 
     @staticmethod
     def _decode_or_raise(key: str, encoding: zenoh.Encoding | None, data: bytes | None) -> tuple[str, bytes, Any]:
         if data is None:
-            raise TransportError(f"{key}: no payload")
+            raise _NoPayload(f"{key}: no payload")
         schema_name = schema_from_encoding(encoding)
         if schema_name is None:
             try:  # a foreign publisher without our encoding: fall back on the key's one type
                 schema_name = codec_mod.schema_name_for(channel_type(key))
             except UnknownKey:
-                raise TransportError(f"{key}: encoding {encoding} names no harvest schema") from None
+                raise _ForeignEncoding(f"{key}: encoding {encoding} names no harvest schema") from None
         msg = codec_mod.decode(schema_name, data)
         check_type(key, msg)
         return schema_name, data, msg
@@ -299,12 +434,13 @@ class Bus:
               on_bad_request: Callable[[str], Any] | None = None) -> Declared:
         """Answer requests on ``key`` with ``handler(request) -> reply`` (a Zenoh queryable).
 
-        A request larger than ``max_payload_bytes`` or failing to decode is answered with
-        ``on_bad_request(problem)`` when given (a typed refusal, e.g. a REJECTED result), else with an error
-        reply; a handler that raises gets an error reply. The requester raises error replies as RemoteError.
+        A request larger than ``max_payload_bytes`` (default: the topic's size cap) or failing to decode is
+        answered with ``on_bad_request(problem)`` when given (a typed refusal, e.g. a REJECTED result), else
+        with an error reply, and counted in :meth:`drops`; a handler that raises gets an error reply. The
+        requester raises error replies as RemoteError.
         """
-        def refuse(query: zenoh.Query, query_key: str, problem: str) -> None:
-            log.error("bad request on %s: %s", query_key, problem)
+        def refuse(query: zenoh.Query, query_key: str, reason: str, problem: str) -> None:
+            self._dropped(query_key, reason, problem)
             self.bad_requests += 1
             reply = on_bad_request(problem) if on_bad_request is not None else None
             if reply is None:
@@ -318,14 +454,15 @@ class Bus:
                 if self._closed:
                     return
                 query_key = str(query.key_expr)
-                payload = _zbytes(query.payload)
-                if max_payload_bytes is not None and payload is not None and len(payload) > max_payload_bytes:
-                    refuse(query, query_key, f"payload of {len(payload)} bytes (at most {max_payload_bytes})")
+                cap = max_payload_bytes if max_payload_bytes is not None else qos_for(query_key).max_bytes
+                if query.payload is not None and len(query.payload) > cap:
+                    refuse(query, query_key, "oversize", f"payload of {len(query.payload)} bytes (at most {cap})")
                     return
+                payload = _zbytes(query.payload)
                 try:
                     schema_name, data, request = self._decode_or_raise(query_key, query.encoding, payload)
                 except (*codec_mod.DECODE_ERRORS, TopicTypeError, TransportError) as exc:
-                    refuse(query, query_key, str(exc))
+                    refuse(query, query_key, self._drop_reason(exc), str(exc))
                     return
                 self._record(query_key, schema_name, data, request, _attachment_id(query.attachment))
                 try:
@@ -396,7 +533,10 @@ class Bus:
             self._check_open()
             entry = self._queriers.get(key)
             if entry is None:
-                querier = self.session.declare_querier(key)
+                qos = qos_for(key)
+                querier = self.session.declare_querier(
+                    key, congestion_control=qos.publisher_options()["congestion_control"], priority=qos.priority,
+                    express=qos.express)
                 entry = self._queriers[key] = (querier, _Matching(querier))
             return entry
 
@@ -417,6 +557,10 @@ class Bus:
         codec = codec_mod.codec_for(type(msg))
         check_type(key, msg)
         data = codec.encode(msg)
+        qos = qos_for(key)
+        congestion = qos.publisher_options()["congestion_control"]
+        if len(data) > qos.max_bytes:
+            raise PayloadTooLarge(key, len(data), qos.max_bytes)
         message_id = self._next_id()
         self._record(key, codec.schema_name, data, msg, message_id)
         encoding = encoding_for(codec.schema_name)
@@ -429,6 +573,7 @@ class Bus:
             if remaining <= 0:
                 raise TransportTimeout(key, "no queryable answered", timeout_s)
             replies = self.session.get(key, payload=data, encoding=encoding, attachment=message_id.encode("ascii"),
+                                       priority=qos.priority, congestion_control=congestion, express=qos.express,
                                        timeout=remaining)
             for reply in replies:
                 if reply.ok is not None:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus, TransportError, TransportTimeout
+from harvest.bridge.qos import MAX_GOAL_BYTES
 from harvest.control.joint_trajectory_controller import JointTrajectoryController
 from harvest.control.types import (
     ControllerCancel,
@@ -47,9 +48,6 @@ __all__ = ["ControllerNode", "Commander", "ControllerClient", "ControllerLost", 
 
 log = logging.getLogger(__name__)
 
-#: A goal payload larger than this is refused before decoding (a 60 000-sample 9-joint trajectory in
-#: the JSON codec is ~17 MB; harvest motions are a few hundred samples, ~0.1 MB).
-MAX_GOAL_BYTES = 20 * 1024 * 1024
 #: The client keeps the latest feedback messages only (a 100 Hz controller would otherwise grow the list
 #: without bound over a day of harvesting).
 FEEDBACK_KEPT = 256

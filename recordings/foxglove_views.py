@@ -1,8 +1,11 @@
-"""Foxglove-drawable views of stage messages, recorded beside the canonical channels.
+"""Foxglove-drawable views derived from stage messages, recorded beside the canonical channels.
 
-The canonical channel (JSON, our schema) is what replay decodes; for a person opening the session in
-Foxglove, clouds, obstacles, images and the arm also go to ``<key>/foxglove`` channels as Foxglove's
-protobuf schemas (PointCloud, SceneUpdate, RawImage, FrameTransform). Views are derived, never read back.
+The canonical channel (protobuf, our schema) is what replay decodes. Clouds and images are drawn from it
+directly by the Foxglove extension in ``tools/foxglove-extension`` (converters to foxglove.PointCloud and
+foxglove.RawImage), so their megabytes are written once. What Foxglove cannot draw from a message's own
+fields is derived here, small, on ``<key>/foxglove`` channels: the obstacle primitives (SceneUpdate), the
+camera pose and the rail (FrameTransform) and the arm's links posed by forward kinematics (SceneUpdate).
+Views are never read back.
 """
 from __future__ import annotations
 
@@ -11,10 +14,7 @@ from typing import Any
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message
 
@@ -22,7 +22,7 @@ from harvest.bridge import keys
 from harvest.control.types import JointState
 from harvest.mapping.collision_scene import cylinder_pose_along
 from harvest.mapping.types import ObstacleMap
-from harvest.perception.types import LabelledCloud, RgbdFrame
+from harvest.perception.types import RgbdFrame
 from harvest.planning.arm_model import link_poses, make_workspace
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.platform import world_T_base
@@ -30,10 +30,6 @@ from harvest.recordings.reader import VIEW_SUFFIX
 
 ARM_BASE_FRAME = "arm_base"
 
-# Point layout of the cloud view: x y z (float32) r g b a (uint8) label (uint8) instance (int32).
-_CLOUD_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
-                         ("blue", "u1"), ("alpha", "u1"), ("label", "u1"), ("instance", "<i4")], align=False)
-_FIELD_TYPES = {"<f4": PackedElementField.FLOAT32, "|u1": PackedElementField.UINT8, "<i4": PackedElementField.INT32}
 _LABEL_COLOUR = {"STEM": (0.2, 0.7, 0.2, 0.8), "WIRE": (0.6, 0.6, 0.65, 0.9), "FRUIT": (0.9, 0.15, 0.1, 0.8)}
 
 
@@ -67,21 +63,6 @@ def _colour(rgba) -> Color:
     return c
 
 
-def cloud_view(cloud: LabelledCloud) -> PointCloud:
-    data = np.zeros(len(cloud), _CLOUD_DTYPE)
-    data["x"], data["y"], data["z"] = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
-    data["red"], data["green"], data["blue"] = cloud.colours[:, 0], cloud.colours[:, 1], cloud.colours[:, 2]
-    data["alpha"] = 255
-    data["label"], data["instance"] = cloud.labels, cloud.instances
-    msg = PointCloud(frame_id=cloud.header.frame_id, point_stride=_CLOUD_DTYPE.itemsize, data=data.tobytes())
-    msg.timestamp.FromNanoseconds(cloud.header.stamp_ns)
-    msg.pose.orientation.w = 1.0
-    for name in _CLOUD_DTYPE.names:
-        dt, offset = _CLOUD_DTYPE.fields[name]
-        msg.fields.add(name=name, offset=offset, type=_FIELD_TYPES[dt.str])
-    return msg
-
-
 def obstacle_view(omap: ObstacleMap) -> SceneUpdate:
     update = SceneUpdate()
     entity = update.entities.add(frame_id=omap.header.frame_id, id="obstacles")
@@ -101,14 +82,6 @@ def obstacle_view(omap: ObstacleMap) -> SceneUpdate:
         cyl.size.z = fruit.height
         cyl.bottom_scale = cyl.top_scale = 1.0
     return update
-
-
-def image_view(frame: RgbdFrame) -> RawImage:
-    h, w = frame.colour.shape[:2]
-    msg = RawImage(frame_id=frame.header.frame_id, width=w, height=h, encoding="rgb8", step=3 * w,
-                   data=np.ascontiguousarray(frame.colour).tobytes())
-    msg.timestamp.FromNanoseconds(frame.header.stamp_ns)
-    return msg
 
 
 def camera_transform(frame: RgbdFrame) -> FrameTransform:
@@ -149,12 +122,10 @@ class FoxgloveViews:
         return msg
 
     def __call__(self, key: str, msg: Any) -> list[tuple[str, Message]]:
-        if isinstance(msg, LabelledCloud):
-            return [(key + VIEW_SUFFIX, cloud_view(msg))]
         if isinstance(msg, ObstacleMap):
             return [(key + VIEW_SUFFIX, obstacle_view(msg))]
         if isinstance(msg, RgbdFrame):
-            return [(key + VIEW_SUFFIX, image_view(msg)), (key + "/tf" + VIEW_SUFFIX, camera_transform(msg))]
+            return [(key + "/tf" + VIEW_SUFFIX, camera_transform(msg))]
         if isinstance(msg, JointState):
             if key == keys.arm().state and len(msg.position) == self._arm.nq:
                 return [(key + VIEW_SUFFIX, self.arm_view(msg))]

@@ -30,12 +30,10 @@ class HarvestDecoderFactory(DecoderFactory):
     """mcap DecoderFactory over the codec registry: ``make_reader(f, decoder_factories=[HarvestDecoderFactory()])``."""
 
     def decoder_for(self, message_encoding: str, schema: Optional[Schema]) -> Optional[Callable[[bytes], Any]]:
-        if message_encoding != codec_mod.MESSAGE_ENCODING or schema is None:
-            return None
-        if schema.encoding != codec_mod.SCHEMA_ENCODING:
+        if schema is None:
             return None
         try:
-            return codec_mod.codec_for(schema.name).decode
+            return codec_mod.codec_for_channel(schema.name, message_encoding, schema.encoding).decode
         except codec_mod.UnknownSchema:
             return None
 
@@ -44,8 +42,9 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
                   ) -> Iterator[tuple[str, int, Any]]:
     """Yield (key, log_time_ns, message) in log-time order, decoded and validated by the codec.
 
-    Viewer channels (``.../foxglove``, protobuf) are skipped. Raises ReplayError for a channel the registry cannot decode, CodecError/InvalidMessage for a bad
-    message, and mcap's CRC errors for a damaged file.
+    Viewer channels (``.../foxglove``) are skipped; channels of the pre-1.0 JSON codec are decoded by it.
+    Raises ReplayError for a channel the registry cannot decode, CodecError/InvalidMessage for a bad message,
+    and mcap's CRC errors for a damaged file.
     """
     with open(path, "rb") as stream:
         reader = make_reader(stream, validate_crcs=True)
@@ -54,11 +53,8 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
                 continue  # a derived viewer channel (recordings.foxglove_views), not a stage message
             if schema is None:
                 raise ReplayError(f"{path}: channel {channel.topic} has no schema")
-            if channel.message_encoding != codec_mod.MESSAGE_ENCODING or schema.encoding != codec_mod.SCHEMA_ENCODING:
-                raise ReplayError(f"{path}: channel {channel.topic} is {channel.message_encoding}/{schema.encoding}, "
-                                  f"expected {codec_mod.MESSAGE_ENCODING}/{codec_mod.SCHEMA_ENCODING}")
             try:
-                codec = codec_mod.codec_for(schema.name)
+                codec = codec_mod.codec_for_channel(schema.name, channel.message_encoding, schema.encoding)
             except codec_mod.UnknownSchema as exc:
                 raise ReplayError(f"{path}: channel {channel.topic}: {exc}") from None
             yield channel.topic, message.log_time, codec.decode(message.data)

@@ -1,7 +1,7 @@
 """MCAP session recorder: every boundary message, one channel per key, one schema per message type.
 
-Messages are encoded by :mod:`harvest.bridge.codec` (the bytes Zenoh carries), so standard MCAP tools see JSON
-messages with JSON Schemas, and :mod:`harvest.recordings.reader` decodes them back into the exact dataclasses.
+Messages are encoded by :mod:`harvest.bridge.codec` (the bytes Zenoh carries), so standard MCAP tools and
+Foxglove see protobuf messages with their descriptor sets as schemas, and :mod:`harvest.recordings.reader` decodes them back into the exact dataclasses.
 Chunks are zstd-compressed with CRCs; Zenoh callbacks arrive on other threads, so writes are locked.
 """
 from __future__ import annotations

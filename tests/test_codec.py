@@ -1,14 +1,16 @@
-"""Codec registry: every message type round-trips exactly; bad payloads raise typed errors naming the field."""
+"""Codec registry: every message type round-trips exactly; bad payloads raise typed errors naming the field;
+schema versions are carried and an unknown major is refused; the legacy JSON format still decodes."""
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import numpy as np
 import pytest
+from google.protobuf import descriptor_pb2
 
 from harvest.bridge import codec
-from harvest.bridge.codec import CodecError, UnknownSchema, message_diff
+from harvest.bridge.codec import CodecError, UnknownSchema, UnsupportedVersion, message_diff
+from harvest.control.types import ControllerCancel
 from harvest.core.header import Header, InvalidMessage
 from harvest.perception.types import LabelledCloud, RgbdFrame
 
@@ -28,7 +30,6 @@ def test_round_trip_is_exact(cls):
     c = codec.codec_for(cls)
     data = codec.encode(msg)
     assert isinstance(data, bytes)
-    json.loads(data)  # plain JSON, readable by any MCAP tool
     back = codec.decode(c.schema_name, data)
     assert type(back) is cls
     assert message_diff(msg, back) is None
@@ -37,30 +38,41 @@ def test_round_trip_is_exact(cls):
 
 
 @pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
-def test_json_schema_describes_every_field(cls):
+def test_schema_is_a_self_contained_descriptor_set_with_a_version_and_every_field(cls):
     c = codec.codec_for(cls)
-    schema = json.loads(c.schema_data)
-    names = [f.name for f in dataclasses.fields(cls)]
-    assert schema["type"] == "object" and schema["title"] == c.schema_name
-    assert list(schema["properties"]) == names and schema["required"] == names
-    assert schema["additionalProperties"] is False
-    assert c.message_encoding == "json" and c.schema_encoding == "jsonschema"
+    assert c.message_encoding == "protobuf" and c.schema_encoding == "protobuf"
+    fds = descriptor_pb2.FileDescriptorSet.FromString(c.schema_data)
+    files = {f.name for f in fds.file}
+    for f in fds.file:                                  # dependencies come first and are all present
+        assert set(f.dependency) <= files
+    top = fds.file[-1]
+    assert f"{top.package}.{top.message_type[0].name}" == c.schema_name
+    names = [f.name for f in top.message_type[0].field]
+    assert names == ["schema_major", "schema_minor", *(f.name for f in dataclasses.fields(cls))]
+    assert c.version == (1, 0)
 
 
 def test_arrays_keep_dtype_and_layout_independent():
     cloud = labelled_cloud(np.random.default_rng(2), n=7)
     fortran = LabelledCloud(cloud.header, np.asfortranarray(cloud.points), cloud.colours, cloud.labels,
                             cloud.instances, cloud.sensor_origin)
-    back = codec.decode("harvest.perception.LabelledCloud", codec.encode(fortran))
+    c = codec.codec_for(LabelledCloud)
+    data = c.encode(fortran)
+    back = c.decode(data)
     assert message_diff(fortran, back) is None
     assert back.points.dtype == np.float32 and back.instances.dtype == np.int32
-    obj = json.loads(codec.encode(fortran))
-    assert obj["points"]["dtype"] == "float32" and obj["points"]["shape"] == [7, 3]
+    pb = c.message_class.FromString(data)
+    assert pb.points.dtype == "float32" and list(pb.points.shape) == [7, 3]
+    # Raw little-endian bytes in C order, no text encoding.
+    assert pb.points.data == np.ascontiguousarray(cloud.points, dtype="<f4").tobytes()
 
 
-def test_full_size_frame_round_trip():
+def test_full_size_frame_round_trip_costs_about_its_raw_bytes():
     frame = rgbd_frame(np.random.default_rng(3), 640, 480)
-    assert message_diff(frame, codec.decode("harvest.perception.RgbdFrame", codec.encode(frame))) is None
+    data = codec.encode(frame)
+    assert message_diff(frame, codec.decode("harvest.perception.RgbdFrame", data)) is None
+    raw = frame.colour.nbytes + frame.depth.nbytes
+    assert raw < len(data) < raw + 1024
 
 
 def test_strings_with_nul_and_unicode_survive():
@@ -75,82 +87,112 @@ def test_empty_arrays_round_trip():
     assert back.points.shape == (0, 3) and message_diff(cloud, back) is None
 
 
+# ---- versions -----------------------------------------------------------------------------------
+
+def _pb(cls, seed=6):
+    c = codec.codec_for(cls)
+    return c, c.message_class.FromString(c.encode(example(cls, seed=seed)))
+
+
+def test_an_unknown_major_version_is_refused_naming_both_versions():
+    c, pb = _pb(RgbdFrame)
+    pb.schema_major = 2
+    with pytest.raises(UnsupportedVersion, match=r"version 2\.0; this build reads 1\.x") as info:
+        c.decode(pb.SerializeToString())
+    assert info.value.schema == "harvest.perception.RgbdFrame"
+    c, pb = _pb(RgbdFrame)
+    pb.camera.schema_major = 3                  # a nested message of another major is refused too
+    with pytest.raises(UnsupportedVersion) as info:
+        c.decode(pb.SerializeToString())
+    assert info.value.field == "camera"
+    c, pb = _pb(ControllerCancel)
+    pb.schema_major = 0                         # no version at all: not one of our messages
+    with pytest.raises(UnsupportedVersion, match="carries no schema version"):
+        c.decode(pb.SerializeToString())
+
+
+def test_a_newer_minor_with_an_appended_field_still_decodes():
+    c, pb = _pb(ControllerCancel)
+    pb.schema_minor = 7
+    extra = pb.SerializeToString() + bytes([(15 << 3) | 0, 1])   # field 15, varint 1: unknown to this build
+    back = c.decode(extra)
+    assert back.goal_id == pb.goal_id
+
+
 # ---- bad payloads -------------------------------------------------------------------------------
 
-def _frame_obj() -> dict:
-    return json.loads(codec.encode(rgbd_frame(np.random.default_rng(6))))
-
-
-def _decode_frame(obj) -> RgbdFrame:
-    return codec.decode("harvest.perception.RgbdFrame", json.dumps(obj).encode())
+def _decode_frame(pb) -> RgbdFrame:
+    return codec.decode("harvest.perception.RgbdFrame", pb.SerializeToString())
 
 
 def test_wrong_shape_raises_invalid_message_naming_the_field():
-    obj = _frame_obj()
-    obj["depth"]["shape"] = [obj["depth"]["shape"][1], obj["depth"]["shape"][0]]  # same bytes, transposed
+    _, pb = _pb(RgbdFrame)
+    h, w = pb.depth.shape
+    pb.depth.shape[:] = [w, h]  # same bytes, transposed
     with pytest.raises(InvalidMessage) as info:
-        _decode_frame(obj)
+        _decode_frame(pb)
     assert info.value.field == "depth" and "shape" in info.value.problem
 
 
 def test_wrong_dtype_raises_typed_error():
-    obj = _frame_obj()
-    obj["depth"]["dtype"] = "int32"  # same byte count, wrong type
+    _, pb = _pb(RgbdFrame)
+    pb.depth.dtype = "int32"  # same byte count, wrong type
     with pytest.raises(InvalidMessage) as info:
-        _decode_frame(obj)
+        _decode_frame(pb)
     assert info.value.field == "depth" and "dtype" in info.value.problem
 
 
-def test_missing_field_raises_codec_error_naming_schema_and_field():
-    obj = _frame_obj()
-    del obj["camera"]["fx"]
-    with pytest.raises(CodecError) as info:
-        _decode_frame(obj)
-    assert info.value.schema == "harvest.perception.RgbdFrame" and info.value.field == "camera.fx"
-
-
 @pytest.mark.parametrize("mutate, field", [
-    (lambda o: o.__setitem__("extra", 1), "extra"),
-    (lambda o: o["depth"].__setitem__("data", o["depth"]["data"][:-8]), "depth.data"),
-    (lambda o: o["depth"].__setitem__("data", "!!!" + o["depth"]["data"][3:]), "depth.data"),
-    (lambda o: o["colour"].__setitem__("dtype", "object"), "colour.dtype"),
-    (lambda o: o["colour"].__setitem__("dtype", "not-a-dtype"), "colour.dtype"),
-    (lambda o: o["colour"].__setitem__("shape", [-1, 3]), "colour.shape"),
-    (lambda o: o["header"].__setitem__("stamp_ns", "12"), "header.stamp_ns"),
-    (lambda o: o["header"].__setitem__("stamp_ns", 1.5), "header.stamp_ns"),
-    (lambda o: o["camera"].__setitem__("width", True), "camera.width"),
-    (lambda o: o.__setitem__("colour", [1, 2, 3]), "colour"),
+    (lambda pb: setattr(pb.depth, "data", pb.depth.data[:-8]), "depth.data"),
+    (lambda pb: setattr(pb.colour, "dtype", "object"), "colour.dtype"),
+    (lambda pb: setattr(pb.colour, "dtype", "not-a-dtype"), "colour.dtype"),
+    (lambda pb: setattr(pb.colour, "dtype", ""), "colour.dtype"),               # absent
+    (lambda pb: pb.colour.shape.extend([1] * 70), "colour.shape"),              # more dimensions than numpy has
+    (lambda pb: pb.camera.ClearField("world_T_camera"), "camera.world_T_camera.dtype"),
+    (lambda pb: setattr(pb.camera, "fx", float("nan")), "camera.fx"),
 ])
 def test_corrupted_payloads_raise_codec_error(mutate, field):
-    obj = _frame_obj()
-    mutate(obj)
+    _, pb = _pb(RgbdFrame)
+    mutate(pb)
     with pytest.raises(CodecError) as info:
-        _decode_frame(obj)
+        _decode_frame(pb)
     assert info.value.field == field
     assert info.value.schema in str(info.value)
 
 
-def test_bad_enum_value_and_bad_bytes():
-    obj = json.loads(codec.encode(example(codec.planning_types.PlanResult)))
-    obj["status"] = "exploded"
+def test_bad_enum_value_and_a_validator_refusal():
+    c, pb = _pb(codec.planning_types.PlanResult)
+    pb.status = "exploded"
     with pytest.raises(CodecError, match="status"):
-        codec.decode("harvest.planning.PlanResult", json.dumps(obj).encode())
-    om = json.loads(codec.encode(example(codec.mapping_types.ObstacleMap)))
-    om["octree_bt"] = "not base64!"
-    with pytest.raises(CodecError, match="octree_bt"):
-        codec.decode("harvest.mapping.ObstacleMap", json.dumps(om).encode())
-    om = json.loads(codec.encode(example(codec.mapping_types.ObstacleMap)))
-    om["stems"][0]["label"] = 1  # FRUIT: a valid Label but not a stem -> the dataclass refuses
+        c.decode(pb.SerializeToString())
+    c, pb = _pb(codec.mapping_types.ObstacleMap)
+    pb.stems[0].label = 1  # FRUIT: a valid Label but not a stem -> the dataclass refuses
     with pytest.raises(InvalidMessage):
-        codec.decode("harvest.mapping.ObstacleMap", json.dumps(om).encode())
+        c.decode(pb.SerializeToString())
 
 
-def test_not_json_and_unknown_schema():
-    with pytest.raises(CodecError, match="not JSON"):
+def test_not_protobuf_and_unknown_schema():
+    with pytest.raises(CodecError, match="is not a harvest.perception.RgbdFrame protobuf"):
         codec.decode("harvest.perception.RgbdFrame", b"\xff\x00garbage")
     with pytest.raises(UnknownSchema):
-        codec.decode("harvest.nowhere.Thing", b"{}")
+        codec.decode("harvest.nowhere.Thing", b"")
     with pytest.raises(UnknownSchema):
         codec.encode(Header(1, "world"))  # nested only, not a topic message
     with pytest.raises(CodecError, match="must be RgbdFrame"):
         codec.codec_for(RgbdFrame).encode(example(LabelledCloud))
+    with pytest.raises(CodecError, match="UTF-8"):
+        codec.encode(dataclasses.replace(example(ControllerCancel), goal_id="g\udc80"))
+
+
+# ---- the legacy JSON format (recordings made before the protobuf codec) --------------------------
+
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
+def test_legacy_json_still_round_trips(cls):
+    legacy = codec.legacy_codec_for(codec.codec_for(cls).schema_name)
+    assert legacy.message_encoding == "json" and legacy.schema_encoding == "jsonschema"
+    msg = example(cls, seed=2)
+    assert message_diff(msg, legacy.decode(legacy.encode(msg))) is None
+    assert codec.codec_for_channel(legacy.schema_name, "json", "jsonschema") is legacy
+    assert codec.codec_for_channel(legacy.schema_name, "protobuf", "protobuf") is codec.codec_for(cls)
+    with pytest.raises(UnknownSchema, match="cdr/ros2msg"):
+        codec.codec_for_channel(legacy.schema_name, "cdr", "ros2msg")

@@ -5,7 +5,6 @@ raises one of the codec's typed errors (``DECODE_ERRORS``), never anything else;
 anywhere in a float array is refused naming its field.
 """
 import dataclasses
-import json
 
 import hypothesis
 import numpy as np
@@ -25,10 +24,6 @@ SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[Healt
 stamps = st.integers(0, 2**63 - 1)
 frame_ids = st.text(min_size=1, max_size=20)
 seeds = st.integers(0, 2**32 - 1)
-json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=False) | st.text(max_size=10),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-    max_leaves=12)
 
 
 def _with_header(msg, stamp_ns: int, frame_id: str):
@@ -52,47 +47,56 @@ def test_arbitrary_bytes_decode_or_raise_a_typed_error(cls, data):
         pass
 
 
-def _leaf_paths(obj, path=()):
-    """Paths of every value inside a JSON object (dict keys and list indices), the object itself first."""
-    yield path
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _leaf_paths(v, (*path, k))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj[:3]):
-            yield from _leaf_paths(v, (*path, i))
-
-
-def _replace(obj, path, value):
-    if not path:
-        return value
-    obj = obj.copy()
-    obj[path[0]] = _replace(obj[path[0]], path[1:], value)
-    return obj
-
-
 @SETTINGS
-@given(cls=st.sampled_from(TYPES), pick=st.integers(0, 10**6), value=json_values)
-def test_any_field_replaced_by_any_json_decodes_valid_or_raises_typed(cls, pick, value):
-    """A payload that is almost right (one value swapped for anything) never yields a half-valid message."""
+@given(cls=st.sampled_from(TYPES), seed=seeds, edits=st.lists(
+    st.tuples(st.integers(0, 10**9), st.integers(0, 255), st.sampled_from(["flip", "cut", "insert"])),
+    min_size=1, max_size=4))
+def test_an_almost_right_payload_decodes_valid_or_raises_typed(cls, seed, edits):
+    """A payload with a few bytes flipped, cut or inserted never yields a half-valid message."""
     name = codec.codec_for(cls).schema_name
-    obj = json.loads(codec.encode(example(cls)))
-    paths = list(_leaf_paths(obj))
-    mutated = _replace(obj, paths[pick % len(paths)], value)
+    data = bytearray(codec.encode(BUILDERS[cls](np.random.default_rng(seed))))
+    for where, value, how in edits:
+        i = where % (len(data) + 1)
+        if how == "flip" and i < len(data):
+            data[i] ^= value or 1
+        elif how == "cut":
+            del data[i:]
+        else:
+            data[i:i] = bytes([value])
     try:
-        msg = codec.decode(name, json.dumps(mutated).encode())
+        msg = codec.decode(name, bytes(data))
     except DECODE_ERRORS:
         return
-    # Whatever decoded is a complete, valid message of the type: it re-encodes to the same thing.
+    # Whatever decoded is a complete, valid message of the type: it re-encodes and decodes to the same thing.
     assert type(msg) is cls
     assert message_diff(msg, codec.decode(name, codec.encode(msg))) is None
 
 
-@pytest.mark.parametrize("payload", [b"[" * 100_000 + b"]" * 100_000,
-                                     b'{"header": {"stamp_ns": 1' + b"0" * 5000 + b', "frame_id": "x"}}',
-                                     b'{"header": {"stamp_ns": 10000000000000000000000, "frame_id": "x"}}',
-                                     b'{"header": {"stamp_ns": 1e400, "frame_id": "x"}}'],
-                         ids=["deep nesting", "huge integer text", "beyond int64", "float overflow"])
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _nested(depth: int) -> bytes:
+    """``depth`` length-delimited messages inside each other, on field 3 (header)."""
+    inner = b""
+    for _ in range(depth):
+        inner = bytes([(3 << 3) | 2]) + _varint(len(inner)) + inner
+    return inner
+
+
+@pytest.mark.parametrize("payload", [_nested(100_000)[:200_000],
+                                     _nested(5_000),
+                                     bytes([(15 << 3) | 3]) * 100_000,                 # 100k open groups
+                                     bytes([(1 << 3) | 0]) + b"\xff" * 20,             # an over-long varint
+                                     bytes([(3 << 3) | 2]) + _varint(2**62) + b"x",     # a length beyond the data
+                                     bytes([(1 << 3) | 0]) + _varint(2**64 - 1)],      # major = 2^64 - 1
+                         ids=["deep nesting cut", "deep nesting", "open groups", "long varint", "huge length",
+                              "huge major"])
 def test_hostile_payloads_are_typed_errors(payload):
     with pytest.raises(DECODE_ERRORS):
         codec.decode("harvest.control.ControllerCancel", payload)

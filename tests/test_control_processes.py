@@ -6,7 +6,6 @@ within 1 s); an e-stop mid-goal (standstill within the bound, no acceleration ab
 right after ACCEPTED, 200 times (no trajectory completes); malformed goals (each REJECTED with its reason,
 the node stays up); a second commander refused.
 """
-import base64
 import json
 import os
 import signal
@@ -200,22 +199,22 @@ def test_malformed_goals_are_each_rejected_with_their_reason_and_the_node_stays_
     key = keys.arm().goal
     good = arm.goal(_timed(HOME, HOME + np.r_[0.0, 0.05, 0, 0, 0, 0, 0, 0, 0]))
     enc = encoding_for(codec_for(ControllerGoal).schema_name)
-    obj = json.loads(encode(good))
-    nan_times = json.loads(encode(good))
-    nan_times["trajectory"]["times"]["data"] = base64.b64encode(
-        np.full(len(good.trajectory.times), np.nan).tobytes()).decode()
-    flat_times = json.loads(encode(good))
-    flat_times["trajectory"]["times"]["data"] = base64.b64encode(np.zeros(len(good.trajectory.times)).tobytes()).decode()
-    no_commander = dict(obj)
-    del no_commander["commander"]
+    goal_pb = codec_for(ControllerGoal).message_class
+
+    def mutated(change):
+        pb = goal_pb.FromString(encode(good))
+        change(pb)
+        return pb.SerializeToString()
+
+    n = len(good.trajectory.times)
     cases = {
-        "not JSON": b"\xff\x00 not json",
-        "deep nesting": b"[" * 50_000 + b"]" * 50_000,
-        "huge integer": json.dumps({**obj, "header": {"stamp_ns": 10 ** 30, "frame_id": "x"}}).encode(),
-        "missing commander": json.dumps(no_commander).encode(),
-        "NaN times": json.dumps(nan_times).encode(),
-        "times not increasing": json.dumps(flat_times).encode(),
-        "oversize": b"{" + b" " * (21 * 1024 * 1024) + b"}",
+        "not protobuf": b"\xff\x00 not protobuf",
+        "deep nesting": bytes([(15 << 3) | 3]) * 100_000,
+        "wrong major version": mutated(lambda pb: setattr(pb, "schema_major", 9)),
+        "missing commander": mutated(lambda pb: pb.ClearField("commander")),
+        "NaN times": mutated(lambda pb: setattr(pb.trajectory.times, "data", np.full(n, np.nan).tobytes())),
+        "times not increasing": mutated(lambda pb: setattr(pb.trajectory.times, "data", np.zeros(n).tobytes())),
+        "oversize": b"\x00" * (21 * 1024 * 1024),
     }
     for name, payload in cases.items():
         replies = list(bus.session.get(key, payload=payload, encoding=enc, timeout=10.0))

@@ -99,28 +99,30 @@ def test_session_file_has_one_channel_per_boundary_and_every_message_decodes(dem
     assert count == stage_counts > 50
 
 
-def test_foxglove_views_decode_with_an_independent_protobuf_reader(demo_session):
-    """Clouds, obstacles, images, the arm and the rail are drawable in Foxglove: decode them as protobuf."""
+def test_stage_channels_and_views_decode_with_an_independent_protobuf_reader(demo_session):
+    """What Foxglove does: every channel decodes from the descriptors in the file alone (mcap-protobuf's
+    reader, not our codec); clouds and frames are written once, the derived views are small."""
     _, path = demo_session
-    clouds = dict(((k, m.header.stamp_ns), m) for k, _, m in read_messages(path, topics=[keys.labelled_cloud()]))
+    clouds = {m.header.stamp_ns: m for _, _, m in read_messages(path, topics=[keys.labelled_cloud()])}
     (omap,) = _messages(path, keys.obstacle_map())
-    seen = set()
+    seen, cloud_seen = set(), 0
     with open(path, "rb") as fh:
         reader = make_reader(fh, validate_crcs=True, decoder_factories=[ProtobufDecoderFactory()])
-        for schema, channel, message, proto in reader.iter_decoded_messages(
-                topics=[t + VIEW_SUFFIX for t in (keys.labelled_cloud(), keys.obstacle_map(), keys.rgbd_frame(),
-                                                  keys.arm().state, keys.rail().state)]):
+        for schema, channel, message, proto in reader.iter_decoded_messages():
             seen.add(schema.name)
-            if schema.name == "foxglove.PointCloud":
-                cloud = clouds[(keys.labelled_cloud(), proto.timestamp.ToNanoseconds())]
-                assert len(proto.data) == proto.point_stride * len(cloud)
-                label = next(f for f in proto.fields if f.name == "label")
-                labels = np.frombuffer(proto.data, np.uint8)[label.offset::proto.point_stride]
-                np.testing.assert_array_equal(labels, cloud.labels)
+            if channel.topic == keys.labelled_cloud():
+                cloud = clouds[proto.header.stamp_ns]
+                assert (proto.schema_major, proto.points.dtype, tuple(proto.points.shape)) == (1, "float32",
+                                                                                           cloud.points.shape)
+                assert proto.points.data == cloud.points.tobytes() and proto.labels.data == cloud.labels.tobytes()
+                cloud_seen += 1
             if schema.name == "foxglove.SceneUpdate" and channel.topic.startswith(keys.obstacle_map()):
                 n_cyl = sum(len(c.points) - 1 for c in (*omap.stems, *omap.wires)) + len(omap.fruit)
                 assert len(proto.entities[0].cylinders) == n_cyl
-    assert seen == {"foxglove.PointCloud", "foxglove.SceneUpdate", "foxglove.RawImage", "foxglove.FrameTransform"}
+    assert cloud_seen == len(clouds) > 0
+    views = {s for s in seen if s.startswith("foxglove.")}
+    assert views == {"foxglove.SceneUpdate", "foxglove.FrameTransform"}     # no second copy of clouds or images
+    assert {"harvest.perception.RgbdFrame", "harvest.perception.LabelledCloud", "harvest.mapping.ObstacleMap"} <= seen
 
 
 def test_fallback_planner_runs_after_a_time_out_and_says_so():

@@ -1,12 +1,12 @@
 """MCAP recorder and replay: one channel per key with a real schema, CRC-checked read-back, type refusal."""
 from __future__ import annotations
 
-import json
 import threading
 
 import numpy as np
 import pytest
 import zstandard
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError
 
@@ -45,8 +45,9 @@ def test_file_reads_back_with_crcs_one_channel_per_key_every_channel_with_schema
         assert topics == sorted([*written, keys.arm().state])  # one channel per key
         for ch in summary.channels.values():
             schema = summary.schemas[ch.schema_id]
-            assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
-            assert json.loads(schema.data)["title"] == schema.name
+            assert ch.message_encoding == "protobuf" and schema.encoding == "protobuf"
+            fds = FileDescriptorSet.FromString(schema.data)   # what Foxglove reads the messages with
+            assert f"{fds.file[-1].package}.{fds.file[-1].message_type[0].name}" == schema.name
         assert len(summary.schemas) == len(TYPES)  # one schema per type, shared by channels
         n = 0
         for schema, channel, message in reader.iter_messages():
@@ -146,3 +147,25 @@ def test_damaged_file_fails_loudly(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises((CRCValidationError, zstandard.ZstdError)):  # a CRC mismatch, or zstd refuses first
         list(read_messages(path))
+
+
+def test_a_recording_of_the_legacy_json_codec_still_reads_back(tmp_path):
+    """Sessions written before the protobuf codec (JSON messages, JSON Schemas) replay unchanged."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "legacy.mcap"
+    written = {}
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        for i, cls in enumerate(TYPES):
+            legacy = codec.legacy_codec_for(codec.codec_for(cls).schema_name)
+            schema = writer.register_schema(name=legacy.schema_name, encoding="jsonschema", data=legacy.schema_data)
+            channel = writer.register_channel(topic=f"old/{cls.__name__}", message_encoding="json", schema_id=schema)
+            msg = written[f"old/{cls.__name__}"] = example(cls, seed=i)
+            writer.add_message(channel, log_time=i, data=legacy.encode(msg), publish_time=i)
+        writer.finish()
+    back = {key: msg for key, _, msg in read_messages(path)}
+    assert back.keys() == written.keys()
+    for key, msg in written.items():
+        assert message_diff(msg, back[key]) is None, key

@@ -14,7 +14,7 @@ import pytest
 
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus, RemoteError, TransportTimeout, encoding_for, schema_from_encoding
-from harvest.bridge.codec import encode, message_diff
+from harvest.bridge.codec import codec_for, encode, message_diff
 from harvest.bridge.keys import TopicTypeError
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.control.types import ControllerGoal, ControllerResult, ControllerStatus, JointState
@@ -226,9 +226,10 @@ def test_undecodable_sample_is_dropped_not_delivered(buses):
     client.subscribe(key, lambda msg: (box.append(msg), got.set()))
     server.wait_for_subscribers(key, WAIT_S)
     # A foreign publisher: right encoding, corrupted payload (the position array has the wrong length).
-    bad = json.loads(encode(example(JointState)))
-    bad["position"]["shape"] = [3]  # 9 values' bytes, declared as 3
-    server.session.put(key, json.dumps(bad).encode(), encoding=encoding_for("harvest.control.JointState"))
+    state_codec = codec_for(JointState)
+    bad = state_codec.message_class.FromString(encode(example(JointState)))
+    bad.position.shape[:] = [3]  # 9 values' bytes, declared as 3
+    server.session.put(key, bad.SerializeToString(), encoding=encoding_for("harvest.control.JointState"))
     server.publish(key, example(JointState))
     assert got.wait(WAIT_S)
     assert len(box) == 1 and isinstance(box[0], JointState)

@@ -1,0 +1,451 @@
+"""The wire format of every stage message: protobuf, with descriptors generated from the message dataclasses.
+
+Why protobuf: arrays travel as raw little-endian bytes (a ``bytes`` field) behind a small typed header
+(dtype, shape), so a 300k-point cloud costs a few memory copies instead of base64 and a JSON parse; the
+bytes a node publishes are the bytes the recorder writes, and Foxglove decodes them natively from the
+descriptor set stored as each MCAP schema (its converter extension then draws clouds and images).
+
+Generated schema, per message dataclass ``harvest.<stage>.<Class>`` (one ``.proto`` file each, proto3):
+
+* field 1 ``schema_major``, field 2 ``schema_minor`` (uint32): the schema version, in every message;
+* fields 3, 4, ...: the dataclass fields in declaration order; ``int`` -> sint64, ``float`` -> double,
+  ``bool``, ``str``, ``bytes`` as themselves, int enums -> sint64 and str enums -> string (their value),
+  ``tuple[X, ...]`` -> repeated X, nested dataclasses -> their message, ``np.ndarray`` ->
+  ``harvest.core.Array {string dtype = 1; repeated uint64 shape = 2; bytes data = 3}`` (C order).
+
+Versioning: a major version is what this build reads; a payload of another major, or with none, is
+refused with :class:`UnsupportedVersion`. Adding a field at the end is a minor bump: older readers skip
+it (protobuf keeps unknown fields), so fields are only ever appended, never renumbered.
+
+Decoding rebuilds the dataclass through its constructor, so every ``__post_init__`` validation runs again.
+proto3 has no field presence: an absent scalar reads as 0/""/False and must then pass that validation.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import sys
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError, Message
+
+from harvest.bridge.codec_errors import Bad, CodecError, UnsupportedVersion, join
+from harvest.core.header import InvalidMessage
+
+__all__ = ["MESSAGE_ENCODING", "SCHEMA_ENCODING", "DEFAULT_VERSION", "ARRAY_MESSAGE", "ProtobufCodec",
+           "version_of"]
+
+MESSAGE_ENCODING = "protobuf"      # MCAP channel message_encoding
+SCHEMA_ENCODING = "protobuf"       # MCAP schema encoding: a serialized FileDescriptorSet
+DEFAULT_VERSION = (1, 0)           # (major, minor) of a type that does not declare SCHEMA_VERSION
+ARRAY_MESSAGE = "harvest.core.Array"
+_VERSION_FIELDS = ("schema_major", "schema_minor")
+_FIRST_FIELD_NUMBER = 3
+
+# Only plain numeric dtypes travel: an object dtype from an untrusted payload must never reach numpy.
+_ALLOWED_DTYPE_KINDS = frozenset("biufc")
+_INT_MIN, _INT_MAX = -(2**63), 2**63 - 1
+_LITTLE_ENDIAN = sys.byteorder == "little"
+
+_FDP = descriptor_pb2.FieldDescriptorProto
+
+
+def version_of(cls: type) -> tuple[int, int]:
+    """The (major, minor) schema version a message type declares (``SCHEMA_VERSION``), else DEFAULT_VERSION."""
+    version = getattr(cls, "SCHEMA_VERSION", DEFAULT_VERSION)
+    if (not isinstance(version, tuple) or len(version) != 2
+            or not all(isinstance(v, int) and v >= 0 for v in version) or version[0] < 1):
+        raise TypeError(f"{cls.__qualname__}.SCHEMA_VERSION must be (major >= 1, minor >= 0), got {version!r}")
+    return version
+
+
+class _VersionBad(Bad):
+    """Internal: a schema version problem (raised as UnsupportedVersion)."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Descriptors: one proto3 file per message, in a private pool.
+# --------------------------------------------------------------------------------------------------
+
+
+class _Schemas:
+    """Builds (once) the descriptor of every message type and keeps the files for MCAP schemas."""
+
+    def __init__(self) -> None:
+        self.pool = descriptor_pool.DescriptorPool()
+        self.files: dict[str, descriptor_pb2.FileDescriptorProto] = {}   # message full name -> its file
+        self.names: dict[type, str] = {}
+        self._add_array()
+
+    @staticmethod
+    def _file_name(full_name: str) -> str:
+        return full_name.replace(".", "/") + ".proto"
+
+    def _add_file(self, full_name: str, file: descriptor_pb2.FileDescriptorProto) -> None:
+        self.pool.Add(file)
+        self.files[full_name] = file
+
+    def _add_array(self) -> None:
+        package, _, name = ARRAY_MESSAGE.rpartition(".")
+        file = descriptor_pb2.FileDescriptorProto(name=self._file_name(ARRAY_MESSAGE), package=package,
+                                                  syntax="proto3")
+        message = file.message_type.add(name=name)
+        message.field.add(name="dtype", number=1, type=_FDP.TYPE_STRING, label=_FDP.LABEL_OPTIONAL)
+        message.field.add(name="shape", number=2, type=_FDP.TYPE_UINT64, label=_FDP.LABEL_REPEATED)
+        message.field.add(name="data", number=3, type=_FDP.TYPE_BYTES, label=_FDP.LABEL_OPTIONAL)
+        self._add_file(ARRAY_MESSAGE, file)
+
+    def message_name(self, cls: type, full_name_of: Callable[[type], str]) -> str:
+        """The full protobuf name of dataclass ``cls``, building its file (and its fields' files) if needed."""
+        known = self.names.get(cls)
+        if known is not None:
+            return known
+        full_name = full_name_of(cls)
+        if full_name in self.files:
+            raise TypeError(f"protobuf name {full_name} already used by another type than {cls!r}")
+        package, _, name = full_name.rpartition(".")
+        file = descriptor_pb2.FileDescriptorProto(name=self._file_name(full_name), package=package, syntax="proto3")
+        message = file.message_type.add(name=name)
+        message.field.add(name=_VERSION_FIELDS[0], number=1, type=_FDP.TYPE_UINT32, label=_FDP.LABEL_OPTIONAL)
+        message.field.add(name=_VERSION_FIELDS[1], number=2, type=_FDP.TYPE_UINT32, label=_FDP.LABEL_OPTIONAL)
+        deps: list[str] = []
+        hints = typing.get_type_hints(cls)
+        for number, f in enumerate((f for f in dataclasses.fields(cls) if f.init), start=_FIRST_FIELD_NUMBER):
+            if f.name in _VERSION_FIELDS:
+                raise TypeError(f"{cls.__name__}.{f.name}: the name is reserved for the schema version")
+            hint = hints[f.name]
+            label = _FDP.LABEL_OPTIONAL
+            if typing.get_origin(hint) is tuple:
+                label = _FDP.LABEL_REPEATED
+                hint = _tuple_item(hint, f"{cls.__name__}.{f.name}")
+            kind, type_name = self._field_type(hint, f"{cls.__name__}.{f.name}", full_name_of)
+            field = message.field.add(name=f.name, number=number, type=kind, label=label)
+            if type_name:
+                field.type_name = "." + type_name
+                dep = self._file_name(type_name)
+                if dep not in deps:
+                    deps.append(dep)
+        file.dependency.extend(deps)
+        self._add_file(full_name, file)
+        self.names[cls] = full_name
+        return full_name
+
+    def _field_type(self, hint: Any, where: str, full_name_of: Callable[[type], str]) -> tuple[int, str]:
+        if hint is np.ndarray or typing.get_origin(hint) is np.ndarray:
+            return _FDP.TYPE_MESSAGE, ARRAY_MESSAGE
+        if isinstance(hint, type) and issubclass(hint, enum.Enum):
+            return (_FDP.TYPE_SINT64 if _enum_is_int(hint) else _FDP.TYPE_STRING), ""
+        scalar = {bool: _FDP.TYPE_BOOL, int: _FDP.TYPE_SINT64, float: _FDP.TYPE_DOUBLE, str: _FDP.TYPE_STRING,
+                  bytes: _FDP.TYPE_BYTES}.get(hint)
+        if scalar is not None:
+            return scalar, ""
+        if typing.get_origin(hint) in (typing.Union, types.UnionType):
+            raise TypeError(f"{where}: optional/union fields are not encodable ({hint!r}); use a separate type")
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+            return _FDP.TYPE_MESSAGE, self.message_name(hint, full_name_of)
+        raise TypeError(f"{where}: no codec for field type {hint!r}")
+
+    def file_descriptor_set(self, full_name: str) -> descriptor_pb2.FileDescriptorSet:
+        """The file of ``full_name`` and every file it depends on, dependencies first (an MCAP protobuf schema)."""
+        by_file = {f.name: f for f in self.files.values()}
+        ordered: list[descriptor_pb2.FileDescriptorProto] = []
+        seen: set[str] = set()
+
+        def visit(file_name: str) -> None:
+            if file_name in seen:
+                return
+            seen.add(file_name)
+            file = by_file[file_name]
+            for dep in file.dependency:
+                visit(dep)
+            ordered.append(file)
+
+        visit(self._file_name(full_name))
+        return descriptor_pb2.FileDescriptorSet(file=ordered)
+
+    def message_class(self, full_name: str) -> type[Message]:
+        return message_factory.GetMessageClass(self.pool.FindMessageTypeByName(full_name))
+
+
+def _tuple_item(hint: Any, where: str) -> Any:
+    args = typing.get_args(hint)
+    if len(args) == 2 and args[1] is Ellipsis and typing.get_origin(args[0]) is not tuple:
+        return args[0]
+    raise TypeError(f"{where}: only homogeneous tuple[X, ...] of non-tuples is encodable, got {hint!r}")
+
+
+def _enum_is_int(kind: type[enum.Enum]) -> bool:
+    values = [member.value for member in kind]
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        return True
+    if all(isinstance(v, str) for v in values):
+        return False
+    raise TypeError(f"enum {kind.__name__} mixes value types; only all-int or all-str enums are encodable")
+
+
+# --------------------------------------------------------------------------------------------------
+# Field converters: each field compiles once to put(value, message, path) / get(message, path).
+# --------------------------------------------------------------------------------------------------
+
+_Put = Callable[[Any, Message, str], None]
+_Get = Callable[[Message, str], Any]
+
+
+def _check_int(value: Any, path: str) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise Bad(path, f"must be an integer, got {type(value).__name__}")
+    if not _INT_MIN <= int(value) <= _INT_MAX:
+        raise Bad(path, f"must fit a signed 64-bit integer, got {value}")
+    return int(value)
+
+
+def _check_float(value: Any, path: str) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise Bad(path, f"must be a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise Bad(path, f"must be finite, got {value}")
+    return value
+
+
+def _check_bool(value: Any, path: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise Bad(path, f"must be a bool, got {type(value).__name__}")
+    return bool(value)
+
+
+def _check_str(value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        raise Bad(path, f"must be a string, got {type(value).__name__}")
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise Bad(path, f"is not valid UTF-8 text: {exc.reason}") from None
+    return value
+
+
+def _check_bytes(value: Any, path: str) -> bytes:
+    if not isinstance(value, (bytes, bytearray, memoryview)):
+        raise Bad(path, f"must be bytes, got {type(value).__name__}")
+    return bytes(value)
+
+
+_CHECKS: dict[type, Callable[[Any, str], Any]] = {int: _check_int, float: _check_float, bool: _check_bool,
+                                                   str: _check_str, bytes: _check_bytes}
+
+
+def _enum_check(kind: type[enum.Enum]) -> tuple[Callable[[Any, str], Any], Callable[[Any, str], Any]]:
+    by_value = {member.value: member for member in kind}
+    values = list(by_value)
+
+    def to_value(value: Any, path: str) -> Any:
+        if not isinstance(value, kind):
+            raise Bad(path, f"must be {kind.__name__}, got {type(value).__name__}")
+        return value.value
+
+    def from_value(value: Any, path: str) -> enum.Enum:
+        member = by_value.get(value)
+        if member is None:
+            raise Bad(path, f"{value!r} is not a {kind.__name__} value ({values})")
+        return member
+
+    return to_value, from_value
+
+
+def _fill_array(value: Any, message: Message, path: str) -> None:
+    if not isinstance(value, np.ndarray):
+        raise Bad(path, f"must be a numpy array, got {type(value).__name__}")
+    if value.dtype.kind not in _ALLOWED_DTYPE_KINDS or value.dtype.fields is not None:
+        raise Bad(path, f"dtype {value.dtype} cannot be encoded (numeric dtypes only)")
+    # No copy before tobytes when the array is already C-contiguous and little-endian (the usual case).
+    contiguous = np.ascontiguousarray(value, dtype=value.dtype.newbyteorder("<"))
+    message.dtype = value.dtype.name
+    message.shape.extend(value.shape)
+    message.data = contiguous.tobytes()
+
+
+def _read_array(message: Message, path: str) -> np.ndarray:
+    name = message.dtype
+    try:
+        dtype = np.dtype(name)
+    except TypeError:
+        raise Bad(join(path, "dtype"), f"unknown dtype {name!r}") from None
+    if dtype.kind not in _ALLOWED_DTYPE_KINDS or dtype.fields is not None or dtype.subdtype is not None:
+        raise Bad(join(path, "dtype"), f"dtype {name!r} is not a plain numeric dtype")
+    shape = tuple(message.shape)
+    data = message.data
+    count = math.prod(shape)
+    if len(data) != count * dtype.itemsize:
+        raise Bad(join(path, "data"), f"{len(data)} bytes do not fill shape {shape} of {dtype} "
+                                      f"({count * dtype.itemsize} bytes)")
+    try:
+        if _LITTLE_ENDIAN:
+            # The native dtype, not an explicit '<' one: some consumers (Open3D) refuse the '<d' buffer format.
+            return np.frombuffer(data, dtype=dtype).reshape(shape)
+        return np.frombuffer(data, dtype=dtype.newbyteorder("<")).reshape(shape).astype(dtype)
+    except (ValueError, OverflowError) as exc:   # e.g. more than 64 dimensions, a dimension beyond intp
+        raise Bad(join(path, "shape"), f"{shape} is not a usable array shape: {exc}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class _Struct:
+    """A compiled dataclass <-> message converter."""
+
+    fill: Callable[[Any, Message, str], None]
+    build: Callable[[Message, str], Any]
+
+
+class _Compiler:
+    def __init__(self) -> None:
+        self.structs: dict[type, _Struct] = {}
+
+    def struct(self, cls: type) -> _Struct:
+        cached = self.structs.get(cls)
+        if cached is not None:
+            return cached
+        hints = typing.get_type_hints(cls)
+        fields = [(f.name, hints[f.name]) for f in dataclasses.fields(cls) if f.init]
+        major, minor = version_of(cls)
+        puts: list[_Put] = []
+        gets: list[tuple[str, _Get]] = []
+        for name, hint in fields:
+            put, get = self._field(name, hint)
+            puts.append(put)
+            gets.append((name, get))
+        names = [name for name, _ in fields]
+
+        def fill(value: Any, message: Message, path: str) -> None:
+            if type(value) is not cls:
+                raise Bad(path, f"must be {cls.__name__}, got {type(value).__name__}")
+            message.schema_major = major
+            message.schema_minor = minor
+            for name, put in zip(names, puts):
+                put(getattr(value, name), message, join(path, name))
+
+        def build(message: Message, path: str) -> Any:
+            got = message.schema_major
+            if got != major:
+                if got == 0:
+                    raise _VersionBad(path, f"{cls.__name__} carries no schema version (not a harvest message "
+                                            f"of this schema?)")
+                raise _VersionBad(path, f"{cls.__name__} is schema version {got}.{message.schema_minor}; this build "
+                                        f"reads {major}.x (use a harvest release that reads {got}.x)")
+            kwargs = {name: get(message, join(path, name)) for name, get in gets}
+            try:
+                return cls(**kwargs)
+            except InvalidMessage:
+                raise  # the stage's own typed error already names the type and field
+            except Exception as exc:  # a validator tripped over a value it did not expect: still typed
+                raise Bad(path or cls.__name__,
+                          f"{cls.__name__} rejected the payload: {type(exc).__name__}: {exc}") from exc
+
+        converter = _Struct(fill, build)
+        self.structs[cls] = converter
+        return converter
+
+    def _item(self, hint: Any) -> tuple[Callable[[Any, Message | None, str], Any], Callable[[Any, str], Any], bool]:
+        """(encode item, decode item, is_message) for one (non-repeated) value of ``hint``."""
+        if hint is np.ndarray or typing.get_origin(hint) is np.ndarray:
+            return _fill_array, _read_array, True
+        if isinstance(hint, type) and issubclass(hint, enum.Enum):
+            to_value, from_value = _enum_check(hint)
+            return (lambda v, _m, p: to_value(v, p)), from_value, False
+        check = _CHECKS.get(hint)
+        if check is not None:
+            if hint is float:
+                return (lambda v, _m, p: check(v, p)), _check_float, False   # a decoded NaN/inf is refused too
+            return (lambda v, _m, p: check(v, p)), (lambda v, _p: v), False
+        struct = self.struct(hint)
+        return struct.fill, struct.build, True
+
+    def _field(self, name: str, hint: Any) -> tuple[_Put, _Get]:
+        repeated = typing.get_origin(hint) is tuple
+        if repeated:
+            hint = _tuple_item(hint, name)
+        encode_item, decode_item, is_message = self._item(hint)
+        if repeated and is_message:
+            def put(value, message, path):
+                if not isinstance(value, (tuple, list)):
+                    raise Bad(path, f"must be a tuple, got {type(value).__name__}")
+                container = getattr(message, name)
+                for i, v in enumerate(value):
+                    encode_item(v, container.add(), f"{path}[{i}]")
+
+            def get(message, path):
+                return tuple(decode_item(m, f"{path}[{i}]") for i, m in enumerate(getattr(message, name)))
+        elif repeated:
+            def put(value, message, path):
+                if not isinstance(value, (tuple, list)):
+                    raise Bad(path, f"must be a tuple, got {type(value).__name__}")
+                getattr(message, name).extend([encode_item(v, None, f"{path}[{i}]") for i, v in enumerate(value)])
+
+            def get(message, path):
+                return tuple(decode_item(v, f"{path}[{i}]") for i, v in enumerate(getattr(message, name)))
+        elif is_message:
+            def put(value, message, path):
+                encode_item(value, getattr(message, name), path)
+
+            def get(message, path):
+                return decode_item(getattr(message, name), path)
+        else:
+            def put(value, message, path):
+                setattr(message, name, encode_item(value, None, path))
+
+            def get(message, path):
+                return decode_item(getattr(message, name), path)
+        return put, get
+
+
+_SCHEMAS = _Schemas()
+_COMPILER = _Compiler()
+
+
+class ProtobufCodec:
+    """Encode/decode one message type as protobuf; carries its MCAP schema (a FileDescriptorSet)."""
+
+    __slots__ = ("type", "schema_name", "version", "schema_data", "message_class", "_struct")
+
+    message_encoding = MESSAGE_ENCODING
+    schema_encoding = SCHEMA_ENCODING
+
+    def __init__(self, cls: type, schema_name_of: Callable[[type], str]):
+        self.type = cls
+        self.schema_name = _SCHEMAS.message_name(cls, schema_name_of)
+        self.version = version_of(cls)
+        self.schema_data = _SCHEMAS.file_descriptor_set(self.schema_name).SerializeToString()
+        self.message_class = _SCHEMAS.message_class(self.schema_name)
+        self._struct = _COMPILER.struct(cls)
+
+    def __repr__(self) -> str:
+        return f"ProtobufCodec({self.schema_name} v{self.version[0]}.{self.version[1]})"
+
+    def encode(self, msg: Any) -> bytes:
+        """Protobuf bytes of ``msg``; raises CodecError if ``msg`` is not this codec's type."""
+        message = self.message_class()
+        try:
+            self._struct.fill(msg, message, "")
+        except Bad as bad:
+            raise CodecError(self.schema_name, bad.path, bad.problem) from None
+        return message.SerializeToString()
+
+    def decode(self, data: bytes | bytearray | memoryview) -> Any:
+        """The message ``data`` encodes, fully validated; raises CodecError (UnsupportedVersion) or InvalidMessage."""
+        message = self.message_class()
+        try:
+            message.ParseFromString(data)
+        except (DecodeError, RecursionError, ValueError, TypeError) as exc:
+            raise CodecError(self.schema_name, "", f"payload is not a {self.schema_name} protobuf: {exc}") from None
+        try:
+            return self._struct.build(message, "")
+        except _VersionBad as bad:
+            raise UnsupportedVersion(self.schema_name, bad.path, bad.problem) from None
+        except Bad as bad:
+            raise CodecError(self.schema_name, bad.path, bad.problem) from bad.__cause__
+        except RecursionError:
+            raise CodecError(self.schema_name, "", "payload nested too deeply") from None
