@@ -14,7 +14,15 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, JobStopped, PipelineConfig, ScanOutcome, harvest_row
+from harvest.app.pipeline import (
+    FruitOutcome,
+    HarvestPipeline,
+    JobStopped,
+    PipelineConfig,
+    ScanOutcome,
+    harvest_row,
+    planner_rng,
+)
 from harvest.bridge.bus import Bus
 from harvest.bridge.controller_node import ControllerNode
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
@@ -130,11 +138,11 @@ def controllers_in_process(endpoint: str, robot: str,
                 proc.kill()
 
 
-def demo_world(seed: int, fruit: int) -> tuple[SimWorld, np.random.Generator]:
-    """The demo's simulated world for a seed, and the generator the rest of the demo draws from (the
-    world takes its draws first). Tests rebuild a recorded demo's true row with it."""
-    rng = np.random.default_rng(seed)
-    return SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=fruit)), rng), rng
+def demo_world(seed: int, fruit: int) -> SimWorld:
+    """The demo's simulated world for a seed: the row and the camera noise draw from ``default_rng(seed)``
+    (the planner from its own stream, :func:`planner_rng`). Tests and `harvest node camera` rebuild a
+    demo's true row with it."""
+    return SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=fruit)), np.random.default_rng(seed))
 
 
 def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: None, *,
@@ -144,7 +152,7 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
     ``clock``: the in-thread controllers' servo clock, the wall clock unless a test passes a faster one.
     """
     t_start = time.perf_counter()
-    world, rng = demo_world(config.seed, config.fruit)
+    world = demo_world(config.seed, config.fruit)
     record = config.record or default_record_path(config.seed)
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     endpoint = free_loopback_endpoint()
@@ -155,7 +163,7 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
             else controllers_in_process(endpoint, robot, config.robot)
         stopped = ""
         with runner:
-            pipeline = HarvestPipeline(bus, world.capture, rng, config.pipeline)
+            pipeline = HarvestPipeline(bus, world.capture, planner_rng(config.seed), config.pipeline)
             try:
                 scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
             except JobStopped as stop:

@@ -112,6 +112,17 @@ class ScanOutcome:
     obstacle_map: ObstacleMap
 
 
+#: The spawn key of the planner's stream of a session seed (:func:`planner_rng`).
+PLANNER_STREAM = 1
+
+
+def planner_rng(seed: int) -> np.random.Generator:
+    """The planner's random stream for a session seed: its own stream of the seed (SeedSequence spawn key
+    1), independent of the simulated world's draws, so a planner in another process than the camera draws
+    exactly what the in-process demo draws."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(PLANNER_STREAM,)))
+
+
 class PipelineError(RuntimeError):
     """The job cannot go on (the platform did not move, the arm could not be made safe); names why."""
 
@@ -125,15 +136,18 @@ class HarvestPipeline:
 
     ``capture(camera_x, stamp_ns)`` supplies a camera frame once the platform stands still; with
     ``publish_frames`` the pipeline puts each frame on the bus (a local camera), otherwise the frame
-    came from the bus already (a camera node) and is recorded as received. ``close()`` gives up the
-    controllers' leases.
+    came from the bus already (a camera node) and is recorded as received. ``scanner(pipeline, x_range)``,
+    when given, replaces the in-process scan (perception and mapping on other nodes: ``app/remote_stages``).
+    ``close()`` gives up the controllers' leases.
     """
 
-    def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame], rng: np.random.Generator,
+    def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame] | None, rng: np.random.Generator,
                  config: PipelineConfig = PipelineConfig(), arm: ArmModel | None = None,
-                 segmenter: Segmenter | None = None, publish_frames: bool = True):
+                 segmenter: Segmenter | None = None, publish_frames: bool = True,
+                 scanner: Callable[["HarvestPipeline", tuple[float, float]], "ScanOutcome"] | None = None):
         self.bus = bus
         self.capture = capture
+        self.scanner = scanner
         self.publish_frames = publish_frames
         self.rng = rng
         self.config = config
@@ -198,12 +212,21 @@ class HarvestPipeline:
         return self.home.copy() if np.max(np.abs(q - self.home)) <= HOME_TOLERANCE else np.asarray(q, float)
 
     # ------------------------------------------------------------------ perception and mapping
+    def scan_positions(self, x_range: tuple[float, float]) -> np.ndarray:
+        """The rail positions of the scan's frames: every ``scan_step_m`` along the row and its margins."""
+        c = self.config
+        return np.arange(x_range[0] - c.scan_margin_m - c.camera_offset_x_m,
+                         x_range[1] + c.scan_margin_m - c.camera_offset_x_m + 1e-9, c.scan_step_m)
+
     def scan(self, x_range: tuple[float, float]) -> ScanOutcome:
         """Move along the row taking a frame per step; fuse all into one ObstacleMap."""
+        if self.scanner is not None:
+            return self.scanner(self, x_range)
+        if self.capture is None:
+            raise PipelineError("no camera: the pipeline has neither a capture function nor a scanner")
         c = self.config
         builder = ObstacleMapBuilder(c.mapping)
-        xs = np.arange(x_range[0] - c.scan_margin_m - c.camera_offset_x_m,
-                       x_range[1] + c.scan_margin_m - c.camera_offset_x_m + 1e-9, c.scan_step_m)
+        xs = self.scan_positions(x_range)
         per_frame, points, map_s = [], 0, 0.0
         for i, x in enumerate(xs):
             self.move_rail(float(x))

@@ -398,16 +398,18 @@ class JointTrajectoryController:
             return act.stop.step(c.period_s)
         if t > end:
             final_err = float(np.max(np.abs(self._pos - tr.q[-1])))
-            still = float(np.max(np.abs(self._vel))) <= c.standstill_speed
+            speed = float(np.max(np.abs(self._vel)))
+            still = speed <= c.standstill_speed
             if final_err <= c.goal_tolerance and still:     # at the goal and at rest (ros2_control's
                                                             # stopped-velocity tolerance)
                 self._hold = tr.q[-1].copy()
                 self._finish(ControllerStatus.SUCCEEDED, "")
             elif t > end + c.settle_timeout_s:
                 self._hold = tr.q[-1].copy()
-                self._finish(ControllerStatus.ABORTED,
-                             f"final error {final_err:.4f} > goal tolerance {c.goal_tolerance} after "
-                             f"{c.settle_timeout_s} s")
+                why = (f"final error {final_err:.4f} > goal tolerance {c.goal_tolerance}"
+                       if final_err > c.goal_tolerance else
+                       f"still moving at {speed:.4f} > standstill speed {c.standstill_speed}")
+                self._finish(ControllerStatus.ABORTED, f"{why} after {c.settle_timeout_s} s")
         act.last_tau = min(max(t, 0.0), end)
         return q_ref, qd_ref
 

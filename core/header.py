@@ -83,7 +83,9 @@ def check_pose(owner: object, field: str) -> np.ndarray:
     if not np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
         raise InvalidMessage(name, field, "last row must be [0, 0, 0, 1]")
     rot = pose[:3, :3]
-    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+    with np.errstate(all="ignore"):   # absurd entries overflow to inf/nan, which fail the check below
+        proper = np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) and np.linalg.det(rot) >= 0
+    if not proper:
         raise InvalidMessage(name, field, "rotation part is not a proper rotation matrix")
     return pose
 

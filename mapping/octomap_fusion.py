@@ -29,7 +29,8 @@ class OctomapFusion:
         if len(pts) == 0:
             return 0
         if self.config.prefilter_voxel:
-            keys = np.floor(pts / self.config.resolution_m).astype(np.int64)
+            # Clipped before the cast: a point absurdly far away (finite, so valid) must not overflow int64.
+            keys = np.clip(np.floor(pts / self.config.resolution_m), -2.0**52, 2.0**52).astype(np.int64)
             _, first = np.unique(keys, axis=0, return_index=True)
             pts = pts[np.sort(first)]
         self.tree.insertPointCloud(np.ascontiguousarray(pts), cloud.sensor_origin.astype(np.float64),
@@ -42,4 +43,14 @@ class OctomapFusion:
         return np.asarray(occupied, np.float64).reshape(-1, 3)
 
     def to_bytes(self) -> bytes:
-        return bytes(self.tree.writeBinary())
+        """The tree as OctoMap binary (``.bt``), leaving the tree as it was.
+
+        OctoMap's ``writeBinary`` converts the tree it writes to maximum likelihood and prunes it, which
+        would change what later insertions make of it (a map built mid-scan would then differ from one
+        built at the end): it writes a copy (the full ``.ot`` form, log-odds kept) instead.
+        """
+        copy = octomap.OcTree.read(self.tree.write())
+        copy.setOccupancyThres(self.tree.getOccupancyThres())
+        copy.setClampingThresMin(self.tree.getClampingThresMin())
+        copy.setClampingThresMax(self.tree.getClampingThresMax())
+        return bytes(copy.writeBinary())

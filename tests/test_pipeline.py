@@ -62,7 +62,7 @@ def test_some_fruit_is_executed_and_every_executed_fruit_reaches_its_goal(demo_s
 
 def test_executed_motion_is_collision_free_against_the_true_row_with_fcl(motions):
     arm = build_crops_arm()
-    world, _ = demo_world(DEMO_SEED, DEMO_FRUIT)
+    world = demo_world(DEMO_SEED, DEMO_FRUIT)
     truth = CollisionScene(world.row.as_obstacle_map(), CollisionSceneConfig(inflation=0.0))
     for plan, goal, _, states in motions:
         checker = FclChecker(arm, truth, plan.rail_position)
