@@ -140,9 +140,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 # Modules that add subcommands. Each has ``register(subparsers)`` adding its parser(s) with
 # ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
-COMMAND_MODULES: tuple[str, ...] = ("harvest.app.robot_cli", "harvest.app.operator_cli", "harvest.app.network_cli")
+COMMAND_MODULES: tuple[str, ...] = ("harvest.app.robot_cli", "harvest.app.operator_cli", "harvest.app.network_cli",
+                                      "harvest.app.node_cli")
 BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harvest.experiments.bench_perception",
-                                  "harvest.experiments.bench_planners", "harvest.experiments.bench_control")
+                                  "harvest.experiments.bench_planners", "harvest.experiments.bench_control",
+                                  "harvest.experiments.bench_bridge")
 STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity")
 
 

@@ -6,9 +6,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
-from harvest.app.pipeline import FruitOutcome, HarvestPipeline, JobStopped, PipelineConfig, ScanOutcome, harvest_row
+from harvest.app.pipeline import (
+    FruitOutcome,
+    HarvestPipeline,
+    JobStopped,
+    PipelineConfig,
+    ScanOutcome,
+    harvest_row,
+    planner_rng,
+)
+from harvest.app.remote_stages import RemoteStages
 from harvest.bridge.bus import Bus
 from harvest.bridge.camera_node import ZenohCamera
 from harvest.recordings.foxglove_views import FoxgloveViews
@@ -24,6 +31,10 @@ class RunConfig:
     seed: int = 0                                      # seeds the planner's random choices
     record: str = ""                                   # "" = sessions/run-<time>.mcap
     camera_timeout_s: float = 10.0
+    # "local": perception and mapping in this process on the frames a streaming camera node sends;
+    # "remote": the scan through a triggered camera, perception and mapping nodes (`harvest node ...`).
+    stages: str = "local"
+    stage_timeout_s: float = 30.0                      # a remote stage's answer per frame
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
 
@@ -46,13 +57,22 @@ class RunReport:
 
 
 def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] = lambda line: None) -> RunReport:
+    if config.stages not in ("local", "remote"):
+        raise ValueError(f"RunConfig.stages: 'local' or 'remote', got {config.stages!r}")
     t0 = time.perf_counter()
     record = config.record or str(Path("sessions") / f"run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     with McapRecorder(record, robot=config.pipeline.robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
             Bus.open(zenoh_conf, recorder=recorder) as bus:
-        camera = ZenohCamera(bus, config.pipeline.robot, config.camera_timeout_s)
-        pipeline = HarvestPipeline(bus, camera.capture, np.random.default_rng(config.seed), config.pipeline,
-                                   publish_frames=False)
+        robot = config.pipeline.robot
+        if config.stages == "remote":
+            remote = RemoteStages(bus, robot, config.stage_timeout_s)
+            pipeline = HarvestPipeline(bus, None, planner_rng(config.seed), config.pipeline, publish_frames=False,
+                                       scanner=remote)
+        else:
+            remote = None
+            camera = ZenohCamera(bus, robot, config.camera_timeout_s)
+            pipeline = HarvestPipeline(bus, camera.capture, planner_rng(config.seed), config.pipeline,
+                                       publish_frames=False)
         stopped = ""
         try:
             scan, outcomes = harvest_row(pipeline, config.row_x_range_m, config.fruit, progress)
@@ -60,4 +80,6 @@ def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] =
             scan, outcomes, stopped = stop.scan, stop.outcomes, str(stop)
         finally:
             pipeline.close()
+            if remote is not None:
+                remote.close()
     return RunReport(record, scan, tuple(outcomes), time.perf_counter() - t0, stopped)

@@ -1,5 +1,5 @@
-"""Cameras on Zenoh: a simulated camera node that streams frames from where the platform is, and the
-client side that waits for the first frame taken after the platform came to rest."""
+"""Cameras on Zenoh: a simulated camera node (streaming, or triggered by capture requests), and the client
+side that waits for the first streamed frame taken after the platform came to rest."""
 from __future__ import annotations
 
 import logging
@@ -9,29 +9,72 @@ import time
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus, TransportTimeout
 from harvest.control.types import JointState
-from harvest.perception.types import RgbdFrame
+from harvest.core.header import Header
+from harvest.perception.types import CaptureReply, CaptureRequest, RgbdFrame
 
 log = logging.getLogger(__name__)
 
 
+#: A triggered camera refuses a capture when the measured rail position is farther than this from where
+#: the commander expects it (the platform not yet there): the same 1 cm as ZenohCamera's check.
+POSITION_TOLERANCE_M = 0.01
+
+
 class SimCameraNode:
-    """Publishes ``world.capture`` frames at ``rate_hz`` from the rail position it hears on the rail state."""
+    """A simulated platform camera on Zenoh, streaming or triggered.
+
+    Streaming (``trigger=False``): publishes ``world.capture`` frames at ``rate_hz`` from the rail position
+    it hears on the rail state. Triggered: serves ``camera/capture``; each CaptureRequest gets one frame,
+    published on the frame key, rendered at the requested camera x once the measured rail position agrees
+    within ``POSITION_TOLERANCE_M`` (as the demo's in-process camera renders where the commander stands
+    the platform), and a CaptureReply naming its stamp. Triggered frames are the scan's frames only, so a
+    perception node downstream fuses no frame taken on the move.
+    """
 
     def __init__(self, bus: Bus, world, camera_offset_x_m: float, robot: str = keys.DEFAULT_ROBOT,
-                 rate_hz: float = 4.0):
+                 rate_hz: float = 4.0, trigger: bool = False, state_timeout_s: float = 5.0):
         self.bus = bus
         self.world = world
         self.offset = camera_offset_x_m
         self.key = keys.rgbd_frame(robot)
         self.rate_hz = rate_hz
+        self.state_timeout_s = state_timeout_s
         self._rail: float | None = None
+        self._rail_seen = threading.Condition()
+        self._capture_lock = threading.Lock()     # one frame at a time: the world's noise draws stay in order
         self._stop = threading.Event()
         self._sub = bus.subscribe(keys.rail(robot).state, self._on_rail)
-        self._thread = threading.Thread(target=self._loop, name="sim-camera", daemon=True)
-        self._thread.start()
+        self._service = bus.serve(keys.camera_capture(robot), self._on_capture, on_bad_request=self._refuse) \
+            if trigger else None
+        self._thread = None if trigger else threading.Thread(target=self._loop, name="sim-camera", daemon=True)
+        if self._thread is not None:
+            self._thread.start()
 
     def _on_rail(self, state: JointState) -> None:
-        self._rail = float(state.position[0])
+        with self._rail_seen:
+            self._rail = float(state.position[0])
+            self._rail_seen.notify_all()
+
+    def _refuse(self, problem: str) -> CaptureReply:
+        return CaptureReply(Header(time.time_ns(), "world"), False, 0, 0.0, f"bad request: {problem}")
+
+    def _on_capture(self, request: CaptureRequest) -> CaptureReply:
+        with self._rail_seen:
+            self._rail_seen.wait_for(lambda: self._rail is not None, self.state_timeout_s)
+            rail = self._rail
+        if rail is None:
+            return CaptureReply(Header(time.time_ns(), "world"), False, 0, request.camera_x,
+                                f"no rail state heard in {self.state_timeout_s:.0f} s: camera pose unknown")
+        here = rail + self.offset
+        if abs(here - request.camera_x) > POSITION_TOLERANCE_M:
+            return CaptureReply(Header(time.time_ns(), "world"), False, 0, here,
+                                f"camera at x={here:.3f} m, asked for x={request.camera_x:.3f} m "
+                                f"(tolerance {POSITION_TOLERANCE_M} m)")
+        with self._capture_lock:
+            stamp = max(time.time_ns(), request.header.stamp_ns)
+            frame = self.world.capture(request.camera_x, stamp)
+            self.bus.publish(self.key, frame)
+        return CaptureReply(Header(time.time_ns(), "world"), True, frame.header.stamp_ns, request.camera_x, "")
 
     def _loop(self) -> None:
         while not self._stop.wait(1.0 / self.rate_hz):
@@ -45,7 +88,10 @@ class SimCameraNode:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5.0)
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self._service is not None:
+            self._service.close()
         self._sub.close()
 
 

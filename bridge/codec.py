@@ -157,6 +157,8 @@ def message_diff(a: Any, b: Any, path: str = "") -> str | None:
 
 MESSAGE_TYPES: tuple[type, ...] = (
     perception_types.CameraModel,
+    perception_types.CaptureRequest,
+    perception_types.CaptureReply,
     perception_types.RgbdFrame,
     perception_types.StereoFrame,
     perception_types.LabelledCloud,

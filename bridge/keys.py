@@ -29,12 +29,19 @@ from harvest.control.types import (
     JointTrajectory,
 )
 from harvest.mapping.types import ObstacleMap
-from harvest.perception.types import CameraModel, LabelledCloud, RgbdFrame, StereoFrame
+from harvest.perception.types import (
+    CameraModel,
+    CaptureReply,
+    CaptureRequest,
+    LabelledCloud,
+    RgbdFrame,
+    StereoFrame,
+)
 from harvest.planning.types import GoalConfiguration, HarvestTarget, PlanResult
 
 __all__ = [
     "PREFIX", "DEFAULT_ROBOT", "CONTROLLERS", "UnknownKey", "TopicTypeError", "ControllerKeys", "key",
-    "camera_model", "rgbd_frame", "stereo_frame", "labelled_cloud", "obstacle_map", "target", "goal", "plan",
+    "camera_model", "rgbd_frame", "camera_capture", "stereo_frame", "labelled_cloud", "obstacle_map", "target", "goal", "plan",
     "controller", "arm", "rail", "estop", "estop_reset", "heartbeat", "channel_type", "check_type", "parse", "known_keys",
     "robot_wildcard", "commander_token", "commander_tokens", "controller_token",
 ]
@@ -47,6 +54,8 @@ CONTROLLERS = ("arm", "rail")
 CAMERA_MODEL_TOPIC = "camera/camera_model"
 RGBD_FRAME_TOPIC = "camera/rgbd_frame"
 STEREO_FRAME_TOPIC = "camera/stereo_frame"
+CAMERA_CAPTURE_TOPIC = "camera/capture"        # queryable of a triggered camera: CaptureRequest in
+CAMERA_CAPTURE_REPLY_TOPIC = "camera/capture/reply"  # where its CaptureReply is recorded
 LABELLED_CLOUD_TOPIC = "perception/labelled_cloud"
 OBSTACLE_MAP_TOPIC = "mapping/obstacle_map"
 TARGET_TOPIC = "planning/target"
@@ -81,6 +90,8 @@ TOPIC_TYPES: dict[str, type] = {
     CAMERA_MODEL_TOPIC: CameraModel,
     RGBD_FRAME_TOPIC: RgbdFrame,
     STEREO_FRAME_TOPIC: StereoFrame,
+    CAMERA_CAPTURE_TOPIC: CaptureRequest,
+    CAMERA_CAPTURE_REPLY_TOPIC: CaptureReply,
     LABELLED_CLOUD_TOPIC: LabelledCloud,
     OBSTACLE_MAP_TOPIC: ObstacleMap,
     TARGET_TOPIC: HarvestTarget,
@@ -140,6 +151,10 @@ def rgbd_frame(robot: str = DEFAULT_ROBOT) -> str:
 
 def stereo_frame(robot: str = DEFAULT_ROBOT) -> str:
     return key(STEREO_FRAME_TOPIC, robot)
+
+
+def camera_capture(robot: str = DEFAULT_ROBOT) -> str:
+    return key(CAMERA_CAPTURE_TOPIC, robot)
 
 
 def labelled_cloud(robot: str = DEFAULT_ROBOT) -> str:

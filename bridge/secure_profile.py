@@ -7,7 +7,8 @@ Roles (each a set of common names; ``harvest keys init`` writes the files):
   controller liveliness tokens;
 * **commanders** (``planner``): send goals, cancels, heartbeats and e-stop resets, hold commander tokens;
 * **stages** (every other node but the viewers: ``camera``, ``perception``, ...): publish stage data
-  (frames, clouds, maps, targets, goals, plans, trajectories);
+  (frames, clouds, maps, targets, goals, plans, trajectories) and serve stage services (a triggered
+  camera's capture, which only commanders may ask for);
 * **viewers** (``viewer``): subscribe only;
 * everyone authenticated: subscribe to anything, and put the e-stop.
 
@@ -31,6 +32,8 @@ STAGE_KEYS = ("camera/**", "perception/**", "mapping/**", "planning/**", "contro
 #: What a commander may send: goals (queries), cancels, heartbeats, e-stop resets.
 COMMAND_QUERY_KEYS = ("control/*/goal",)
 COMMAND_PUT_KEYS = ("control/*/cancel", "control/heartbeat", "control/estop/reset", "control/*/trajectory")
+#: Stage services (queryables): a stage node serves them, a commander asks (a triggered camera's capture).
+STAGE_SERVICE_KEYS = ("camera/capture",)
 #: What the controllers publish.
 CONTROLLER_KEYS = ("control/*/state", "control/*/feedback", "control/*/result", "control/*/health")
 #: Every message kind of Zenoh 1.10's access control.
@@ -72,6 +75,8 @@ def access_control(roles: Roles) -> dict:
         rule("deliver-queries", ("query", "declare_queryable"), ["egress"], ["harvest/**"]),
         rule("estop", ("put",), ["ingress"], ["harvest/*/control/estop"]),
         rule("stage-data", ("put",), ["ingress"], _keys(STAGE_KEYS)),
+        rule("stage-services", ("declare_queryable", "reply"), ["ingress"], _keys(STAGE_SERVICE_KEYS)),
+        rule("stage-requests", ("query",), ["ingress"], _keys(STAGE_SERVICE_KEYS)),
         rule("commands", ("query",), ["ingress"], _keys(COMMAND_QUERY_KEYS)),
         rule("command-puts", ("put",), ["ingress"], _keys(COMMAND_PUT_KEYS)),
         rule("commander-tokens", ("liveliness_token",), ["ingress"], ["harvest/*/alive/commander/*"]),
@@ -86,8 +91,8 @@ def access_control(roles: Roles) -> dict:
 
     policies = [p for p in (
         policy(["subscribe", "deliver", "deliver-queries", "estop"], everyone),
-        policy(["stage-data"], [*roles.stages, *roles.commanders, *roles.controllers]),
-        policy(["commands", "command-puts", "commander-tokens"], roles.commanders),
+        policy(["stage-data", "stage-services"], [*roles.stages, *roles.commanders, *roles.controllers]),
+        policy(["commands", "stage-requests", "command-puts", "commander-tokens"], roles.commanders),
         policy(["serve-goals", "controller-reports", "controller-tokens"], roles.controllers),
     ) if p]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

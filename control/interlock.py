@@ -1,10 +1,12 @@
 """The platform interlock: the rail (and lift) move only while the arm is stowed, the arm only while the
-platform stands still. Both controllers consult one interlock object (they run in one node).
+platform stands still. Both controllers consult one interlock object when they run in one node.
 
 Stowed envelope (ASSUMPTION, documented for operators): the arm is stowed when it is not executing a goal
 and every joint is within ``stowed_tolerance`` (0.05 rad or m) of the stowed configuration (for CROPS the
 home configuration, folded back over the lift and clear of the row). The platform is still when its
-controller is not executing and every axis is slower than ``still_speed``.
+controller is not executing and every axis is slower than ``still_speed``. When the arm and the platform
+run in separate processes, each interlock sees the other controller over the bus and refuses on any doubt
+(never heard, stale); ``bridge/remote_interlock.py``.
 """
 from __future__ import annotations
 
@@ -32,6 +34,13 @@ class InterlockConfig:
                                      # controllers' standstill speed, 2e-3, at which a goal ends)
 
 
+def _doubt(controller: _Controller) -> str:
+    """Why the interlock cannot trust what it sees of ``controller`` ("" when it can): a controller in
+    another process is seen over the bus and may go stale (``bridge/remote_interlock``)."""
+    doubt = getattr(controller, "doubt", None)
+    return doubt() if doubt is not None else ""
+
+
 class PlatformInterlock:
     """Refusal reasons for goals of the arm and of the platform controller (``""``: allowed)."""
 
@@ -48,6 +57,9 @@ class PlatformInterlock:
         """"" when the arm is stowed, else why not."""
         if self.arm is None:
             return ""
+        doubt = _doubt(self.arm)
+        if doubt:
+            return doubt
         if self.arm.busy:
             return "the arm is executing a goal"
         pos, _ = self.arm.measured()
@@ -59,6 +71,9 @@ class PlatformInterlock:
     def platform_still(self) -> str:
         if self.platform is None:
             return ""
+        doubt = _doubt(self.platform)
+        if doubt:
+            return doubt
         if self.platform.busy:
             return "the platform is executing a goal"
         _, vel = self.platform.measured()

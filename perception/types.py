@@ -22,7 +22,7 @@ from harvest.core.header import (
 
 __all__ = [
     "Header", "InvalidMessage", "Label", "CameraModel", "RgbdFrame", "StereoFrame", "LabelledCloud",
-    "SensorCloud",
+    "SensorCloud", "CaptureRequest", "CaptureReply",
 ]
 
 
@@ -160,4 +160,38 @@ class SensorCloud:
         idx = check_array(self, "pixel_index", np.int64, (len(self.cloud),))
         if idx.size > 1 and np.any(np.diff(idx) <= 0):
             raise InvalidMessage("SensorCloud", "pixel_index", "must be strictly ascending (row-major order)")
+        check_type(self, "reason", str)
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureRequest:
+    """Ask a triggered camera for one frame, taken where the commander expects the camera to stand
+    (``camera_x``, world x in m); a camera that stands elsewhere refuses (CaptureReply.ok False)."""
+
+    header: Header
+    camera_x: float
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        check_finite_scalar(self, "camera_x")
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureReply:
+    """A triggered camera's answer: the stamp of the frame it published (on the frame key), or why not."""
+
+    header: Header
+    ok: bool
+    frame_stamp_ns: int       # the published frame's header stamp; 0 when not ok
+    camera_x: float           # where the frame was taken (world x, m)
+    reason: str
+
+    def __post_init__(self):
+        check_type(self, "header", Header)
+        check_type(self, "ok", bool)
+        v = self.frame_stamp_ns
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < 2**63:
+            raise InvalidMessage("CaptureReply", "frame_stamp_ns", f"must be an integer in [0, 2**63), got {v!r}")
+        object.__setattr__(self, "frame_stamp_ns", int(v))
+        check_finite_scalar(self, "camera_x")
         check_type(self, "reason", str)

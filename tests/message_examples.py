@@ -24,7 +24,15 @@ from harvest.control.types import (
 )
 from harvest.core.header import Header
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
-from harvest.perception.types import CameraModel, Label, LabelledCloud, RgbdFrame, StereoFrame
+from harvest.perception.types import (
+    CameraModel,
+    CaptureReply,
+    CaptureRequest,
+    Label,
+    LabelledCloud,
+    RgbdFrame,
+    StereoFrame,
+)
 from harvest.planning.types import GoalConfiguration, GoalStatus, HarvestTarget, PlanResult, PlanStatus
 
 ARM_JOINTS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "j8", "j9")
@@ -138,10 +146,20 @@ def controller_result(rng: np.random.Generator, goal_id: str = "goal-1",
     return ControllerResult(header(), goal_id, status, joint_state(rng), "reached the goal")
 
 
+def capture_request(rng: np.random.Generator) -> CaptureRequest:
+    return CaptureRequest(header(), float(rng.uniform(-0.5, 1.5)))
+
+
+def capture_reply(rng: np.random.Generator) -> CaptureReply:
+    return CaptureReply(header(), True, 1_700_000_000_223_456_789, float(rng.uniform(-0.5, 1.5)), "")
+
+
 BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
     CameraModel: camera_model,
     RgbdFrame: rgbd_frame,
     StereoFrame: stereo_frame,
+    CaptureRequest: capture_request,
+    CaptureReply: capture_reply,
     LabelledCloud: labelled_cloud,
     ObstacleMap: obstacle_map,
     HarvestTarget: harvest_target,

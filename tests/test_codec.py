@@ -2,6 +2,7 @@
 schema versions are carried and an unknown major is refused; the legacy JSON format still decodes."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -21,7 +22,7 @@ ALL_TYPES = codec.registered_types()
 
 def test_every_registered_type_has_an_example_and_vice_versa():
     assert set(ALL_TYPES) == set(BUILDERS)
-    assert len(ALL_TYPES) == 17
+    assert len(ALL_TYPES) == 19
 
 
 @pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
@@ -196,3 +197,34 @@ def test_legacy_json_still_round_trips(cls):
     assert codec.codec_for_channel(legacy.schema_name, "protobuf", "protobuf") is codec.codec_for(cls)
     with pytest.raises(UnknownSchema, match="cdr/ros2msg"):
         codec.codec_for_channel(legacy.schema_name, "cdr", "ros2msg")
+
+
+def test_large_arrays_are_spliced_past_the_serialiser_and_parse_to_the_same_message():
+    """Clouds and images (arrays of 64 KiB and more) are written without protobuf's two extra copies; any
+    protobuf reader sees the very message protobuf's own serialiser writes."""
+    from harvest.bridge.protobuf_codec import SPLICE_MIN_BYTES
+
+    rng = np.random.default_rng(5)
+    n = 40_000
+    cloud = LabelledCloud(Header(7, "world"), rng.normal(size=(n, 3)).astype(np.float32),
+                          rng.integers(0, 255, (n, 3), dtype=np.uint8), rng.integers(0, 5, n, dtype=np.uint8),
+                          rng.integers(-1, 9, n).astype(np.int32), np.zeros(3))
+    assert cloud.points.nbytes >= SPLICE_MIN_BYTES
+    frame = example(RgbdFrame)
+    big_frame = dataclasses.replace(
+        frame, camera=dataclasses.replace(frame.camera, width=320, height=240),
+        colour=rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), depth=rng.uniform(0, 2, (240, 320)).astype(np.float32))
+    for msg in (cloud, big_frame):
+        c = codec.codec_for(type(msg))
+        spliced, plain = c.encode(msg), c.encode(msg, splice=False)
+        assert c.message_class.FromString(spliced) == c.message_class.FromString(plain)
+        assert message_diff(c.decode(spliced), msg) is None
+    with pytest.raises(CodecError, match="points"):
+        codec.codec_for(LabelledCloud).encode(_with_object_points(cloud))
+
+
+def _with_object_points(cloud):
+    """The cloud with its points swapped for an object array behind the validator's back."""
+    bad = copy.copy(cloud)
+    object.__setattr__(bad, "points", np.empty((len(cloud), 3), dtype=object))
+    return bad

@@ -40,7 +40,7 @@ def network(tmp_path_factory):
     """keys init, then the router and the robot's controllers in child processes."""
     directory = tmp_path_factory.mktemp("keys")
     port = _free_port()
-    assert main(["keys", "init", str(directory), "--nodes", "robot,planner,viewer", "--hosts", "127.0.0.1",
+    assert main(["keys", "init", str(directory), "--nodes", "robot,planner,viewer,camera", "--hosts", "127.0.0.1",
                  "--port", str(port), "--json"]) == 0
     router = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "router", "--zenoh-config",
                                str(directory / "router.json5")], stdout=subprocess.PIPE, text=True,
@@ -48,10 +48,14 @@ def network(tmp_path_factory):
     assert "router" in json.loads(router.stdout.readline())
     robot = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "controllers", "--zenoh-config",
                               str(directory / "robot.json5")], stdin=subprocess.DEVNULL)
+    camera = subprocess.Popen([sys.executable, "-m", "harvest.app.cli", "node", "camera", "--zenoh-config",
+                               str(directory / "camera.json5")], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                              text=True)
     try:
+        assert json.loads(camera.stdout.readline())["ready"] is True
         yield directory, port
     finally:
-        for proc in (robot, router):
+        for proc in (camera, robot, router):
             proc.terminate()
             proc.wait(timeout=15)
 
@@ -101,6 +105,30 @@ def test_a_viewers_goal_never_reaches_the_controller_and_nothing_moves(network):
         time.sleep(0.5)
         assert abs(rail.wait_for_state(5).position[0] - here[0]) < 1e-4
         viewer.close()
+
+
+def test_a_stage_node_serves_the_planner_and_refuses_nobody_else_by_itself(network):
+    """The camera (a stage identity) serves captures; the planner's request is answered, a viewer's never
+    reaches it (the router's access control), so the viewer triggers nothing."""
+    from harvest.bridge.bus import TransportTimeout
+    from harvest.perception.types import CaptureRequest
+
+    directory, _ = network
+    with _session(directory, "planner") as bus:
+        rail = ControllerClient(bus, "rail", Commander(bus, name="planner-cam"))
+        camera_x = float(rail.wait_for_state(WAIT_S).position[0]) + 0.5     # the camera's offset on the rail
+        frames = []
+        bus.subscribe(keys.rgbd_frame(), frames.append)
+        reply = bus.request(keys.camera_capture(), CaptureRequest(Header(time.time_ns(), "world"), camera_x), WAIT_S)
+        assert reply.ok, reply.reason
+        deadline = time.monotonic() + WAIT_S
+        while not frames and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert frames and frames[-1].header.stamp_ns == reply.frame_stamp_ns
+        rail.commander.close()
+    with _session(directory, "viewer") as bus:
+        with pytest.raises(TransportTimeout, match="no queryable answered"):
+            bus.request(keys.camera_capture(), CaptureRequest(Header(time.time_ns(), "world"), camera_x), 3.0)
 
 
 def test_any_node_may_stop_the_robot_but_only_the_planner_resets(network):
