@@ -242,6 +242,8 @@ class Bus:
         self.bad_requests = 0     # requests refused before their handler (too large, undecodable)
         self._drops: collections.Counter[tuple[str, str]] = collections.Counter()
         self._drops_lock = threading.Lock()
+        self._received: collections.Counter[str] = collections.Counter()    # samples and queries that arrived
+        self._delivered: collections.Counter[str] = collections.Counter()   # handed to a callback or handler
 
     @classmethod
     def open(cls, config: zenoh.Config | None = None, *, recorder: MessageSink | None = None) -> "Bus":
@@ -283,7 +285,21 @@ class Bus:
             self._drops[(key, reason)] += 1
             n = self._drops[(key, reason)]
         if problem and (n <= _LOG_FIRST_DROPS or n % _LOG_EVERY_DROPS == 0):
-            log.error("dropped %s #%d on %s: %s", reason, n, key, problem)
+            log.warning("dropped %s #%d on %s: %s", reason, n, key, problem)
+
+    def _count(self, counter: "collections.Counter[str]", key: str) -> None:
+        with self._drops_lock:
+            counter[key] += 1
+
+    def received(self, key: str | None = None) -> int:
+        """Samples and queries that arrived (on ``key``, or on every key): each is either delivered or dropped."""
+        with self._drops_lock:
+            return self._received[key] if key is not None else sum(self._received.values())
+
+    def delivered(self, key: str | None = None) -> int:
+        """Samples handed to a subscriber's callback and queries to a handler (on ``key``, or on every key)."""
+        with self._drops_lock:
+            return self._delivered[key] if key is not None else sum(self._delivered.values())
 
     def drops(self) -> dict[str, dict[str, int]]:
         """Received messages not delivered, by reason then key: ``{"undecodable": {key: n}, ...}``.
@@ -369,6 +385,8 @@ class Bus:
             except Exception:  # never let a user callback kill Zenoh's thread
                 self._dropped(sample_key, "callback_error")
                 log.exception("subscriber callback for %s raised", sample_key)
+                return
+            self._count(self._delivered, sample_key)
 
         depth = qos_for(key).latest_depth if "*" not in key else 0
         latest = (_LatestOnly(key, depth, deliver, lambda: self._dropped(key, "superseded"))
@@ -376,6 +394,7 @@ class Bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
+                self._count(self._received, str(sample.key_expr))
                 latest.push(sample) if latest is not None else deliver(sample)
             except Exception:  # nothing may escape into Zenoh's thread
                 log.exception("subscriber for %s failed", key)
@@ -422,6 +441,12 @@ class Bus:
                 schema_name = codec_mod.schema_name_for(channel_type(key))
             except UnknownKey:
                 raise _ForeignEncoding(f"{key}: encoding {encoding} names no harvest schema") from None
+        try:   # a stack key carries one type: refuse another schema before spending a decode on it
+            expected = codec_mod.schema_name_for(channel_type(key))
+        except UnknownKey:
+            expected = None
+        if expected is not None and schema_name != expected:
+            raise TopicTypeError(key, channel_type(key).__name__, schema_name)
         msg = codec_mod.decode(schema_name, data)
         check_type(key, msg)
         return schema_name, data, msg
@@ -454,6 +479,7 @@ class Bus:
                 if self._closed:
                     return
                 query_key = str(query.key_expr)
+                self._count(self._received, query_key)
                 cap = max_payload_bytes if max_payload_bytes is not None else qos_for(query_key).max_bytes
                 if query.payload is not None and len(query.payload) > cap:
                     refuse(query, query_key, "oversize", f"payload of {len(query.payload)} bytes (at most {cap})")
@@ -465,6 +491,7 @@ class Bus:
                     refuse(query, query_key, self._drop_reason(exc), str(exc))
                     return
                 self._record(query_key, schema_name, data, request, _attachment_id(query.attachment))
+                self._count(self._delivered, query_key)
                 try:
                     reply = handler(request)
                     reply_codec = codec_mod.codec_for(type(reply))

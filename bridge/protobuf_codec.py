@@ -295,10 +295,44 @@ def _read_array(message: Message, path: str) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class _Struct:
-    """A compiled dataclass <-> message converter."""
+    """A compiled dataclass <-> message converter; ``fields``: (name, put, is_array) of each field."""
 
     fill: Callable[[Any, Message, str], None]
     build: Callable[[Message, str], Any]
+    fields: tuple[tuple[str, Any, bool], ...] = ()
+
+
+#: Arrays at least this large (bytes) in a message's own fields are written straight after the rest of the
+#: message (their wire bytes spliced on) instead of through protobuf's serialiser, which would copy them
+#: twice more; the bytes are the same message to any protobuf reader (fields may come in any order).
+SPLICE_MIN_BYTES = 64 * 1024
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _array_wire(number: int, value: Any, path: str) -> list:
+    """The wire form of field ``number`` holding ``harvest.core.Array`` ``value``: header bytes, then the
+    array's own buffer (a memoryview: copied once, by the final join)."""
+    if not isinstance(value, np.ndarray):
+        raise Bad(path, f"must be a numpy array, got {type(value).__name__}")
+    if value.dtype.kind not in _ALLOWED_DTYPE_KINDS or value.dtype.fields is not None:
+        raise Bad(path, f"dtype {value.dtype} cannot be encoded (numeric dtypes only)")
+    contiguous = np.ascontiguousarray(value, dtype=value.dtype.newbyteorder("<"))
+    name = value.dtype.name.encode("ascii")
+    dims = b"".join(_varint(d) for d in value.shape)
+    head = b"\x0a" + _varint(len(name)) + name            # 1: dtype
+    if dims:
+        head += b"\x12" + _varint(len(dims)) + dims       # 2: shape, packed
+    head += b"\x1a" + _varint(contiguous.nbytes)          # 3: data
+    body = len(head) + contiguous.nbytes
+    return [_varint((number << 3) | 2) + _varint(body) + head, memoryview(contiguous).cast("B")]
 
 
 class _Compiler:
@@ -345,7 +379,8 @@ class _Compiler:
                 raise Bad(path or cls.__name__,
                           f"{cls.__name__} rejected the payload: {type(exc).__name__}: {exc}") from exc
 
-        converter = _Struct(fill, build)
+        is_array = [hint is np.ndarray or typing.get_origin(hint) is np.ndarray for _, hint in fields]
+        converter = _Struct(fill, build, tuple(zip(names, puts, is_array)))
         self.structs[cls] = converter
         return converter
 
@@ -409,7 +444,7 @@ _COMPILER = _Compiler()
 class ProtobufCodec:
     """Encode/decode one message type as protobuf; carries its MCAP schema (a FileDescriptorSet)."""
 
-    __slots__ = ("type", "schema_name", "version", "schema_data", "message_class", "_struct")
+    __slots__ = ("type", "schema_name", "version", "schema_data", "message_class", "_struct", "_numbers")
 
     message_encoding = MESSAGE_ENCODING
     schema_encoding = SCHEMA_ENCODING
@@ -421,18 +456,36 @@ class ProtobufCodec:
         self.schema_data = _SCHEMAS.file_descriptor_set(self.schema_name).SerializeToString()
         self.message_class = _SCHEMAS.message_class(self.schema_name)
         self._struct = _COMPILER.struct(cls)
+        by_name = self.message_class.DESCRIPTOR.fields_by_name
+        self._numbers = {name: by_name[name].number for name, _, is_array in self._struct.fields if is_array}
 
     def __repr__(self) -> str:
         return f"ProtobufCodec({self.schema_name} v{self.version[0]}.{self.version[1]})"
 
-    def encode(self, msg: Any) -> bytes:
-        """Protobuf bytes of ``msg``; raises CodecError if ``msg`` is not this codec's type."""
+    def encode(self, msg: Any, *, splice: bool = True) -> bytes:
+        """Protobuf bytes of ``msg``; raises CodecError if ``msg`` is not this codec's type.
+
+        ``splice``: large arrays of the message's own fields are written past protobuf's serialiser
+        (SPLICE_MIN_BYTES); the result parses to the same message as without.
+        """
         message = self.message_class()
+        big = [name for name in self._numbers
+               if splice and isinstance(getattr(msg, name, None), np.ndarray)
+               and getattr(msg, name).nbytes >= SPLICE_MIN_BYTES] if type(msg) is self.type else []
         try:
-            self._struct.fill(msg, message, "")
+            if not big:
+                self._struct.fill(msg, message, "")
+                return message.SerializeToString()
+            message.schema_major, message.schema_minor = self.version
+            tail: list = []
+            for name, put, _ in self._struct.fields:
+                if name in big:
+                    tail += _array_wire(self._numbers[name], getattr(msg, name), name)
+                else:
+                    put(getattr(msg, name), message, name)
         except Bad as bad:
             raise CodecError(self.schema_name, bad.path, bad.problem) from None
-        return message.SerializeToString()
+        return b"".join([message.SerializeToString(), *tail])
 
     def decode(self, data: bytes | bytearray | memoryview) -> Any:
         """The message ``data`` encodes, fully validated; raises CodecError (UnsupportedVersion) or InvalidMessage."""
