@@ -1,0 +1,48 @@
+"""The Foxglove extension (tools/foxglove-extension): built with Foxglove's own tooling, its converters run
+in node on the reference session as Foxglove decodes it (protobufjs from the file's descriptors), and the
+PointCloud and RawImage they make hold exactly the points, colours, labels and pixels of our decode."""
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from harvest.bridge import keys
+from harvest.recordings.reader import read_messages
+
+from reference_sessions import DEMO_REFERENCE
+
+EXTENSION = Path(__file__).resolve().parents[1] / "tools" / "foxglove-extension"
+
+
+def _npm(*args: str) -> None:
+    npm = shutil.which("npm")
+    assert npm is not None, "npm is needed for the Foxglove extension (node 18+)"
+    done = subprocess.run([npm, *args], cwd=EXTENSION, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, f"npm {' '.join(args)}: {done.stdout[-2000:]}{done.stderr[-2000:]}"
+
+
+def test_the_extension_draws_the_reference_clouds_and_images_as_recorded():
+    if not (EXTENSION / "node_modules" / ".package-lock.json").exists():
+        _npm("ci", "--no-audit", "--no-fund")
+    _npm("run", "build")
+    done = subprocess.run(["node", "test/convert.test.mjs", str(DEMO_REFERENCE)], cwd=EXTENSION,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+
+    cloud = next(m for _, _, m in read_messages(DEMO_REFERENCE, topics=[keys.labelled_cloud()]))
+    frame = next(m for _, _, m in read_messages(DEMO_REFERENCE, topics=[keys.rgbd_frame()]))
+    c = out["cloud"]
+    assert c["count"] == len(cloud) and c["frame_id"] == cloud.header.frame_id
+    assert c["stamp"] == [cloud.header.stamp_ns // 10**9, cloud.header.stamp_ns % 10**9]
+    assert np.allclose(c["first"], cloud.points[0].astype(np.float32), atol=0, rtol=0)
+    assert c["first_rgb"] == cloud.colours[0].tolist()
+    assert c["label_sum"] == int(cloud.labels.astype(np.int64).sum())
+    assert c["last_instance"] == int(cloud.instances[-1])
+    i = out["image"]
+    assert (i["width"], i["height"]) == (frame.camera.width, frame.camera.height)
+    assert i["frame_id"] == frame.header.frame_id
+    assert i["first_rgb"] == frame.colour[0, 0].tolist()
+    assert i["byte_sum"] == int(frame.colour.astype(np.int64).sum())
