@@ -15,6 +15,7 @@ from __future__ import annotations
 import collections
 import itertools
 import logging
+import queue
 import threading
 import time
 import uuid
@@ -179,6 +180,7 @@ class _LatestOnly:
 
     Zenoh's thread only appends to a bounded deque, so a slow callback can never hold the session (or,
     through it, a publisher) back; what it has not taken yet is replaced by newer samples and counted.
+    The worker sleeps on a C-level SimpleQueue, woken once per burst (a Condition costs ~40 µs a wake-up).
     """
 
     def __init__(self, name: str, depth: int, deliver: Callable[[zenoh.Sample], None],
@@ -187,33 +189,40 @@ class _LatestOnly:
         self._depth = depth
         self._deliver = deliver
         self._on_dropped = on_dropped
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
+        self._wake: queue.SimpleQueue = queue.SimpleQueue()
+        self._idle = True            # the worker waits on _wake (set under _lock)
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"latest:{name}", daemon=True)
         self._thread.start()
 
     def push(self, sample: zenoh.Sample) -> None:
-        with self._cond:
+        with self._lock:
             if len(self._queue) >= self._depth:
                 self._queue.popleft()
                 self._on_dropped()
             self._queue.append(sample)
-            self._cond.notify()
+            wake, self._idle = self._idle, False
+        if wake:
+            self._wake.put(None)
 
     def _run(self) -> None:
         while True:
-            with self._cond:
-                while not self._queue and not self._closed:
-                    self._cond.wait()
-                if self._closed:
-                    return
-                sample = self._queue.popleft()
-            self._deliver(sample)
+            self._wake.get()
+            while True:
+                with self._lock:
+                    if self._closed:
+                        return
+                    if not self._queue:
+                        self._idle = True
+                        break
+                    sample = self._queue.popleft()
+                self._deliver(sample)
 
     def close(self) -> None:
-        with self._cond:
+        with self._lock:
             self._closed = True
-            self._cond.notify()
+        self._wake.put(None)
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=5.0)
 

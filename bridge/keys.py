@@ -14,6 +14,7 @@ e-stop, heartbeat) are reliable at the highest priority (:func:`is_stream`, :fun
 """
 from __future__ import annotations
 
+import functools
 import re
 from typing import NamedTuple
 
@@ -237,7 +238,14 @@ def rail(robot: str = DEFAULT_ROBOT) -> ControllerKeys:
 
 def parse(key_expr: str) -> tuple[str, str]:
     """(robot, robot-relative topic) of a concrete stack key; raises UnknownKey otherwise."""
-    parts = key_expr.split("/", 2) if isinstance(key_expr, str) else []
+    if not isinstance(key_expr, str):
+        raise UnknownKey(str(key_expr), f"not of the form {PREFIX}/<robot>/<stage>/<topic>")
+    return _parse(key_expr)
+
+
+@functools.lru_cache(maxsize=4096)   # every sample's key is parsed a few times on its way: once is enough
+def _parse(key_expr: str) -> tuple[str, str]:
+    parts = key_expr.split("/", 2)
     if len(parts) != 3 or parts[0] != PREFIX:
         raise UnknownKey(str(key_expr), f"not of the form {PREFIX}/<robot>/<stage>/<topic>")
     robot, topic = parts[1], parts[2]

@@ -415,13 +415,34 @@ class _Compiler:
             def get(message, path):
                 return tuple(decode_item(m, f"{path}[{i}]") for i, m in enumerate(getattr(message, name)))
         elif repeated:
+            strings = hint is str
+            identity = hint in (str, bytes, int, bool)   # upb's own parse already gave these their type
+
             def put(value, message, path):
                 if not isinstance(value, (tuple, list)):
                     raise Bad(path, f"must be a tuple, got {type(value).__name__}")
-                getattr(message, name).extend([encode_item(v, None, f"{path}[{i}]") for i, v in enumerate(value)])
+                try:
+                    if strings:   # every item a str and valid UTF-8: one C-speed join and encode
+                        "\x00".join(value).encode("utf-8")
+                        items = value
+                    else:
+                        items = [encode_item(v, None, path) for v in value]
+                except (Bad, TypeError, UnicodeEncodeError):
+                    for i, v in enumerate(value):   # again, item by item, to name the one that is wrong
+                        encode_item(v, None, f"{path}[{i}]")
+                    raise
+                getattr(message, name).extend(items)
 
             def get(message, path):
-                return tuple(decode_item(v, f"{path}[{i}]") for i, v in enumerate(getattr(message, name)))
+                values = getattr(message, name)
+                if identity:
+                    return tuple(values)
+                try:
+                    return tuple(decode_item(v, path) for v in values)
+                except Bad:
+                    for i, v in enumerate(values):
+                        decode_item(v, f"{path}[{i}]")
+                    raise
         elif is_message:
             def put(value, message, path):
                 encode_item(value, getattr(message, name), path)

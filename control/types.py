@@ -28,7 +28,7 @@ def check_commander(owner, field: str = "commander") -> str:
 
 def _check_names(owner, field="joint_names") -> tuple[str, ...]:
     names = tuple(getattr(owner, field))
-    if not names or not all(isinstance(n, str) and n for n in names):
+    if not names or set(map(type, names)) != {str} or "" in names:   # C-speed: names ride on every state
         raise InvalidMessage(type(owner).__name__, field, "must be a non-empty tuple of non-empty strings")
     if len(set(names)) != len(names):
         raise InvalidMessage(type(owner).__name__, field, f"duplicate names in {names}")

@@ -64,7 +64,7 @@ def check_array(
     if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
         want = "×".join("N" if s is None else str(s) for s in shape)
         raise InvalidMessage(name, field, f"shape must be ({want}), got {value.shape}")
-    if finite and value.dtype.kind == "f":
+    if finite and value.dtype.kind == "f" and not np.isfinite(value).all():
         bad = int(np.count_nonzero(~np.isfinite(value)))
         if bad:
             raise InvalidMessage(name, field, f"{bad} non-finite values (NaN or inf)")

@@ -2,8 +2,11 @@
 
 A child process (``python -m harvest.experiments.bench_bridge echo``) answers; this process measures:
 
-* ``small_one_way_us``: a ~1 KB JointState on a state key (stream QoS) to the child, decoded, encoded and
-  sent back on another; half the round trip (one way = RTT / 2, as zenoh's own z_ping reports);
+* ``small_one_way_us``: a ~1 KB ControllerResult on a result key (command QoS: reliable, express, delivered
+  on Zenoh's thread) to the child, decoded, encoded and sent back on another; half the round trip (one way
+  = RTT / 2, as zenoh's own z_ping reports);
+* ``stream_small_one_way_us``: the same with a ~1 KB JointState on state keys (stream QoS: drop-oldest, each
+  subscription's callback on its own thread, so a slow one never holds the session);
 * ``cloud_300k_per_s``: 300k-point LabelledClouds published back to back by the child (encoded each time)
   and decoded here, messages per second at the receiver;
 * ``cloud_300k_codec_ms``: encode and decode of one such cloud, in process (medians);
@@ -42,8 +45,27 @@ def _keys():
     return arm.state, rail.state, keys.labelled_cloud(ROBOT), arm.goal
 
 
-def small_state():
-    """A JointState whose encoding is at least SMALL_BYTES."""
+def _command_keys():
+    from harvest.bridge import keys
+
+    return keys.arm(ROBOT).result, keys.rail(ROBOT).result
+
+
+def small_result():
+    """A ControllerResult whose encoding is at least SMALL_BYTES (its final state has enough joints)."""
+    from harvest.bridge.codec import codec_for
+    from harvest.control.types import ControllerResult, ControllerStatus
+
+    state = small_state(SMALL_BYTES - 120)
+    msg = ControllerResult(state.header, "arm-0123456789abcdef", ControllerStatus.SUCCEEDED, state, "")
+    while len(codec_for(ControllerResult).encode(msg)) < SMALL_BYTES:
+        state = small_state(len(codec_for(ControllerResult).encode(msg)) + 40)
+        msg = ControllerResult(state.header, "arm-0123456789abcdef", ControllerStatus.SUCCEEDED, state, "")
+    return msg
+
+
+def small_state(at_least: int = SMALL_BYTES):
+    """A JointState whose encoding is at least ``at_least`` bytes."""
     from harvest.bridge.codec import codec_for
     from harvest.control.types import JointState
     from harvest.core.header import Header
@@ -52,7 +74,7 @@ def small_state():
     while True:
         names = tuple(f"joint_{i:02d}" for i in range(n))
         msg = JointState(Header(time.time_ns(), "base"), names, np.linspace(-1, 1, n), np.zeros(n))
-        if len(codec_for(JointState).encode(msg)) >= SMALL_BYTES:
+        if len(codec_for(JointState).encode(msg)) >= at_least:
             return msg
         n += 1
 
@@ -93,6 +115,8 @@ def echo(args: argparse.Namespace) -> int:
     with Bus.open(conf) as bus:
         session = bus.session
         bus.subscribe(ping, lambda msg: bus.publish(pong, msg))
+        cmd_ping, cmd_pong = _command_keys()
+        bus.subscribe(cmd_ping, lambda msg: bus.publish(cmd_pong, msg))
         raw_pong = session.declare_publisher(RAW_PONG, express=True)
         session.declare_subscriber(RAW_PING, lambda s: raw_pong.put(s.payload.to_bytes()))
         state = small_state()
@@ -169,22 +193,23 @@ def _pingpong(send, echoed: threading.Event, n: int, warmup: int, timeout_s: flo
     return out
 
 
-def _small(bus, session, n: int) -> tuple[list[float], list[float]]:
-    """One-way µs (RTT/2) for ours and raw."""
+def _small(bus, session, n: int) -> dict[str, list[float]]:
+    """One-way µs (RTT/2): ours on command keys, ours on stream keys, raw zenoh with the same bytes."""
     from harvest.bridge.codec import codec_for
 
-    ping, pong, _, _ = _keys()
-    msg = small_state()
+    msg = small_result()
     raw = os.urandom(len(codec_for(type(msg)).encode(msg)))
     got = threading.Event()
-    bus.subscribe(pong, lambda m: got.set())
     session.declare_subscriber(RAW_PONG, lambda s: got.set())
     raw_pub = session.declare_publisher(RAW_PING, express=True)
-    bus.wait_for_subscribers(ping, 10.0)
-    time.sleep(0.3)
-    ours = _pingpong(lambda: bus.publish(ping, msg), got, n, 50)
-    theirs = _pingpong(lambda: raw_pub.put(raw), got, n, 50)
-    return [v / 2 for v in ours], [v / 2 for v in theirs]
+    out = {}
+    for kind, (ping, pong), m in (("command", _command_keys(), msg), ("stream", _keys()[:2], small_state())):
+        bus.subscribe(pong, lambda _m: got.set())
+        bus.wait_for_subscribers(ping, 10.0)
+        time.sleep(0.3)
+        out[kind] = [v / 2 for v in _pingpong(lambda: bus.publish(ping, m), got, n, 50)]
+    out["raw"] = [v / 2 for v in _pingpong(lambda: raw_pub.put(raw), got, n, 50)]
+    return out
 
 
 def _clouds(bus, session, n: int) -> tuple[float, float]:
@@ -293,12 +318,13 @@ def run_bench(args, progress=lambda line: None) -> dict:
         tls = _network(tmp, args, progress)
     progress("codec: 300k-point cloud encode and decode")
     codec = _codec_ms(args.codec_runs)
-    ours_small, raw_small = plain["small"]
-    tls_ours, tls_raw = tls["small"]
+    ours_small, stream_small, raw_small = (plain["small"][k] for k in ("command", "stream", "raw"))
+    tls_ours, tls_raw = tls["small"]["command"], tls["small"]["raw"]
     ours_rate, raw_rate = plain["clouds"]
     ours_goal, raw_goal = plain["goals"]
     out = {
         "small_one_way_us": _stats(ours_small),
+        "stream_small_one_way_us": _stats(stream_small),
         "cloud_300k_per_s": round(ours_rate, 1),
         "cloud_300k_codec_ms": codec,
         "goal_roundtrip_ms": _stats(ours_goal, 2),
@@ -306,9 +332,11 @@ def run_bench(args, progress=lambda line: None) -> dict:
         "raw_zenoh": {"small_one_way_us": _stats(raw_small), "cloud_300k_per_s": round(raw_rate, 1),
                       "goal_roundtrip_ms": _stats(raw_goal, 2), "tls": {"small_one_way_us": _stats(tls_raw)}},
         "ratio": {"small_one_way_p50_ours_over_raw": round(float(np.median(ours_small) / np.median(raw_small)), 2),
+                  "stream_small_one_way_p50_ours_over_raw": round(float(np.median(stream_small) /
+                                                                        np.median(raw_small)), 2),
                   "cloud_per_s_ours_over_raw": round(ours_rate / raw_rate, 2),
                   "tls_over_plain_small_p50": round(float(np.median(tls_ours) / np.median(ours_small)), 2)},
-        "sizes_bytes": {"small": len(_small_bytes()), "cloud_300k": codec["bytes"], "goal": _goal_bytes()},
+        "sizes_bytes": {"small": len(_small_bytes()), "stream_small": _stream_bytes(), "cloud_300k": codec["bytes"], "goal": _goal_bytes()},
         "runs": {"pings": args.pings, "clouds": args.clouds, "goals": args.goals, "codec": args.codec_runs},
     }
     return out
@@ -317,8 +345,15 @@ def run_bench(args, progress=lambda line: None) -> dict:
 def _small_bytes() -> bytes:
     from harvest.bridge.codec import codec_for
 
-    m = small_state()
+    m = small_result()
     return codec_for(type(m)).encode(m)
+
+
+def _stream_bytes() -> int:
+    from harvest.bridge.codec import codec_for
+
+    m = small_state()
+    return len(codec_for(type(m)).encode(m))
 
 
 def _goal_bytes() -> int:

@@ -14,8 +14,9 @@ def test_bench_bridge_prints_the_public_keys_beside_raw_zenoh(capsys):
         assert set(part["tls"]["small_one_way_us"]) == {"p50", "p99"}
     assert set(out["cloud_300k_codec_ms"]) >= {"encode", "decode"}
     assert out["sizes_bytes"]["small"] >= 1024 and out["sizes_bytes"]["cloud_300k"] > 300_000 * 19
-    assert set(out["ratio"]) == {"small_one_way_p50_ours_over_raw", "cloud_per_s_ours_over_raw",
-                                 "tls_over_plain_small_p50"}
+    assert set(out["stream_small_one_way_us"]) == {"p50", "p99"}
+    assert set(out["ratio"]) == {"small_one_way_p50_ours_over_raw", "stream_small_one_way_p50_ours_over_raw",
+                                 "cloud_per_s_ours_over_raw", "tls_over_plain_small_p50"}
 
 
 def test_bench_bridge_refuses_too_few_runs(capsys):
