@@ -89,7 +89,7 @@ def cmd_controllers(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from harvest.app.run import RunConfig, run_session
+    from harvest.app.run import RunConfig, print_report, run_session
     from harvest.bridge.zenoh_config import zenoh_config_from_args
     from harvest.core.config_file import load_config_file
 
@@ -97,12 +97,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.record:
         config = dataclasses.replace(config, record=args.record)
     say = (lambda line: None) if args.json else (lambda line: print(line, flush=True))
-    report = run_session(config, zenoh_config_from_args(args), progress=say)
-    summary = report.summary
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print(f"{summary['executed']}/{summary['fruit_total']} fruit executed; recorded: {summary['record']}")
+    print_report(run_session(config, zenoh_config_from_args(args), progress=say), args.json)
     return 0
 
 

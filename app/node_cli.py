@@ -91,7 +91,7 @@ def _start(args: argparse.Namespace, bus) -> tuple[list, dict]:
 
 
 def _planner(args: argparse.Namespace) -> int:
-    from harvest.app.run import RunConfig, run_session
+    from harvest.app.run import RunConfig, print_report, run_session
     from harvest.bridge.zenoh_config import zenoh_config_from_args
     from harvest.core.config_file import load_config_file
 
@@ -109,12 +109,7 @@ def _planner(args: argparse.Namespace) -> int:
         changes["pipeline"] = dataclasses.replace(config.pipeline, robot=args.robot)
     config = dataclasses.replace(config, **changes)
     say = (lambda line: None) if args.json else (lambda line: print(line, flush=True))
-    report = run_session(config, zenoh_config_from_args(args), progress=say)
-    summary = report.summary
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print(f"{summary['executed']}/{summary['fruit_total']} fruit executed; recorded: {summary['record']}")
+    print_report(run_session(config, zenoh_config_from_args(args), progress=say), args.json)
     return 0
 
 

@@ -83,3 +83,14 @@ def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] =
             if remote is not None:
                 remote.close()
     return RunReport(record, scan, tuple(outcomes), time.perf_counter() - t0, stopped)
+
+
+def print_report(report: RunReport, as_json: bool) -> None:
+    """What `harvest run` and `harvest node planner` print: the summary JSON, or one line."""
+    import json
+
+    summary = report.summary
+    if as_json:
+        print(json.dumps(summary))
+    else:
+        print(f"{summary['executed']}/{summary['fruit_total']} fruit executed; recorded: {summary['record']}")

@@ -180,3 +180,36 @@ BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
 def example(cls: type, seed: int = 0) -> object:
     """A small valid example of message type ``cls``."""
     return BUILDERS[cls](np.random.default_rng(seed))
+
+
+# ---------------------------------------------------------------------------------------------- payload edits
+def varint(n: int) -> bytes:
+    """Protobuf's base-128 varint of ``n`` (written here, independently of the codec, for hostile payloads)."""
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def nested(depth: int) -> bytes:
+    """``depth`` length-delimited messages inside each other, on field 3 (header)."""
+    inner = b""
+    for _ in range(depth):
+        inner = bytes([(3 << 3) | 2]) + varint(len(inner)) + inner
+    return inner
+
+
+def mutate(data: bytes, edits) -> bytes:
+    """``data`` with each (where, value, how) edit applied: flip a byte, cut the rest, or insert one."""
+    out = bytearray(data)
+    for where, value, how in edits:
+        i = where % (len(out) + 1)
+        if how == "flip" and i < len(out):
+            out[i] ^= value or 1
+        elif how == "cut":
+            del out[i:]
+        else:
+            out[i:i] = bytes([value])
+    return bytes(out)

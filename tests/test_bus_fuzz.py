@@ -33,7 +33,7 @@ from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
 from harvest.sim.robot import SimRobot, arm_limits
 
-from message_examples import BUILDERS
+from message_examples import BUILDERS, mutate, nested, varint
 
 EXAMPLES = int(os.environ.get("HARVEST_FUZZ_EXAMPLES", "500"))
 ROBOT = "fz"
@@ -41,31 +41,8 @@ TYPES = registered_types()
 
 
 def _hostile() -> list[bytes]:
-    def varint(n):
-        out = bytearray()
-        while True:
-            b, n = n & 0x7F, n >> 7
-            out.append(b | (0x80 if n else 0))
-            if not n:
-                return bytes(out)
-    nested = b""
-    for _ in range(3000):
-        nested = bytes([(3 << 3) | 2]) + varint(len(nested)) + nested
-    return [nested, bytes([(15 << 3) | 3]) * 5000, bytes([(3 << 3) | 2]) + varint(2**62) + b"x",
+    return [nested(3000), bytes([(15 << 3) | 3]) * 5000, bytes([(3 << 3) | 2]) + varint(2**62) + b"x",
             bytes([(1 << 3) | 0]) + varint(2**64 - 1), bytes([(1 << 3) | 0]) + b"\xff" * 20, b""]
-
-
-def _mutate(data: bytes, edits) -> bytes:
-    out = bytearray(data)
-    for where, value, how in edits:
-        i = where % (len(out) + 1)
-        if how == "flip" and i < len(out):
-            out[i] ^= value or 1
-        elif how == "cut":
-            del out[i:]
-        else:
-            out[i:i] = bytes([value])
-    return bytes(out)
 
 
 def payloads(own: type):
@@ -76,7 +53,7 @@ def payloads(own: type):
     edits = st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255), st.sampled_from(["flip", "cut", "insert"])),
                      min_size=1, max_size=3)
     own_valid = st.integers(0, 2**32 - 1).map(lambda s: codec_for(own).encode(BUILDERS[own](np.random.default_rng(s))))
-    data = st.one_of(st.binary(max_size=300), own_valid, st.builds(_mutate, own_valid, edits),
+    data = st.one_of(st.binary(max_size=300), own_valid, st.builds(mutate, own_valid, edits),
                      valid.map(lambda cv: cv[1]), st.sampled_from(_hostile()))
     schema = st.one_of(st.just(own_name), st.just(own_name), st.sampled_from([codec_for(c).schema_name for c in TYPES]),
                        st.none(), st.just("harvest.nope.Nothing"))

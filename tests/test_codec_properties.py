@@ -16,7 +16,7 @@ from harvest.bridge import codec
 from harvest.bridge.codec import DECODE_ERRORS, message_diff, registered_types
 from harvest.core.header import Header, InvalidMessage
 
-from message_examples import BUILDERS, example
+from message_examples import BUILDERS, example, mutate, nested, varint
 
 TYPES = registered_types()
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -54,17 +54,9 @@ def test_arbitrary_bytes_decode_or_raise_a_typed_error(cls, data):
 def test_an_almost_right_payload_decodes_valid_or_raises_typed(cls, seed, edits):
     """A payload with a few bytes flipped, cut or inserted never yields a half-valid message."""
     name = codec.codec_for(cls).schema_name
-    data = bytearray(codec.encode(BUILDERS[cls](np.random.default_rng(seed))))
-    for where, value, how in edits:
-        i = where % (len(data) + 1)
-        if how == "flip" and i < len(data):
-            data[i] ^= value or 1
-        elif how == "cut":
-            del data[i:]
-        else:
-            data[i:i] = bytes([value])
+    data = mutate(codec.encode(BUILDERS[cls](np.random.default_rng(seed))), edits)
     try:
-        msg = codec.decode(name, bytes(data))
+        msg = codec.decode(name, data)
     except DECODE_ERRORS:
         return
     # Whatever decoded is a complete, valid message of the type: it re-encodes and decodes to the same thing.
@@ -72,29 +64,12 @@ def test_an_almost_right_payload_decodes_valid_or_raises_typed(cls, seed, edits)
     assert message_diff(msg, codec.decode(name, codec.encode(msg))) is None
 
 
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        b, n = n & 0x7F, n >> 7
-        out.append(b | (0x80 if n else 0))
-        if not n:
-            return bytes(out)
-
-
-def _nested(depth: int) -> bytes:
-    """``depth`` length-delimited messages inside each other, on field 3 (header)."""
-    inner = b""
-    for _ in range(depth):
-        inner = bytes([(3 << 3) | 2]) + _varint(len(inner)) + inner
-    return inner
-
-
-@pytest.mark.parametrize("payload", [_nested(100_000)[:200_000],
-                                     _nested(5_000),
+@pytest.mark.parametrize("payload", [nested(100_000)[:200_000],
+                                     nested(5_000),
                                      bytes([(15 << 3) | 3]) * 100_000,                 # 100k open groups
                                      bytes([(1 << 3) | 0]) + b"\xff" * 20,             # an over-long varint
-                                     bytes([(3 << 3) | 2]) + _varint(2**62) + b"x",     # a length beyond the data
-                                     bytes([(1 << 3) | 0]) + _varint(2**64 - 1)],      # major = 2^64 - 1
+                                     bytes([(3 << 3) | 2]) + varint(2**62) + b"x",     # a length beyond the data
+                                     bytes([(1 << 3) | 0]) + varint(2**64 - 1)],      # major = 2^64 - 1
                          ids=["deep nesting cut", "deep nesting", "open groups", "long varint", "huge length",
                               "huge major"])
 def test_hostile_payloads_are_typed_errors(payload):
