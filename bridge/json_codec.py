@@ -12,7 +12,6 @@ import dataclasses
 import enum
 import json
 import math
-import sys
 import types
 import typing
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from harvest.bridge.array_buffers import array_from_buffer, decoded_dtype, little_endian_buffer
 from harvest.bridge.codec_errors import Bad, CodecError, join
 from harvest.core.header import InvalidMessage
 
@@ -29,11 +29,8 @@ MESSAGE_ENCODING = "json"          # MCAP channel message_encoding
 SCHEMA_ENCODING = "jsonschema"     # MCAP schema encoding
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
-# Only plain numeric dtypes travel: an object dtype from an untrusted payload must never reach numpy.
-_ALLOWED_DTYPE_KINDS = frozenset("biufc")
 # Integers travel as signed 64-bit values (stamps in ns, ids, counts): what MCAP and numpy can hold.
 _INT_MIN, _INT_MAX = -(2**63), 2**63 - 1
-_LITTLE_ENDIAN = sys.byteorder == "little"
 
 
 class _Blob:
@@ -96,13 +93,7 @@ class _Converter:
 
 def _array_converter() -> _Converter:
     def to_json(value: Any, path: str) -> dict:
-        if not isinstance(value, np.ndarray):
-            raise Bad(path, f"must be a numpy array, got {type(value).__name__}")
-        if value.dtype.kind not in _ALLOWED_DTYPE_KINDS:
-            raise Bad(path, f"dtype {value.dtype} cannot be encoded (numeric dtypes only)")
-        little = value.dtype.newbyteorder("<")
-        # No copy when the array is already C-contiguous and little-endian (the usual case).
-        contiguous = np.ascontiguousarray(value, dtype=little)
+        contiguous = little_endian_buffer(value, path)
         data = binascii.b2a_base64(contiguous.reshape(-1).view(np.uint8), newline=False)
         return {"dtype": value.dtype.name, "shape": list(value.shape), "data": _Blob(data)}
 
@@ -116,14 +107,7 @@ def _array_converter() -> _Converter:
         if extra:
             raise Bad(path, f"array object has unexpected members {sorted(extra)}")
         name, shape, data = obj["dtype"], obj["shape"], obj["data"]
-        if not isinstance(name, str):
-            raise Bad(join(path, "dtype"), "must be a string")
-        try:
-            dtype = np.dtype(name)
-        except TypeError:
-            raise Bad(join(path, "dtype"), f"unknown dtype {name!r}") from None
-        if dtype.kind not in _ALLOWED_DTYPE_KINDS or dtype.fields is not None or dtype.subdtype is not None:
-            raise Bad(join(path, "dtype"), f"dtype {name!r} is not a plain numeric dtype")
+        dtype = decoded_dtype(name, path)
         if (not isinstance(shape, list)
                 or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)):
             raise Bad(join(path, "shape"), f"must be a list of non-negative integers, got {shape!r}")
@@ -133,16 +117,7 @@ def _array_converter() -> _Converter:
             raw = binascii.a2b_base64(data, strict_mode=True)
         except (binascii.Error, ValueError) as exc:
             raise Bad(join(path, "data"), f"invalid base64: {exc}") from None
-        count = math.prod(shape)
-        if len(raw) != count * dtype.itemsize:
-            raise Bad(join(path, "data"), f"{len(raw)} bytes do not fill shape {tuple(shape)} of {dtype} "
-                                           f"({count * dtype.itemsize} bytes)")
-        if _LITTLE_ENDIAN:
-            # The native dtype, not an explicit '<' one: some consumers (Open3D) refuse the '<d' buffer format.
-            array = np.frombuffer(raw, dtype=dtype).reshape(shape)
-        else:
-            array = np.frombuffer(raw, dtype=dtype.newbyteorder("<")).reshape(shape).astype(dtype)
-        return array
+        return array_from_buffer(raw, dtype, tuple(shape), path)
 
     schema = {
         "type": "object",

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-import sys
 import types
 import typing
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError, Message
 
+from harvest.bridge.array_buffers import array_from_buffer, decoded_dtype, little_endian_buffer
 from harvest.bridge.codec_errors import Bad, CodecError, UnsupportedVersion, join
 from harvest.core.header import InvalidMessage
 
@@ -48,10 +48,7 @@ ARRAY_MESSAGE = "harvest.core.Array"
 _VERSION_FIELDS = ("schema_major", "schema_minor")
 _FIRST_FIELD_NUMBER = 3
 
-# Only plain numeric dtypes travel: an object dtype from an untrusted payload must never reach numpy.
-_ALLOWED_DTYPE_KINDS = frozenset("biufc")
 _INT_MIN, _INT_MAX = -(2**63), 2**63 - 1
-_LITTLE_ENDIAN = sys.byteorder == "little"
 
 _FDP = descriptor_pb2.FieldDescriptorProto
 
@@ -259,38 +256,14 @@ def _enum_check(kind: type[enum.Enum]) -> tuple[Callable[[Any, str], Any], Calla
 
 
 def _fill_array(value: Any, message: Message, path: str) -> None:
-    if not isinstance(value, np.ndarray):
-        raise Bad(path, f"must be a numpy array, got {type(value).__name__}")
-    if value.dtype.kind not in _ALLOWED_DTYPE_KINDS or value.dtype.fields is not None:
-        raise Bad(path, f"dtype {value.dtype} cannot be encoded (numeric dtypes only)")
-    # No copy before tobytes when the array is already C-contiguous and little-endian (the usual case).
-    contiguous = np.ascontiguousarray(value, dtype=value.dtype.newbyteorder("<"))
+    contiguous = little_endian_buffer(value, path)
     message.dtype = value.dtype.name
     message.shape.extend(value.shape)
     message.data = contiguous.tobytes()
 
 
 def _read_array(message: Message, path: str) -> np.ndarray:
-    name = message.dtype
-    try:
-        dtype = np.dtype(name)
-    except TypeError:
-        raise Bad(join(path, "dtype"), f"unknown dtype {name!r}") from None
-    if dtype.kind not in _ALLOWED_DTYPE_KINDS or dtype.fields is not None or dtype.subdtype is not None:
-        raise Bad(join(path, "dtype"), f"dtype {name!r} is not a plain numeric dtype")
-    shape = tuple(message.shape)
-    data = message.data
-    count = math.prod(shape)
-    if len(data) != count * dtype.itemsize:
-        raise Bad(join(path, "data"), f"{len(data)} bytes do not fill shape {shape} of {dtype} "
-                                      f"({count * dtype.itemsize} bytes)")
-    try:
-        if _LITTLE_ENDIAN:
-            # The native dtype, not an explicit '<' one: some consumers (Open3D) refuse the '<d' buffer format.
-            return np.frombuffer(data, dtype=dtype).reshape(shape)
-        return np.frombuffer(data, dtype=dtype.newbyteorder("<")).reshape(shape).astype(dtype)
-    except (ValueError, OverflowError) as exc:   # e.g. more than 64 dimensions, a dimension beyond intp
-        raise Bad(join(path, "shape"), f"{shape} is not a usable array shape: {exc}") from None
+    return array_from_buffer(message.data, decoded_dtype(message.dtype, path), tuple(message.shape), path)
 
 
 @dataclass(frozen=True, slots=True)
@@ -320,11 +293,7 @@ def _varint(n: int) -> bytes:
 def _array_wire(number: int, value: Any, path: str) -> list:
     """The wire form of field ``number`` holding ``harvest.core.Array`` ``value``: header bytes, then the
     array's own buffer (a memoryview: copied once, by the final join)."""
-    if not isinstance(value, np.ndarray):
-        raise Bad(path, f"must be a numpy array, got {type(value).__name__}")
-    if value.dtype.kind not in _ALLOWED_DTYPE_KINDS or value.dtype.fields is not None:
-        raise Bad(path, f"dtype {value.dtype} cannot be encoded (numeric dtypes only)")
-    contiguous = np.ascontiguousarray(value, dtype=value.dtype.newbyteorder("<"))
+    contiguous = little_endian_buffer(value, path)
     name = value.dtype.name.encode("ascii")
     dims = b"".join(_varint(d) for d in value.shape)
     head = b"\x0a" + _varint(len(name)) + name            # 1: dtype
