@@ -156,6 +156,8 @@ class JointTrajectoryController:
         self._pos = np.zeros(len(driver.joint_names))
         self._vel = np.zeros(len(driver.joint_names))
         self._hold = self._pos.copy()
+        self._measured_ns = 0           # wall-clock stamp of the last drive read (0: stamp on demand)
+        self._last_now: float | None = None   # clock time of the previous servo cycle
         self._cycles = 0
         self._overruns = 0
         self._worst_cycle_s = 0.0
@@ -189,8 +191,11 @@ class JointTrajectoryController:
             return self._pos.copy(), self._vel.copy()
 
     def state(self) -> JointState:
-        pos, vel = self.measured()
-        return JointState(Header(self.clock.time_ns(), self.name), self.joint_names, pos, vel)
+        """The latest measurement, stamped with the time it was read from the drive (not the time of this
+        call), so that a subscriber differentiating velocities sees the drive's time base."""
+        with self._lock:
+            pos, vel, stamp = self._pos.copy(), self._vel.copy(), self._measured_ns
+        return JointState(Header(stamp or self.clock.time_ns(), self.name), self.joint_names, pos, vel)
 
     def health(self) -> ControllerHealth:
         with self._lock:
@@ -334,6 +339,7 @@ class JointTrajectoryController:
         """One servo period at clock time ``now``; False once the controller has shut down."""
         try:
             self.driver.update(now)
+            stamp = self.clock.time_ns()
             pos, vel = self.driver.read()
         except DriverFault as fault:
             self._on_fault(str(fault))
@@ -341,7 +347,9 @@ class JointTrajectoryController:
         with self._lock:
             self._fault = ""
             self._pos, self._vel = np.array(pos, float), np.array(vel, float)
+            self._measured_ns = stamp
             q_set, v_set = self._advance(now)
+            self._last_now = now
             self.driver.write(q_set, v_set)
             self._cycles += 1
             self._report(now)
@@ -375,7 +383,7 @@ class JointTrajectoryController:
             if lost:
                 self._begin_stop(ControllerStatus.ABORTED, lost)
         if act.stop is not None:
-            q_set, v_set = act.stop.step(c.period_s)
+            q_set, v_set = act.stop.step(self._elapsed(now))
             if act.stop.done:
                 if not act.stopped_at:
                     act.stopped_at = now
@@ -395,7 +403,7 @@ class JointTrajectoryController:
         if err > c.path_tolerance:
             self._begin_stop(ControllerStatus.ABORTED,
                              f"tracking error {err:.4f} > path tolerance {c.path_tolerance} at t={t:.2f} s")
-            return act.stop.step(c.period_s)
+            return act.stop.step(self._elapsed(now))
         if t > end:
             final_err = float(np.max(np.abs(self._pos - tr.q[-1])))
             speed = float(np.max(np.abs(self._vel)))
@@ -412,6 +420,13 @@ class JointTrajectoryController:
                 self._finish(ControllerStatus.ABORTED, f"{why} after {c.settle_timeout_s} s")
         act.last_tau = min(max(t, 0.0), end)
         return q_ref, qd_ref
+
+    def _elapsed(self, now: float) -> float:
+        """Clock time since the previous cycle: a stop advances on the same clock as tracking does (a late
+        cycle must not leave the setpoint behind the drive, whose interpolation runs on in real time)."""
+        if self._last_now is None:
+            return self.config.period_s
+        return max(now - self._last_now, 0.0)
 
     def _begin_stop(self, status: ControllerStatus, reason: str) -> None:
         """The one stop routine: decelerate along the current path from where the setpoint is now."""

@@ -6,7 +6,7 @@ v_cmd = clip(v_ref + k_p·(q_ref − q), ±v_hw), |dv/dt| ≤ a_hw. Each setpoin
 ``latency_s`` after it was written (bus latency) and the drive interpolates from the previous setpoint to
 it over one period (cubic Hermite on position and velocity: CiA 402's interpolated position mode), so the
 motor runs ``latency_s`` + one period behind the controller. Hard stops at the position limits, encoder
-quantisation. ``update(now_s)`` integrates up to ``now_s``: on the wall clock the simulated arm moves in
+quantisation. ``update(now_s)`` integrates up to ``now_s`` exactly: on the wall clock the simulated arm moves in
 real time, and a controller that misses its deadline sees the arm carry on under its last setpoint.
 Without a write for ``watchdog_s`` the driver stops itself (decelerating at a_hw) and holds.
 """
@@ -75,7 +75,7 @@ class SimulatedJointDriver:
         self._last_write: float | None = None
         self._pending: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._setpoint = (self._q.copy(), np.zeros_like(self._q))   # the newest setpoint the motor has
-        self._previous = self._setpoint                                 # and the one before
+        self._previous = self._setpoint                                 # the reference when it arrived
         self._setpoint_t = 0.0                                          # when the newest became effective
         self._mode = "hold"                   # "track" (setpoints), "hold" (position lock), "stop" (quick stop)
         self._hold_at = self._q.copy()
@@ -108,6 +108,11 @@ class SimulatedJointDriver:
             return
         while self._t + c.physics_step_s <= now_s + 1e-12:
             self._step(c.physics_step_s)
+        if now_s - self._t > 1e-9:
+            # The remainder as a short step, so that what is read and written is at ``now_s`` exactly: a
+            # controller woken at uneven times would otherwise see its setpoints stamped up to one physics
+            # step early, a position jitter the position loop turns into acceleration spikes.
+            self._step(now_s - self._t)
 
     # -- the motor model -----------------------------------------------------------------------------
     def _step(self, dt: float) -> None:
@@ -122,8 +127,12 @@ class SimulatedJointDriver:
             self._mode = "stop"                  # the watchdog: no setpoint for too long
         while self._pending and self._pending[0][0] <= t - c.latency_s:
             written, q_set, v_set = self._pending.popleft()
-            self._previous, self._setpoint = self._setpoint, (q_set, v_set)
-            self._setpoint_t = written + c.latency_s
+            arrived = written + c.latency_s
+            # The interpolation starts from where the drive's reference is when the setpoint arrives, not
+            # from the previous setpoint: setpoints written at uneven times (a controller woken late) then
+            # leave the reference continuous in position and velocity instead of jumping back.
+            self._previous = self._interpolated(arrived)
+            self._setpoint, self._setpoint_t = (q_set, v_set), arrived
         if self._mode == "track":
             # Interpolated position mode: over one period after a setpoint arrives, the drive follows the
             # cubic Hermite curve from the previous setpoint to it (position and velocity), as CiA 402
@@ -148,7 +157,8 @@ class SimulatedJointDriver:
         self._t = t + dt
 
     def _interpolated(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Hermite interpolation from the previous setpoint to the newest, one period behind it."""
+        """Hermite interpolation from the reference at the newest setpoint's arrival to that setpoint, over
+        one period (so the motor runs one period behind it)."""
         (q0, v0), (q1, v1) = self._previous, self._setpoint
         p = self.config.period_s
         s = min(max((t - self._setpoint_t) / p, 0.0), 1.0)

@@ -116,6 +116,14 @@ def _home(arm: ControllerClient):
         assert res.status is ControllerStatus.SUCCEEDED, res.reason
 
 
+def _reset_estop(bus: Bus, arm: ControllerClient):
+    bus.publish(keys.estop_reset(), EStop(Header(time.time_ns(), "test"), "test", False, ""))
+    deadline = time.monotonic() + 5
+    while arm.health is None or arm.health.estop:
+        assert time.monotonic() < deadline, "the reset was not confirmed"
+        time.sleep(0.02)
+
+
 def test_a_killed_commander_stops_the_arm_within_200_ms_and_its_stop(robot):
     bus, endpoint, observer, arm = robot
     _home(arm)
@@ -152,26 +160,24 @@ def test_estop_mid_goal_stops_within_the_bound_without_exceeding_the_limits(robo
     observer.wait(lambda s: np.max(np.abs(s[3])) > 0.9, WAIT_S)       # at cruise speed
     pressed = time.monotonic()
     bus.publish(keys.estop(), EStop(Header(time.time_ns(), "test"), "test", True, "person in the row"))
-    result = arm.wait(goal, WAIT_S)
-    still = observer.standstill_after(pressed)
-    assert result.status is ControllerStatus.ABORTED and "e-stop by test: person in the row" in result.reason
-    assert still - pressed <= stop_bound(traj, ARM.acceleration_limit).time_s + OBSERVATION_S
-    with observer.lock:
-        during = [s for s in observer.states if pressed - 0.1 <= s[0] <= still + 0.1]
-    t = np.array([s[1] for s in during])          # the controller's own stamps
-    v = np.array([s[3] for s in during])
-    keep = np.concatenate([[True], np.diff(t) > 1e-3])
-    a = np.diff(v[keep], axis=0) / np.diff(t[keep])[:, None]
-    assert np.all(np.abs(a) <= ARM.acceleration_limit * 1.1 + 1e-6), np.abs(a).max(axis=0)
-    # Latched: refused until reset.
-    here = arm.wait_for_state(5).position
-    refused = arm.execute(arm.goal(_timed(here, HOME)), WAIT_S)
-    assert refused.status is ControllerStatus.REJECTED and "e-stop engaged" in refused.reason
-    bus.publish(keys.estop_reset(), EStop(Header(time.time_ns(), "test"), "test", False, ""))
-    deadline = time.monotonic() + 5
-    while arm.health is None or arm.health.estop:
-        assert time.monotonic() < deadline, "the reset was not confirmed"
-        time.sleep(0.02)
+    try:
+        result = arm.wait(goal, WAIT_S)
+        still = observer.standstill_after(pressed)
+        assert result.status is ControllerStatus.ABORTED and "e-stop by test: person in the row" in result.reason
+        assert still - pressed <= stop_bound(traj, ARM.acceleration_limit).time_s + OBSERVATION_S
+        with observer.lock:
+            during = [s for s in observer.states if pressed - 0.1 <= s[0] <= still + 0.1]
+        t = np.array([s[1] for s in during])          # the controller's own stamps
+        v = np.array([s[3] for s in during])
+        keep = np.concatenate([[True], np.diff(t) > 1e-3])
+        a = np.diff(v[keep], axis=0) / np.diff(t[keep])[:, None]
+        assert np.all(np.abs(a) <= ARM.acceleration_limit * 1.1 + 1e-6), np.abs(a).max(axis=0)
+        # Latched: refused until reset.
+        here = arm.wait_for_state(5).position
+        refused = arm.execute(arm.goal(_timed(here, HOME)), WAIT_S)
+        assert refused.status is ControllerStatus.REJECTED and "e-stop engaged" in refused.reason
+    finally:        # reset even when an assertion failed, so that the module's other tests start clean
+        _reset_estop(bus, arm)
     _home(arm)
 
 

@@ -318,6 +318,31 @@ def test_estop_is_latched_until_reset_and_stops_within_its_bound():
     assert rig.ctl.submit(rig.goal([here, here + [0.1, 0, 0]], goal_id="after")).status is ControllerStatus.ACCEPTED
 
 
+
+def test_an_estop_on_a_controller_woken_late_still_decelerates_within_the_limits(rng):
+    """A loaded machine wakes the servo thread up to 8 ms late each period: the stop advances on the clock,
+    the drive reads and takes setpoints at the cycle's time, so the motor stays near the limit (measured at
+    the state stream's 50 ms, as a subscriber sees it), instead of saturating at the hardware's 1.5×."""
+    rig = Rig()
+    rig.ctl.submit(rig.goal([[0, 0, 0], [1.8, 0, 0]]))
+    grid, t_stop, states = 0.0, None, []
+    while not rig.results:
+        grid += PERIOD
+        rig.clock.t = max(rig.clock.t, grid + rng.uniform(0.0, 0.008))
+        rig.lease.heartbeat("A")
+        rig.ctl.cycle(rig.clock.t)
+        states.append(rig.ctl.state())
+        rig.results += [m for kind, m in rig.ctl.outbox.take(0.0) if kind == "result"]
+        if t_stop is None and abs(states[-1].velocity[0]) > 0.9:
+            rig.ctl.estop("operator", "person in the row")
+            t_stop = len(states)
+    assert rig.results[0].status is ControllerStatus.ABORTED
+    seen = states[t_stop - 10::5]
+    t = np.array([s.header.stamp_ns for s in seen]) * 1e-9
+    v = np.array([s.velocity for s in seen])
+    a = np.abs(np.diff(v, axis=0) / np.diff(t)[:, None]).max(axis=0)
+    assert np.all(a <= LIMITS.acceleration * 1.15), a
+
 def test_an_estop_before_the_goal_starts_aborts_it_without_motion():
     rig = Rig()
     rig.ctl.submit(rig.goal([[0, 0, 0], [1, 0, 0]]))
