@@ -4,7 +4,7 @@ Bac 2015 §2.3.1 represents wires, stem segments and fruit as cylinders; so do w
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
@@ -12,7 +12,7 @@ import numpy as np
 from harvest.core.header import Header, InvalidMessage, check_array, check_finite_scalar, check_type
 from harvest.perception.types import Label
 
-__all__ = ["FruitSide", "CylinderChain", "FruitPrimitive", "ObstacleMap"]
+__all__ = ["FruitSide", "CylinderChain", "FruitPrimitive", "OccupiedCells", "ObstacleMap"]
 
 
 class FruitSide(IntEnum):
@@ -82,6 +82,32 @@ class FruitPrimitive:
 
 
 @dataclass(frozen=True, slots=True)
+class OccupiedCells:
+    """The occupied leaves of the map's octree, each with the class seen most often in it: what the collision
+    world needs to keep leaves soft and to find the cells no primitive explains."""
+
+    centres: np.ndarray   # (M, 3) float64 m, world
+    sizes: np.ndarray     # (M,) float64 m, edge of each leaf cube (the resolution; larger for pruned leaves)
+    labels: np.ndarray    # (M,) uint8 Label values
+
+    def __post_init__(self):
+        c = check_array(self, "centres", np.float64, (None, 3))
+        s = check_array(self, "sizes", np.float64, (len(c),))
+        lab = check_array(self, "labels", np.uint8, (len(c),))
+        if len(s) and not np.all(s > 0):
+            raise InvalidMessage("OccupiedCells", "sizes", "must be > 0")
+        if len(lab) and int(lab.max()) > max(Label):
+            raise InvalidMessage("OccupiedCells", "labels", f"unknown label value {int(lab.max())}")
+
+    @classmethod
+    def empty(cls) -> "OccupiedCells":
+        return cls(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8))
+
+    def __len__(self) -> int:
+        return len(self.sizes)
+
+
+@dataclass(frozen=True, slots=True)
 class ObstacleMap:
     """The fused map: OctoMap body (``.bt`` bytes) plus the hard-obstacle primitives fitted to it."""
 
@@ -91,9 +117,11 @@ class ObstacleMap:
     stems: tuple[CylinderChain, ...]
     wires: tuple[CylinderChain, ...]
     fruit: tuple[FruitPrimitive, ...]
+    cells: OccupiedCells = field(default_factory=OccupiedCells.empty)   # the octree's occupied leaves, classed
 
     def __post_init__(self):
         check_type(self, "header", Header)
+        check_type(self, "cells", OccupiedCells)
         check_type(self, "octree_bt", bytes)
         check_finite_scalar(self, "resolution", positive=True)
         for f, kind in (("stems", CylinderChain), ("wires", CylinderChain), ("fruit", FruitPrimitive)):
