@@ -8,6 +8,7 @@ but are not hard primitives. World frame: x along the rail, y from the aisle int
 
 The random stream is drawn in a fixed order: stems, wires, fruit (the hard obstacles, unchanged by the
 appearance fields added later), then fruit colours, then leaves; so adding leaves never moves a fruit.
+Clutter (``CropRowConfig.clutter``, off by default: ``sim/clutter.py``) is drawn last of all.
 """
 from __future__ import annotations
 
@@ -20,6 +21,15 @@ from harvest.core.header import Header, check_array, check_finite_scalar
 from harvest.mapping.fruit_geometry import SIDE_AZIMUTH_DEG, azimuth_direction, side_of_azimuth
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
 from harvest.perception.types import Label
+from harvest.sim.clutter import (
+    ClutterConfig,
+    RowClutter,
+    chain_distance,
+    clutter_distance,
+    fruit_distance,
+    generate_clutter,
+    surface_points,
+)
 
 # Bac 2015 §4: fruit sides by measured azimuth φ_Fruit. Counts of the 158 accessible fruit (Table 3).
 SIDE_COUNTS = {FruitSide.FRONT: 46, FruitSide.LEFT: 31, FruitSide.RIGHT: 32, FruitSide.BACK: 48}
@@ -95,6 +105,8 @@ class CropRowConfig:
     # ---- what-if statistics for the goal study (not in Bac 2015); 0 keeps the row above unchanged ----
     fruit_cluster_sd_m: float = 0.0         # >0: a stem's fruit set in one flush, heights N(stem's flush, sd)
     stem_depth_offset_max_m: float = 0.0    # >0: each stem shifted U(±this) across the row (not in one line)
+    # ---- issue 11: obstacles primitive fitting rejects (stubs, a stray wire, a box); None = none, the row above
+    clutter: ClutterConfig | None = None
 
     def __post_init__(self):
         for name in ("plant_spacing_m", "spacing_scale", "stem_radius_m", "fruit_per_stem"):
@@ -164,10 +176,28 @@ class CropRow:
     x_range: tuple[float, float] = field(default=(0.0, 0.0))
     leaves: tuple[LeafPrimitive, ...] = ()             # soft obstacles: never in the ObstacleMap
     fruit_colours: tuple[FruitColour, ...] = ()        # per fruit, in the order of ``fruit``
+    clutter: RowClutter = field(default_factory=RowClutter)   # hard, but never in the ObstacleMap (issue 11)
 
     def as_obstacle_map(self, stamp_ns: int = 0) -> ObstacleMap:
-        """The ground truth as an ObstacleMap (no octree), e.g. to plan on a perfect map."""
+        """The ground truth as an ObstacleMap (no octree), e.g. to plan on a perfect map.
+
+        Only the primitives a perfect fitter returns (stems, wires, fruit): clutter is left out, since
+        fitting rejects it; ``hard_distance`` and ``unexplained_obstacles`` hold it.
+        """
         return ObstacleMap(Header(stamp_ns, "world"), b"", 0.01, self.stems, self.wires, self.fruit)
+
+    def hard_distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) signed distance (m) from points (N, 3) to the nearest true hard surface: stems, wires, fruit
+        (their collision cylinders, the hull of the rendered ellipsoids) and clutter; <= 0 inside. For map
+        precision: an occupied cell is right when its centre lies within a tolerance of hard truth."""
+        pts = np.asarray(points, float).reshape(-1, 3)
+        d = np.minimum(chain_distance(pts, (*self.stems, *self.wires)), fruit_distance(pts, self.fruit))
+        return np.minimum(d, clutter_distance(pts, self.clutter))
+
+    def unexplained_obstacles(self, spacing_m: float = 0.005) -> tuple[tuple[str, np.ndarray], ...]:
+        """(name, surface points (K, 3)) per clutter object (``stub_0``, ``wire_0``, ``box_0`` ...): the hard
+        obstacles fitting rejects, sampled every ``spacing_m``, to test whether a collision world blocks them."""
+        return tuple((name, surface_points(obj, spacing_m)) for name, obj in self.clutter.named())
 
 
 def _stem_chain(rng: np.random.Generator, cfg: CropRowConfig, x: float, instance: int) -> CylinderChain:
@@ -245,7 +275,11 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
     w = np.asarray(cfg.fruit_colour_weights, float)
     colours = tuple(FRUIT_COLOURS[i] for i in rng.choice(3, size=len(fruit), p=w / w.sum()))
     leaves = _leaves(rng, cfg, stems, fruit)
-    return CropRow(cfg, tuple(stems), wires, tuple(fruit), (float(xs.min()), float(xs.max())), leaves, colours)
+    # Last of all, so that clutter never moves anything above.
+    clutter = RowClutter() if cfg.clutter is None else generate_clutter(
+        cfg.clutter, rng, tuple(stems), wires, tuple(fruit), cfg.stem_radius_m, cfg.wire_radius_m, len(stems))
+    return CropRow(cfg, tuple(stems), wires, tuple(fruit), (float(xs.min()), float(xs.max())), leaves, colours,
+                   clutter)
 
 
 def _leaves(rng: np.random.Generator, cfg: CropRowConfig, stems: list[CylinderChain],

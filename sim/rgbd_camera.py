@@ -20,6 +20,7 @@ from harvest.mapping.collision_scene import cylinder_pose_along
 from harvest.mapping.types import CylinderChain, FruitPrimitive
 from harvest.perception.open3d_loader import o3d
 from harvest.perception.types import CameraModel, Label, RgbdFrame
+from harvest.sim.clutter import BoxObstacle
 from harvest.sim.crop_row import CropRow, FruitColour, LeafPrimitive
 
 # Base colours (RGB) per class; per-instance tint, texture and lighting are added on top. Stems are a
@@ -119,6 +120,15 @@ def _leaf_mesh(leaf: LeafPrimitive, n: int = 20):
     return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(tris))
 
 
+def _box_mesh(box: BoxObstacle):
+    """The box's 12 triangles, placed by its rotation and centre."""
+    mesh = o3d.geometry.TriangleMesh.create_box(*(2.0 * box.half_extents))
+    v = np.asarray(mesh.vertices) - box.half_extents
+    mesh.vertices = o3d.utility.Vector3dVector(v @ box.rotation.T + box.centre)
+    mesh.compute_triangle_normals()
+    return mesh
+
+
 def surface_texture(points: np.ndarray, cell_m: float = 0.004) -> np.ndarray:
     """Value noise in [0, 1] fixed to world points (N, 3): two octaves (cell and cell/2), trilinear."""
     out = np.zeros(len(points))
@@ -163,12 +173,29 @@ class RgbdScene:
             labels.append(int(Label.LEAF))
             instances.append(leaf.instance)
             colours.append(CLASS_COLOUR[Label.LEAF])
+        n_row = len(labels)
+        # Clutter (issue 11) with its true labels: stubs look like stems, a stray wire like a wire.
+        for chain in (*row.clutter.stubs, *row.clutter.wires):
+            self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_chain_mesh(chain)))
+            labels.append(int(chain.label))
+            instances.append(chain.instance)
+            colours.append(CLASS_COLOUR[chain.label])
+        for box in row.clutter.boxes:
+            self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_box_mesh(box)))
+            labels.append(int(box.label))
+            instances.append(box.instance)
+            colours.append(box.rgb)
         self.geometry_label = np.array(labels + [int(Label.OTHER)], np.uint8)   # last entry: no hit
         self.geometry_instance = np.array(instances + [-1], np.int32)
-        rng = np.random.default_rng(len(labels))
-        # A fixed per-instance tint, deterministic for the row: mostly brightness, a little hue.
-        n = len(labels) + 1
-        self.geometry_tint = rng.normal(0.0, 10.0, size=(n, 1)) + rng.normal(0.0, 4.0, size=(n, 3))
+        rng = np.random.default_rng(n_row)
+        # A fixed per-instance tint, deterministic for the row: mostly brightness, a little hue. The row's
+        # tints are drawn as without clutter (same seed, same count); clutter tints from a stream of their own.
+        n = n_row + 1
+        tint = rng.normal(0.0, 10.0, size=(n, 1)) + rng.normal(0.0, 4.0, size=(n, 3))
+        n_clutter = len(labels) - n_row
+        extra = np.random.default_rng((n_row, n_clutter))
+        clutter_tint = extra.normal(0.0, 10.0, size=(n_clutter, 1)) + extra.normal(0.0, 4.0, size=(n_clutter, 3))
+        self.geometry_tint = np.concatenate([tint[:-1], clutter_tint, tint[-1:]])
         self.geometry_colour = np.array(colours + [BACKGROUND_RGB], float) + self.geometry_tint
         self.geometry_colour[-1] = BACKGROUND_RGB
 
