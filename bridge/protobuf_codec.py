@@ -322,6 +322,14 @@ class _Compiler:
             puts.append(put)
             gets.append((name, get))
         names = [name for name, _ in fields]
+        # Fields appended in a minor version (with a default), of message type (an array or a nested
+        # dataclass): absent from an older payload, they take the dataclass's default. (Scalars have no
+        # presence in proto3: an absent one reads as 0/""/False, which its default must then accept.)
+        with_default = {f.name for f in dataclasses.fields(cls)
+                        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+        defaulted = frozenset(name for name, hint in fields if name in with_default and typing.get_origin(hint)
+                              is not tuple and (hint is np.ndarray or typing.get_origin(hint) is np.ndarray
+                                                or dataclasses.is_dataclass(hint)))
 
         def fill(value: Any, message: Message, path: str) -> None:
             if type(value) is not cls:
@@ -339,7 +347,8 @@ class _Compiler:
                                             f"of this schema?)")
                 raise _VersionBad(path, f"{cls.__name__} is schema version {got}.{message.schema_minor}; this build "
                                         f"reads {major}.x (use a harvest release that reads {got}.x)")
-            kwargs = {name: get(message, join(path, name)) for name, get in gets}
+            kwargs = {name: get(message, join(path, name)) for name, get in gets
+                      if name not in defaulted or message.HasField(name)}
             try:
                 return cls(**kwargs)
             except InvalidMessage:

@@ -5,7 +5,10 @@
    dark → OTHER (unlit background).
 2. Stems: stem-coloured points clustered on horizontal position (stems stand near-vertical and fruit or
    leaves split them in the image), then a RANSAC near-vertical line per cluster (the stem axis); inliers
-   within ``stem_inlier_m`` of it are STEM with the cluster's instance, the rest become LEAF.
+   within ``stem_inlier_m`` of it are STEM with the cluster's instance. The other stem-coloured points (a
+   cluster with no near-vertical axis of ``stem_min_height_m``, or off the axis) become OTHER where they
+   form a solid elongated piece (a stub, a peduncle: hard, unexplained) and LEAF otherwise (a blade of
+   stem colour, scattered points).
 3. Wires (thin-line detection): wire-coloured points within ``wire_to_stem_max_m`` of a fitted stem axis
    (the wire twists round its stem, Bac 2015 §2.2.2) are WIRE with that stem's instance; others OTHER.
 4. Fruit: warm points and blue-green points are clustered in 3-D; in each cluster sequential RANSAC
@@ -66,6 +69,10 @@ class ColourSegmenterConfig:
     stem_min_points: int = 40
     stem_inlier_m: float = 0.014           # distance of stem surface points from the fitted axis line
     stem_min_height_m: float = 0.15     # stems span the view; leaf patches do not
+    stub_elongation_min: float = 3.0    # a stem-coloured piece this elongated (first / second principal spread)
+                                        # is a stub, not a blade (blades are 0.45–0.65 as wide as long)
+    stub_cluster_eps_m: float = 0.01    # 3-D clustering of the stem-coloured points that are not a stem
+    stub_min_points: int = 20           # fewer: scattered edge points, not a solid piece (ASSUMPTION)
     stem_depth_slack_m: float = 0.05       # stem-coloured points this far off the axis along the view ray
     #                                        (depth error, e.g. stereo at a thin stem) still count as stem
     wire_to_stem_max_m: float = 0.03
@@ -103,6 +110,21 @@ class ColourSegmenter:
         labels[v <= c.dark_val_max] = Label.OTHER
         return labels
 
+    def _stub_or_leaf(self, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Labels for stem-coloured points that are not a stem: each solid, elongated 3-D piece (a stub, a
+        peduncle, a side shoot) OTHER, hard and unexplained, never a soft leaf the arm may push through;
+        the rest (broad blades, scattered points) LEAF."""
+        c = self.config
+        out = np.full(len(idx), int(Label.LEAF), np.uint8)
+        if len(idx) < c.stub_min_points:
+            return out
+        ids = voxel_dbscan(pts[idx], c.stub_cluster_eps_m, c.stub_min_points)
+        for k in range(int(ids.max()) + 1 if len(ids) else 0):
+            sel = ids == k
+            if _elongation(pts[idx[sel]]) >= c.stub_elongation_min:
+                out[sel] = Label.OTHER
+        return out
+
     @staticmethod
     def _hsv(colours: np.ndarray):
         hsv = cv2.cvtColor(np.ascontiguousarray(colours).reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
@@ -129,11 +151,12 @@ class ColourSegmenter:
                 members = stem_idx[ids == k]
                 fit = ransac_line(pts[members], rng, c.stem_inlier_m)
                 if fit is None or np.ptp(pts[members[fit.inliers], 2]) < c.stem_min_height_m:
-                    labels[members] = Label.LEAF
+                    # Too short or crooked to be a stem: a stub or a blade of stem colour.
+                    labels[members] = self._stub_or_leaf(pts, members)
                     continue
                 inl = fit.inliers | _near_axis_laterally(pts[members], fit, origin, c.stem_inlier_m,
                                                          c.stem_depth_slack_m)
-                labels[members[~inl]] = Label.LEAF
+                labels[members[~inl]] = self._stub_or_leaf(pts, members[~inl])
                 instances[members[inl]] = len(axes)
                 axes.append(fit)
 
@@ -198,7 +221,8 @@ class ColourSegmenter:
                                      c.fruit_fragment_reach_m)
         for piece, fid in zip(pieces, fruit_id):
             instances[piece] = fid
-        return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin)
+        return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin,
+                             cloud.free_beam_ends)
 
     def _fruit_in_cluster(self, points: np.ndarray, origin: np.ndarray, rng: np.random.Generator,
                           certain: bool):
@@ -329,3 +353,11 @@ def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[S
             ids[ids == ids[k]] = ids[big[j]]
     order = {v: i for i, v in enumerate(dict.fromkeys(ids.tolist()))}
     return [order[v] for v in ids.tolist()]
+
+
+def _elongation(points: np.ndarray) -> float:
+    """Ratio of the largest to the second principal spread of a point set (1 for a disc, large for a rod)."""
+    if len(points) < 3:
+        return 1.0
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return float(sv[0] / max(sv[1], 1e-12))

@@ -5,7 +5,7 @@ lengths in metres, stamps in integer nanoseconds.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
@@ -111,7 +111,14 @@ class StereoFrame:
 
 @dataclass(frozen=True, slots=True)
 class LabelledCloud:
-    """Segmented points in ``header.frame_id`` with the sensor origin they were seen from (for ray insertion)."""
+    """Segmented points in ``header.frame_id`` with the sensor origin they were seen from (for ray insertion).
+
+    ``free_beam_ends``: where beams that returned nothing stop being trusted as free (the sensor saw
+    nothing nearer, see ``RgbdCloudConfig.no_return_free_m``); mapping clears space from the origin to
+    each and marks nothing occupied. Empty when the sensor path gives none (schema 1.1).
+    """
+
+    SCHEMA_VERSION = (1, 1)
 
     header: Header
     points: np.ndarray         # (N, 3) float32 m
@@ -119,6 +126,7 @@ class LabelledCloud:
     labels: np.ndarray         # (N,) uint8, values of Label
     instances: np.ndarray      # (N,) int32, -1 = no instance
     sensor_origin: np.ndarray  # (3,) float64 m, in header.frame_id
+    free_beam_ends: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # (K, 3) float32 m
 
     def __post_init__(self):
         check_type(self, "header", Header)
@@ -127,6 +135,7 @@ class LabelledCloud:
         labels = check_array(self, "labels", np.uint8, (None,))
         instances = check_array(self, "instances", np.int32, (None,))
         check_array(self, "sensor_origin", np.float64, (3,))
+        check_array(self, "free_beam_ends", np.float32, (None, 3))
         check_same_length(self, "points", "colours", "labels", "instances")
         if labels.size and labels.max() > max(Label):
             raise InvalidMessage("LabelledCloud", "labels", f"value {int(labels.max())} is not a Label")
@@ -139,7 +148,7 @@ class LabelledCloud:
     def select(self, mask: np.ndarray) -> "LabelledCloud":
         """The sub-cloud where ``mask`` holds."""
         return LabelledCloud(self.header, self.points[mask], self.colours[mask], self.labels[mask],
-                             self.instances[mask], self.sensor_origin)
+                             self.instances[mask], self.sensor_origin, self.free_beam_ends)
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,7 +23,7 @@ from harvest.control.types import (
     JointTrajectory,
 )
 from harvest.core.header import Header
-from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
+from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap, OccupiedCells
 from harvest.perception.types import (
     CameraModel,
     CaptureReply,
@@ -78,7 +78,8 @@ def labelled_cloud(rng: np.random.Generator, n: int = 50) -> LabelledCloud:
     return LabelledCloud(header(), rng.normal(size=(n, 3)).astype(np.float32),
                          rng.integers(0, 256, size=(n, 3), dtype=np.uint8),
                          rng.integers(0, max(Label) + 1, size=n, dtype=np.uint8),
-                         rng.integers(-1, 5, size=n, dtype=np.int32), np.array([0.1, -0.2, 1.3]))
+                         rng.integers(-1, 5, size=n, dtype=np.int32), np.array([0.1, -0.2, 1.3]),
+                         rng.normal(size=(n // 5, 3)).astype(np.float32))
 
 
 def fruit(rng: np.random.Generator, instance: int = 7) -> FruitPrimitive:
@@ -88,8 +89,9 @@ def fruit(rng: np.random.Generator, instance: int = 7) -> FruitPrimitive:
 def obstacle_map(rng: np.random.Generator) -> ObstacleMap:
     stem = CylinderChain(Label.STEM, 3, rng.normal(size=(4, 3)), 0.006)
     wire = CylinderChain(Label.WIRE, 9, rng.normal(size=(2, 3)), 0.002)
+    cells = OccupiedCells(rng.normal(size=(6, 3)), np.full(6, 0.01), rng.integers(0, 5, 6).astype(np.uint8))
     return ObstacleMap(header(), b"# Octomap OcTree binary file\nid OcTree\ndata\n\x00\x01\xff\x80", 0.01,
-                       (stem,), (wire,), (fruit(rng), fruit(rng, 8)))
+                       (stem,), (wire,), (fruit(rng), fruit(rng, 8)), cells)
 
 
 def harvest_target(rng: np.random.Generator) -> HarvestTarget:

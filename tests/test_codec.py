@@ -50,7 +50,7 @@ def test_schema_is_a_self_contained_descriptor_set_with_a_version_and_every_fiel
     assert f"{top.package}.{top.message_type[0].name}" == c.schema_name
     names = [f.name for f in top.message_type[0].field]
     assert names == ["schema_major", "schema_minor", *(f.name for f in dataclasses.fields(cls))]
-    assert c.version == (1, 0)
+    assert c.version == getattr(cls, "SCHEMA_VERSION", (1, 0)) and c.version[0] == 1
 
 
 def test_arrays_keep_dtype_and_layout_independent():
@@ -228,3 +228,22 @@ def _with_object_points(cloud):
     bad = copy.copy(cloud)
     object.__setattr__(bad, "points", np.empty((len(cloud), 3), dtype=object))
     return bad
+
+
+def test_a_payload_of_an_older_minor_version_decodes_with_the_appended_fields_defaults():
+    """LabelledCloud 1.1 appended ``free_beam_ends`` and ObstacleMap 1.1 ``cells``: a 1.0 payload, which
+    has neither, still decodes, with their defaults (empty)."""
+    from harvest.mapping.types import ObstacleMap
+    cloud = example(LabelledCloud)
+    c = codec.codec_for(LabelledCloud)
+    message = c.message_class.FromString(c.encode(cloud))
+    message.ClearField("free_beam_ends")
+    message.schema_minor = 0
+    old = c.decode(message.SerializeToString())
+    assert old.free_beam_ends.shape == (0, 3) and np.array_equal(old.points, cloud.points)
+    omap = example(ObstacleMap)
+    m = codec.codec_for(ObstacleMap)
+    message = m.message_class.FromString(m.encode(omap))
+    message.ClearField("cells")
+    message.schema_minor = 0
+    assert len(m.decode(message.SerializeToString()).cells) == 0

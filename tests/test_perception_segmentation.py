@@ -184,3 +184,18 @@ def test_pixel_mask_adapter_labels_points_from_their_pixels():
     with pytest.raises(Exception, match="model must return"):
         PixelMaskSegmenter(lambda img: (labels.astype(np.int64), inst)).segment_image(
             np.zeros((h, w, 3), np.uint8), SensorCloud(cloud, pix))
+
+
+def test_a_short_stem_coloured_stub_is_a_hard_unexplained_obstacle_not_a_leaf(rng):
+    """A stub (8 cm of stem, standing alone or beside a real stem) is too short to be a stem; elongated and
+    solid, it is OTHER (the collision world blocks it), never LEAF (soft, pushed through)."""
+    stub = _stem(rng, 0.3, 0.6, z=(0.9, 0.98), n=600)
+    stem = _stem(rng, 0.0, 0.6)
+    side = _stem(rng, 0.025, 0.58, z=(0.8, 0.88), n=600)   # a side stub 2.5 cm from the stem axis
+    parts = [(stub, STEM_RGB), (stem, STEM_RGB), (side, STEM_RGB)]
+    out = ColourSegmenter().segment(_cloud(parts))
+    ps, pm, pd = _spans(parts)
+    assert (out.labels[ps] == Label.OTHER).mean() > 0.95
+    assert (out.labels[pm] == Label.STEM).mean() > 0.95
+    assert (out.labels[pd] == Label.OTHER).mean() + (out.labels[pd] == Label.STEM).mean() > 0.95
+    assert (out.labels[pd] == Label.LEAF).mean() < 0.05

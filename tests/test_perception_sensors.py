@@ -4,7 +4,7 @@ import pytest
 
 from harvest.core.header import Header, InvalidMessage
 from harvest.perception.colour_segmenter import ColourSegmenter
-from harvest.perception.rgbd_cloud import rgbd_to_cloud, rgbd_to_sensor_cloud
+from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud, rgbd_to_sensor_cloud
 from harvest.perception.stereo_cloud import StereoCloud, stereo_to_sensor_cloud
 from harvest.perception.types import CameraModel, RgbdFrame, StereoFrame
 from harvest.sim.crop_row import CropRowConfig, generate_crop_row
@@ -202,3 +202,28 @@ def test_stereo_median_aperture_beyond_five_is_refused():
     for bad in (1, 4, 7):
         with pytest.raises(ValueError, match="median_ksize"):
             StereoCloudConfig(median_ksize=bad)
+
+
+def test_pixels_without_a_return_become_free_beams_and_a_blind_frame_gives_none():
+    """A no-return pixel (or one beyond the depth range) says nothing was nearer than no_return_free_m: its
+    beam's end, that far along the pixel's ray, is in free_beam_ends; a pixel with a return, or nearer than
+    the minimum (an artefact, not open space), is not. A frame without any return is a blind sensor."""
+    cam = _camera()
+    depth = np.zeros((48, 64), np.float32)
+    depth[:, :32] = 1.0                              # left half sees a wall
+    depth[0, 40] = 0.05                              # an artefact nearer than the minimum
+    frame = RgbdFrame(Header(0, "cam"), cam, np.zeros((48, 64, 3), np.uint8), depth)
+    config = RgbdCloudConfig(no_return_free_m=1.4, no_return_stride=4)
+    ends = rgbd_to_sensor_cloud(frame, config).cloud.free_beam_ends
+    origin = cam.world_T_camera[:3, 3]
+    assert len(ends) == 12 * 8 - 1                   # every 4th pixel of the right half, less the artefact
+    np.testing.assert_allclose(np.linalg.norm(ends - origin, axis=1), 1.4, rtol=1e-5)
+    back = (ends - origin) @ cam.world_T_camera[:3, :3]   # camera frame: x right, z forward
+    u = cam.fx * back[:, 0] / back[:, 2] + cam.cx
+    assert np.all(u >= 32 - 1e-3)                    # all in the half without returns
+    off = rgbd_to_sensor_cloud(frame, RgbdCloudConfig(no_return_free_m=0.0)).cloud.free_beam_ends
+    assert off.shape == (0, 3)
+    blind = RgbdFrame(Header(0, "cam"), cam, np.zeros((48, 64, 3), np.uint8), np.zeros((48, 64), np.float32))
+    assert rgbd_to_sensor_cloud(blind, config).cloud.free_beam_ends.shape == (0, 3)
+    with pytest.raises(ValueError, match="no_return_free_m"):
+        RgbdCloudConfig(no_return_free_m=-1.0)
