@@ -30,3 +30,12 @@ def azimuth_direction(azimuth: float) -> np.ndarray:
 def azimuth_of(direction_xy: np.ndarray) -> float:
     """Inverse of azimuth_direction for a horizontal direction (x, y); in [0, 2π)."""
     return float(np.arctan2(direction_xy[0], -direction_xy[1]) % (2 * np.pi))
+
+
+def stem_offset(axis_distance: float, fruit_radius: float, stem_radius: float) -> float:
+    """Bac 2015 §2.2.1 offset fruit surface – stem surface (m): axis gap minus both radii, clipped at 0.
+
+    ``stem_radius`` is the stem's collision radius (the wire twisted round it included, as in the map's
+    chains and the simulator's placement), so a fruit resting on the wire has offset 0.
+    """
+    return float(max(axis_distance - fruit_radius - stem_radius, 0.0))

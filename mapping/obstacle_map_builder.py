@@ -5,9 +5,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harvest.core.header import Header, InvalidMessage
+from harvest.core.header import Header
+from harvest.mapping.fruit_fusion import FruitCluster, FruitFusionConfig, fuse_fruit, mapped_fruit
 from harvest.mapping.octomap_fusion import OctomapConfig, OctomapFusion
-from harvest.mapping.primitive_fitting import PrimitiveFitConfig, fit_fruit, fit_stem, fit_wire
+from harvest.mapping.primitive_fitting import PrimitiveFitConfig, fit_stem, fit_wire
 from harvest.mapping.types import ObstacleMap
 from harvest.perception.clustering import voxel_dbscan
 from harvest.perception.types import Label, LabelledCloud
@@ -20,6 +21,7 @@ class MapBuilderConfig:
     fruit_cluster_eps_m: float = 0.012
     stem_cluster_eps_m: float = 0.02
     wire_to_stem_max_m: float = 0.03
+    fruit_fusion: FruitFusionConfig = field(default_factory=FruitFusionConfig)
 
 
 class ObstacleMapBuilder:
@@ -34,12 +36,15 @@ class ObstacleMapBuilder:
         self._points: list[np.ndarray] = []
         self._labels: list[np.ndarray] = []
         self._origins: list[np.ndarray] = []
+        self.fruit_clusters: list[FruitCluster] = []   # the last build's fruit evidence, accepted or not
 
     def insert(self, cloud: LabelledCloud) -> None:
-        if cloud.header.frame_id != "world":
-            raise InvalidMessage("LabelledCloud", "header.frame_id",
-                                 f"mapping fuses clouds in 'world', got '{cloud.header.frame_id}'")
-        self.fusion.insert(cloud)
+        """Fuse one cloud. The octree gets every point; the primitive fits only the non-OTHER ones. A cloud the
+        fusion refuses (InvalidMessage / MappingError, see ``octomap_fusion``) leaves the builder as it was; an
+        empty cloud is a no-op."""
+        self.fusion.insert(cloud)   # checks first and raises before anything changes
+        if len(cloud) == 0:
+            return
         hard = cloud.labels != Label.OTHER
         self._points.append(cloud.points[hard].astype(np.float64))
         self._labels.append(cloud.labels[hard])
@@ -73,16 +78,13 @@ class ObstacleMapBuilder:
                 if wire is not None:
                     wires.append(wire)
 
-        fruit_pts, fruit_org = pts[labels == Label.FRUIT], origins[labels == Label.FRUIT]
-        fruit_ids = voxel_dbscan(fruit_pts, c.fruit_cluster_eps_m, c.fit.fruit_min_points)
-        fruit = []
-        for fid in range(int(fruit_ids.max()) + 1 if len(fruit_ids) else 0):
-            sel = fruit_ids == fid
-            f = fit_fruit(fruit_pts[sel], len(fruit), fruit_org[sel].mean(axis=0), stems, c.fit)
-            if f is not None:
-                fruit.append(f)
+        # Fruit: associated over views, fragments rejected, fused with a confidence (mapping/fruit_fusion.py).
+        views = [(p, lab, o[0] if len(o) else np.zeros(3)) for p, lab, o in zip(self._points, self._labels,
+                                                                                 self._origins)]
+        self.fruit_clusters = fuse_fruit(views, stems, c.fit, c.fruit_cluster_eps_m, c.fruit_fusion)
+        fruit = mapped_fruit(self.fruit_clusters)
         return ObstacleMap(Header(stamp_ns, "world"), self.fusion.to_bytes(), c.octomap.resolution_m,
-                           tuple(stems), tuple(wires), tuple(fruit))
+                           tuple(stems), tuple(wires), tuple(fruit), cells=self.fusion.occupied_cells())
 
 
 def _distance_to_chain_xy(points: np.ndarray, chain) -> np.ndarray:

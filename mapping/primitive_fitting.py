@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvest.mapping.fruit_geometry import azimuth_of, side_of_azimuth
+from harvest.mapping.fruit_geometry import azimuth_of, side_of_azimuth, stem_offset
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide
 from harvest.perception.geometry_fits import fit_circle_xy
 from harvest.perception.types import Label
@@ -28,6 +28,10 @@ class PrimitiveFitConfig:
     wire_radius_m: float = 0.0015
     wire_bin_m: float = 0.03                          # wire polyline: one vertex per height bin
     stem_search_radius_m: float = 0.12                 # a fruit further than this from every stem: no stem
+    # A fruit's surface as a vertical spheroid (the simulator's shape; a pepper is roughly one): centre, width
+    # and height from all its points, not only the mid band and the (occluded, grazing) top and bottom.
+    fruit_spheroid_fit: bool = True
+    fruit_spheroid_max_shift_m: float = 0.01   # ASSUMPTION: farther from the section fit = a bad fit, not used
 
 
 def fit_stem(points: np.ndarray, instance: int, view_origin: np.ndarray, extra_radius: float,
@@ -68,9 +72,34 @@ def fit_wire(points: np.ndarray, instance: int, config: PrimitiveFitConfig) -> C
     return CylinderChain(Label.WIRE, instance, sums / counts, config.wire_radius_m)
 
 
+def fit_spheroid(points: np.ndarray) -> tuple[np.ndarray, float, float] | None:
+    """Algebraic least-squares vertical spheroid ((x−a)² + (y−c)²)/r² + (z−z₀)²/b² = 1: (centre, r, b).
+
+    Linear in (2a, 2c, k₁, k₂, k₀) from x² + y² = 2a·x + 2c·y + k₁z² + k₂z + k₀ with k₁ = −r²/b²,
+    k₂ = −2z₀k₁; None when the quadric is not a closed spheroid (k₁ ≥ 0).
+    """
+    if len(points) < 10:
+        return None
+    mean = points.mean(axis=0)
+    p = points - mean   # centred for conditioning
+    a = np.column_stack([2 * p[:, 0], 2 * p[:, 1], p[:, 2] ** 2, p[:, 2], np.ones(len(p))])
+    b = p[:, 0] ** 2 + p[:, 1] ** 2
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    cx, cy, k1, k2, k0 = sol
+    if not k1 < 0:
+        return None
+    z0 = -k2 / (2 * k1)
+    r2 = k0 + cx * cx + cy * cy - k1 * z0 * z0
+    if not r2 > 0:
+        return None
+    half_height = float(np.sqrt(-r2 / k1))
+    return np.array([cx, cy, z0]) + mean, float(np.sqrt(r2)), half_height
+
+
 def fit_fruit(points: np.ndarray, instance: int, view_origin: np.ndarray, stems: list[CylinderChain],
               config: PrimitiveFitConfig) -> FruitPrimitive | None:
-    """A vertical cylinder (Bac 2015 §2.3.1) from the circle fit of the fruit's horizontal section."""
+    """A vertical cylinder (Bac 2015 §2.3.1) from the circle fit of the fruit's horizontal section, refined
+    by the spheroid fit of all its points when the two agree; ``stem_offset_m`` to the nearest stem."""
     if len(points) < config.fruit_min_points:
         return None
     r_lo, r_hi = config.fruit_radius_range_m
@@ -89,7 +118,14 @@ def fit_fruit(points: np.ndarray, instance: int, view_origin: np.ndarray, stems:
         centre_xy = centroid[:2] + view / max(np.linalg.norm(view), 1e-9) * radius * 0.5
     centre = np.array([centre_xy[0], centre_xy[1], z_mid])
     height = float(max(z_hi - z_lo, radius))
-    stem_instance, azimuth, side = -1, 0.0, FruitSide.UNKNOWN
+    spheroid = fit_spheroid(points) if config.fruit_spheroid_fit else None
+    if spheroid is not None:
+        s_centre, s_radius, s_half_height = spheroid
+        # Trusted only where it agrees with the section fit (a partial or noisy arc can make it wander).
+        if r_lo <= s_radius <= r_hi and np.linalg.norm(s_centre[:2] - centre[:2]) <= config.fruit_spheroid_max_shift_m \
+                and abs(s_centre[2] - z_mid) <= 0.5 * height and z_hi - z_lo <= 2.0 * s_half_height <= 2.0 * height:
+            centre, radius, height = s_centre, s_radius, 2.0 * s_half_height
+    stem_instance, azimuth, side, offset = -1, 0.0, FruitSide.UNKNOWN, -1.0
     best = config.stem_search_radius_m
     for stem in stems:
         p0, p1 = stem.points[0], stem.points[-1]
@@ -100,4 +136,5 @@ def fit_fruit(points: np.ndarray, instance: int, view_origin: np.ndarray, stems:
             best, stem_instance = d, stem.instance
             azimuth = azimuth_of(centre[:2] - axis_xy)
             side = side_of_azimuth(azimuth)
-    return FruitPrimitive(instance, centre, 2 * radius, height, azimuth, side, stem_instance)
+            offset = stem_offset(d, radius, stem.radius)
+    return FruitPrimitive(instance, centre, 2 * radius, height, azimuth, side, stem_instance, offset)

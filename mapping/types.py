@@ -57,7 +57,22 @@ class FruitPrimitive:
     centre, d(φ) = (sin φ, −cos φ, 0) in the world frame: 0 = towards the aisle (front), π/2 = +x (right,
     seen from the aisle), π = into the crop (back). An end effector at azimuth φ_EE approaches along
     a(φ_EE) = −d(φ_EE), so φ_EE = φ_Fruit puts the fruit between the end effector and the stem.
+
+    Fields after ``stem_instance`` were added for fused maps (issue #11) and default to a fruit known
+    exactly (ground truth, a hand-built scene):
+
+    - ``stem_offset_m``: Bac 2015 §2.2.1's "offset between the fruit surface and stem": the horizontal gap
+      between the fruit cylinder and its stem's collision cylinder (stem plus the wire twisted round it),
+      i.e. axis distance − fruit radius − stem chain radius, clipped at 0; −1 = unknown (no stem).
+    - ``confidence``: belief in [0, 1] that this is one real fruit with this geometry (mapping/fruit_fusion.py
+      defines it from supporting views, agreement between views and the circle-fit residual); 1 = certain.
+    - ``views``: how many views supported it (0 = not observed: truth or a hand-built fruit).
+
+    Schema 1.1 appended these three; a 1.0 payload reads them as 0 (proto3 has no presence): offset 0,
+    confidence 0, views 0.
     """
+
+    SCHEMA_VERSION = (1, 1)
 
     instance: int
     centre: np.ndarray    # (3,) float64 m
@@ -66,6 +81,9 @@ class FruitPrimitive:
     azimuth: float        # rad, φ_Fruit about the stem
     side: FruitSide
     stem_instance: int    # -1 = unknown
+    stem_offset_m: float = -1.0   # m, fruit surface to stem collision surface; -1 = unknown
+    confidence: float = 1.0       # [0, 1]
+    views: int = 0                # supporting views; 0 = not observed
 
     def __post_init__(self):
         check_array(self, "centre", np.float64, (3,))
@@ -75,6 +93,14 @@ class FruitPrimitive:
         check_type(self, "side", FruitSide)
         object.__setattr__(self, "instance", int(self.instance))
         object.__setattr__(self, "stem_instance", int(self.stem_instance))
+        if check_finite_scalar(self, "stem_offset_m") != -1.0 and self.stem_offset_m < 0:
+            raise InvalidMessage("FruitPrimitive", "stem_offset_m",
+                                 f"must be >= 0 or -1 (unknown), got {self.stem_offset_m}")
+        if not 0.0 <= check_finite_scalar(self, "confidence") <= 1.0:
+            raise InvalidMessage("FruitPrimitive", "confidence", f"must be in [0, 1], got {self.confidence}")
+        if isinstance(self.views, bool) or not isinstance(self.views, (int, np.integer)) or self.views < 0:
+            raise InvalidMessage("FruitPrimitive", "views", f"must be an int >= 0, got {self.views!r}")
+        object.__setattr__(self, "views", int(self.views))
 
     @property
     def radius(self) -> float:
@@ -109,7 +135,10 @@ class OccupiedCells:
 
 @dataclass(frozen=True, slots=True)
 class ObstacleMap:
-    """The fused map: OctoMap body (``.bt`` bytes) plus the hard-obstacle primitives fitted to it."""
+    """The fused map: OctoMap body (``.bt`` bytes) plus the hard-obstacle primitives fitted to it, and the
+    occupied cells with their class (schema 1.1 added ``cells``)."""
+
+    SCHEMA_VERSION = (1, 1)
 
     header: Header
     octree_bt: bytes            # OctoMap binary tree, as written by OcTree.writeBinary
