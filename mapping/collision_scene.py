@@ -6,17 +6,21 @@ a stem or wire CylinderChain becomes an ``fcl.Cylinder`` along the segment, ever
 ``DynamicAABBTreeCollisionManager`` and each remembers which obstacle it is (class and instance), so a
 collision report can say "collides with STEM 3".
 
-The OctoMap body of the map (``octree_bt``) is not added yet: it also holds the soft obstacles and the
-target fruit, and the primitives cover the hard obstacles.
+Beside the primitives, the map's cells that no primitive explains, and never-observed space inside the
+crop (:mod:`harvest.mapping.cell_obstacles`), join the scene as one ``fcl.OcTree`` object, and as cube
+rows (each a vertical cylinder circumscribing its cube, so the fast checker stays conservative) in
+:meth:`CollisionScene.cylinders`. Leaves stay soft; the target fruit's primitive, and the cells it
+contains, can be excluded as before.
 """
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import fcl
 import numpy as np
 
+from harvest.mapping.cell_obstacles import BlockingCells, CellKind, CellWorldConfig, blocking_cells, unit_cells
 from harvest.mapping.types import CylinderChain, ObstacleMap
 from harvest.perception.types import Label
 
@@ -30,10 +34,12 @@ class CollisionSceneConfig:
     """How the scene is built from the map.
 
     ``inflation`` (m) grows every cylinder's radius and half length: a safety zone against mapping
-    error (Bac 2015's sphere octrees gave up to 4 mm); larger values reject more harvest poses.
+    error (Bac 2015's sphere octrees gave up to 4 mm); larger values reject more harvest poses. It does
+    not grow map cells (``cells``: which cells block, and the policy for unknown space).
     """
 
     inflation: float = 0.0
+    cells: CellWorldConfig = field(default_factory=CellWorldConfig)
 
     def __post_init__(self):
         if not np.isfinite(self.inflation) or self.inflation < 0:
@@ -47,9 +53,16 @@ class ObstacleId:
     label: Label
     instance: int
     segment: int = 0
+    kind: str = "primitive"      # or "cell" (an occupied cell no primitive explains), "unknown", "map cells"
 
     def __str__(self) -> str:
-        return f"{self.label.name} {self.instance}"
+        if self.kind == "primitive":
+            return f"{self.label.name} {self.instance}"
+        if self.kind == "cell":
+            return f"an unexplained {self.label.name} cell"
+        if self.kind == "unknown":
+            return "unknown space"
+        return "map cells (unexplained or unknown)"
 
 
 def cylinder_pose_along(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float]:
@@ -81,7 +94,8 @@ class SceneCylinders:
     radius: np.ndarray        # (N,) float64
     label: np.ndarray         # (N,) int64
     instance: np.ndarray      # (N,) int64
-    segment: np.ndarray       # (N,) int64
+    segment: np.ndarray       # (N,) int64 (for a map cube: its row in ``CollisionScene.blocking``)
+    kind: np.ndarray | None = None   # (N,) int8: 0 primitive, else the CellKind of a map cube
 
 
 def _fcl_object(geom: fcl.CollisionGeometry, world_T: np.ndarray) -> fcl.CollisionObject:
@@ -116,6 +130,12 @@ class CollisionScene:
                       fruit.radius + m, 0.5 * fruit.height + m)
         if exclude_fruit is not None and not any(f.instance == exclude_fruit for f in obstacle_map.fruit):
             log.warning("CollisionScene: excluded fruit %d is not in the map", exclude_fruit)
+        self.blocking: BlockingCells = blocking_cells(obstacle_map, self.config.cells)
+        octree = self.blocking.fcl_geometry()
+        if octree is not None:
+            self._geoms.append(octree)
+            self._objects.append(fcl.CollisionObject(octree, fcl.Transform()))
+            self._ids[id(octree)] = ObstacleId(Label.OTHER, -1, 0, "map cells")
         self.manager = fcl.DynamicAABBTreeCollisionManager()
         self.manager.registerObjects(self._objects)
         self.manager.setup()
@@ -138,14 +158,45 @@ class CollisionScene:
         self._rows.append((world_T[:3, 3].copy(), world_T[:3, 2].copy(), half_length, radius, oid))
 
     def cylinders(self) -> SceneCylinders:
-        """The scene's objects as arrays (row order = ``objects`` order), for batched checkers."""
+        """The scene's primitives as arrays (row order = ``objects`` order), then one row per map cube (a
+        vertical cylinder circumscribing it: radius edge/√2, half length edge/2), for batched checkers."""
         rows = self._rows
         n = len(rows)
+        b = self.blocking
+        k = len(b)
+        up = np.tile([0.0, 0.0, 1.0], (k, 1))
         return SceneCylinders(
-            np.array([r[0] for r in rows], float).reshape(n, 3), np.array([r[1] for r in rows], float).reshape(n, 3),
-            np.array([r[2] for r in rows], float), np.array([r[3] for r in rows], float),
-            np.array([int(r[4].label) for r in rows], np.int64), np.array([r[4].instance for r in rows], np.int64),
-            np.array([r[4].segment for r in rows], np.int64))
+            np.concatenate([np.array([r[0] for r in rows], float).reshape(n, 3), b.centre]),
+            np.concatenate([np.array([r[1] for r in rows], float).reshape(n, 3), up]),
+            np.concatenate([np.array([r[2] for r in rows], float), 0.5 * b.size]),
+            np.concatenate([np.array([r[3] for r in rows], float), b.size * np.sqrt(0.5) * (1 + 1e-9)]),
+            np.concatenate([np.array([int(r[4].label) for r in rows], np.int64), b.label.astype(np.int64)]),
+            np.concatenate([np.array([r[4].instance for r in rows], np.int64), np.full(k, -1, np.int64)]),
+            np.concatenate([np.array([r[4].segment for r in rows], np.int64), np.arange(k, dtype=np.int64)]),
+            np.concatenate([np.zeros(n, np.int8), b.kind.astype(np.int8)]))
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) whether each world point lies in the scene's obstacle volume: a primitive (inflation
+        included, the excluded fruit left out) or a blocking map cube. For measuring what the world blocks."""
+        pts = np.asarray(points, float).reshape(-1, 3)
+        inside = np.zeros(len(pts), bool)
+        for centre, axis, half, radius, _ in self._rows:
+            d = pts - centre
+            along = d @ axis
+            radial = np.linalg.norm(d - along[:, None] * axis, axis=1)
+            inside |= (np.abs(along) <= half) & (radial <= radius)
+        b = self.blocking
+        if len(b) and len(pts):
+            res = b.resolution
+            unit = unit_cells(b.centre, b.size, res)
+            keys = np.unique(_pack(np.floor(unit / res).astype(np.int64)))
+            inside |= np.isin(_pack(np.floor(pts / res).astype(np.int64)), keys)
+        return inside
+
+    def cube_id(self, row: int) -> ObstacleId:
+        """The obstacle a map cube (a row of ``blocking``) stands for."""
+        kind = "cell" if self.blocking.kind[row] == CellKind.OCCUPIED else "unknown"
+        return ObstacleId(Label(int(self.blocking.label[row])), -1, int(row), kind)
 
     def __len__(self) -> int:
         return len(self._objects)
@@ -172,3 +223,9 @@ class CollisionScene:
 
     def obstacle_ids(self) -> tuple[ObstacleId, ...]:
         return tuple(self._ids[id(g)] for g in self._geoms)
+
+
+def _pack(keys: np.ndarray) -> np.ndarray:
+    """Integer cell keys (N, 3), each within ±2²⁰, as one int64 each."""
+    k = keys + (1 << 20)
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]

@@ -181,8 +181,11 @@ class FastChecker(CollisionChecker):
         selfc: tuple[SelfContact, ...] = ()
         if kind == HitKind.ENVIRONMENT:
             c = self.fast_scene.cylinders
-            env = (EnvironmentContact(boxes[a].name, ObstacleId(Label(int(c.label[b])), int(c.instance[b]),
-                                                                int(c.segment[b]))),)
+            if c.kind is not None and c.kind[b]:
+                oid = self.scene.cube_id(int(c.segment[b]))
+            else:
+                oid = ObstacleId(Label(int(c.label[b])), int(c.instance[b]), int(c.segment[b]))
+            env = (EnvironmentContact(boxes[a].name, oid),)
         elif kind == HitKind.SELF:
             selfc = (SelfContact(boxes[a].name, boxes[b].name),)
         q.flags.writeable = False

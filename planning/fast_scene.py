@@ -54,13 +54,17 @@ def _cylinder_grid(cyl: SceneCylinders, cell: float):
     dims = np.maximum(1, np.ceil((hi.max(axis=0) + cell - origin) / cell).astype(np.int64))
     i0 = np.clip(np.floor((lo - origin) / cell).astype(np.int64), 0, dims - 1)
     i1 = np.clip(np.floor((hi - origin) / cell).astype(np.int64), 0, dims - 1)
-    cells, items = [], []
-    for k in range(n):
-        gx, gy, gz = np.meshgrid(*(np.arange(i0[k, d], i1[k, d] + 1) for d in range(3)), indexing="ij")
-        c = ((gx * dims[1] + gy) * dims[2] + gz).ravel()
-        cells.append(c)
-        items.append(np.full(len(c), k, np.int64))
-    cells_a, items_a = np.concatenate(cells), np.concatenate(items)
+    # Every (item, cell) pair at once: item k covers the box of cells i0[k]..i1[k] (thousands of map cubes
+    # make a per-item loop the slow part of building a scene).
+    span = i1 - i0 + 1
+    count = np.prod(span, axis=1)
+    items_a = np.repeat(np.arange(n, dtype=np.int64), count)
+    local = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
+    sy, sz = span[items_a, 1], span[items_a, 2]
+    gx = i0[items_a, 0] + local // (sy * sz)
+    gy = i0[items_a, 1] + (local // sz) % sy
+    gz = i0[items_a, 2] + local % sz
+    cells_a = (gx * dims[1] + gy) * dims[2] + gz
     srt = np.argsort(cells_a, kind="stable")
     start = np.zeros(int(np.prod(dims)) + 1, np.int64)
     np.add.at(start, cells_a + 1, 1)

@@ -35,7 +35,23 @@ def warm_up() -> float:
     checker.check(home)
     position_ik_towards(checker.fast_arm.chain, home, fruit.centre, home, iterations=2, tolerance_m=0.01,
                         null_space_gain=0.3, max_move=0.5)
+    _warm_up_fusion()
     return time.perf_counter() - t0
+
+
+def _warm_up_fusion() -> None:
+    """The map fusion's ray-casting kernels (mapping/octomap_fusion.py): a tiny cloud with a free beam."""
+    from harvest.core.header import Header
+    from harvest.mapping.octomap_fusion import OctomapFusion
+    from harvest.perception.types import Label, LabelledCloud
+
+    pts = np.array([[0.5, 0.6, 0.9], [0.52, 0.6, 0.9]], np.float32)
+    cloud = LabelledCloud(Header(0, "world"), pts, np.zeros((2, 3), np.uint8), np.full(2, int(Label.STEM), np.uint8),
+                          np.full(2, -1, np.int32), np.array([0.5, -0.25, 0.9]),
+                          np.array([[0.6, 1.0, 0.9]], np.float32))
+    fusion = OctomapFusion()
+    fusion.insert(cloud)
+    fusion.occupied_cells()
 
 
 if __name__ == "__main__":
