@@ -100,7 +100,8 @@ def plan_with(make_planner: Callable[[ob.SpaceInformation], PythonPlanner], arm:
     try:
         ss.solve(run.timeout_s)
         if not ss.haveExactSolutionPath():
-            return fail(PlanStatus.TIMEOUT, f"{run.name} found no path in {run.timeout_s:.2f} s ({planner.describe(False)})")
+            return fail(PlanStatus.TIMEOUT, f"{run.name} found no path (wall-clock cap {run.timeout_s:.2f} s; "
+                                            f"{planner.describe(False)})")
         raw = path_array(ss.getSolutionPath(), n)
     finally:
         ou.setLogLevel(level)

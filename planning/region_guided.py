@@ -67,6 +67,11 @@ class RegionGuidedConfig:
         which keeps the planner probabilistically complete when the guidance leads into a dead end.
     motion_resolution: joint-space step of edge checks (rad or m); equal to the final dense check, so a
         roadmap path never fails it.
+    max_iterations: the budget, in samples (guided and unguided): spent, the planner gives up (TIMEOUT,
+        and the pipeline's fallback takes over). About 2 s on an idle core of this machine; a budget in
+        samples, not seconds, so that the same seed plans the same path on an idle machine or a busy one.
+    timeout_s: the wall-clock safety cap; hitting it first is reported in the reason (the result then
+        depends on the machine's load).
     simplify, shortcut_attempts: shorten the found path by random shortcutting (Chen 2023 §3.2 smooths
         every planner's path with it), batched on the planner's checker.
     """
@@ -90,7 +95,8 @@ class RegionGuidedConfig:
     uniform_fraction: float = 0.1
     ik_tolerance_m: float = 0.01
     motion_resolution: float = 0.01
-    timeout_s: float = 2.0
+    max_iterations: int = 3000
+    timeout_s: float = 10.0
     final_check_resolution: float = 0.01
     simplify: bool = True
     shortcut_attempts: int = 60
@@ -104,6 +110,8 @@ class RegionGuidedConfig:
         for f in ("timeout_s", "motion_resolution", "final_check_resolution", "alpha_max", "connect_radius"):
             if not getattr(self, f) > 0:
                 raise ValueError(f"RegionGuidedConfig.{f}: must be > 0, got {getattr(self, f)}")
+        if int(self.max_iterations) < 1:
+            raise ValueError(f"RegionGuidedConfig.max_iterations: must be >= 1, got {self.max_iterations}")
 
 
 class WorkspaceGrid:
@@ -228,7 +236,9 @@ class RegionGuidedPlanner(PythonPlanner):
     def describe(self, found: bool) -> str:
         st = self.stats
         if not found:
-            return f"{st.get('iterations', 0)} samples, {st.get('orders', 0)} orders"
+            why = (f"the wall-clock cap of {self.config.timeout_s:g} s hit first" if st.get("wall_clock_cap_hit")
+                   else f"the budget of {self.config.max_iterations} samples spent")
+            return f"{why}: {st.get('iterations', 0)} samples, {st.get('orders', 0)} orders"
         return (f"{st['vertices']} roadmap vertices from {st['iterations']} guided samples, "
                 f"{st['orders']} exploration orders")
 
@@ -303,7 +313,9 @@ class RegionGuidedPlanner(PythonPlanner):
         if segment_free_batched(self.checker, q_start, q_goal, c.motion_resolution):
             rm.connect(v_start, v_goal, float(np.linalg.norm(q_goal - q_start)))
         iterations, orders, samples_kept = 0, 0, 0
-        while not rm.connected(v_start, v_goal) and not ptc() and time.perf_counter() - t0 < c.timeout_s:
+        capped = False
+        while (not rm.connected(v_start, v_goal) and not ptc() and iterations < c.max_iterations
+               and not (capped := time.perf_counter() - t0 >= c.timeout_s)):
             w = weights()
             if self.rng.random() < c.p1:      # random exploration order (Alg. 1 line 6)
                 w = w * self.rng.uniform(0.2, 5.0, size=grid.n)
@@ -334,9 +346,10 @@ class RegionGuidedPlanner(PythonPlanner):
                     p = self._tcp(q)
                     add_vertex(q, p, int(grid.locate(p)[0]))
                     samples_kept += 1
-                if rm.connected(v_start, v_goal):
+                if rm.connected(v_start, v_goal) or iterations >= c.max_iterations or ptc():
                     break
-                if ptc() or time.perf_counter() - t0 >= c.timeout_s:
+                if time.perf_counter() - t0 >= c.timeout_s:
+                    capped = True
                     break
                 cov_gain, con_gain = len(covered) - prev_cov, float(conn.sum()) - prev_con
                 prev_cov, prev_con = len(covered), float(conn.sum())
@@ -349,7 +362,8 @@ class RegionGuidedPlanner(PythonPlanner):
                     break
         log.debug("kept %d, vertices %d, components %d", samples_kept, len(rm), len(np.unique(rm.component)))
         self.stats = {"iterations": iterations, "orders": orders, "vertices": len(rm),
-                      "samples_kept": samples_kept, "time_s": time.perf_counter() - t0}
+                      "samples_kept": samples_kept, "time_s": time.perf_counter() - t0,
+                      "wall_clock_cap_hit": capped}
         if not rm.connected(v_start, v_goal):
             return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
         path = og.PathGeometric(self.si_)
