@@ -139,7 +139,7 @@ COMMAND_MODULES: tuple[str, ...] = ("harvest.app.robot_cli", "harvest.app.operat
                                       "harvest.app.node_cli")
 BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harvest.experiments.bench_perception",
                                   "harvest.experiments.bench_planners", "harvest.experiments.bench_control",
-                                  "harvest.experiments.bench_bridge")
+                                  "harvest.experiments.bench_bridge", "harvest.experiments.bench_mapping")
 STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity")
 
 

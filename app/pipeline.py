@@ -26,9 +26,11 @@ from harvest.control.time_parameterisation import (
     time_parameterise_checked,
 )
 from harvest.control.types import ControllerResult, ControllerStatus, JointTrajectory
-from harvest.core.header import Header
+from harvest.core.header import Header, InvalidMessage
 from harvest.mapping.collision_scene import CollisionScene, CollisionSceneConfig
+from harvest.mapping.map_edits import remove_fruit
 from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
+from harvest.mapping.octomap_fusion import MappingError
 from harvest.mapping.types import FruitPrimitive, ObstacleMap
 from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
@@ -110,6 +112,7 @@ class ScanOutcome:
     perception_ms: float       # median per frame
     mapping_ms: float          # insertion of all clouds + primitive fitting
     obstacle_map: ObstacleMap
+    refused: int = 0           # frames mapping refused (each logged with its reason)
 
 
 #: The spawn key of the planner's stream of a session seed (:func:`planner_rng`).
@@ -227,7 +230,7 @@ class HarvestPipeline:
         c = self.config
         builder = ObstacleMapBuilder(c.mapping)
         xs = self.scan_positions(x_range)
-        per_frame, points, map_s = [], 0, 0.0
+        per_frame, points, map_s, refused = [], 0, 0.0, 0
         for i, x in enumerate(xs):
             self.move_rail(float(x))
             frame = self.capture(float(x) + c.camera_offset_x_m, time.time_ns())
@@ -239,14 +242,18 @@ class HarvestPipeline:
             self.bus.publish(keys.labelled_cloud(c.robot), cloud)
             points += len(cloud)
             t0 = time.perf_counter()
-            builder.insert(cloud)
+            try:
+                builder.insert(cloud)
+            except (MappingError, InvalidMessage) as exc:   # this frame is left out; the map stays as it was
+                refused += 1
+                log.warning("scan frame %d at x = %.3f m refused by mapping: %s", i, x, exc)
             map_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         omap = builder.build(time.time_ns())
         map_s += time.perf_counter() - t0
         self.bus.publish(keys.obstacle_map(c.robot), omap)
         return ScanOutcome(len(xs), points, 1e3 * float(np.median(per_frame)) if per_frame else 0.0,
-                           1e3 * map_s, omap)
+                           1e3 * map_s, omap, refused)
 
     # ------------------------------------------------------------------ planning and execution per fruit
     def collision_world(self, omap: ObstacleMap) -> "MapCollision":
@@ -412,14 +419,19 @@ def harvest_row(pipeline: HarvestPipeline, x_range: tuple[float, float], fruit_l
     targets = sorted(scan.obstacle_map.fruit, key=lambda f: f.centre[0])
     targets = targets[:fruit_limit] if fruit_limit > 0 else targets
     outcomes = []
+    omap = scan.obstacle_map
     for i, fruit in enumerate(targets):
         try:
-            out = pipeline.harvest(scan.obstacle_map, fruit)
+            out = pipeline.harvest(omap, fruit)
         except PipelineError as exc:
             progress(f"job stopped at fruit {i + 1}/{len(targets)}: {exc}")
             raise JobStopped(str(exc), scan, outcomes) from None
         outcomes.append(out)
         progress(describe(i, len(targets), out))
+        if out.executed:
+            # Picked: the fruit leaves the map (primitive and cells), so it no longer blocks the next paths.
+            omap = remove_fruit(omap, fruit.instance)
+            pipeline.bus.publish(keys.obstacle_map(pipeline.config.robot), omap)
     return scan, outcomes
 
 

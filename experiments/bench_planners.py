@@ -14,20 +14,25 @@ import sys
 
 import numpy as np
 
-from harvest.experiments.problems import planning_problems
+from harvest.experiments.problems import problems
 
 PLANNERS = ("region_guided", "rrt_connect", "rrt", "tsrrt", "kpiece")
 
 
-def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None) -> dict:
+def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progress=lambda i, n: None,
+              map_source: str = "truth") -> dict:
+    """``map_source="perceived"``: problems on the maps the simulated camera builds; a path counts as a
+    success only if it is also free in the true row (FCL, dense, the true target left out)."""
+    from harvest.planning.collision import DENSE_CHECK_RESOLUTION
     from harvest.planning.ompl_planners import PlannerConfig, plan_rrt_connect
     from harvest.planning.path_metrics import tcp_path_length
     from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
     from harvest.planning.tsrrt import TsrrtConfig, plan_tsrrt
     from harvest.planning.types import PlanStatus
 
-    results = {p: {"ok": [], "time": [], "tcp": [], "jaic": []} for p in planners}
-    for i, (arm, checker, start, goal) in enumerate(planning_problems(seed, runs)):
+    results = {p: {"ok": [], "time": [], "tcp": [], "jaic": [], "hits_truth": 0} for p in planners}
+    for i, problem in enumerate(problems(seed, runs, map_source)):
+        arm, checker, start, goal = problem.arm, problem.checker, problem.start, problem.goal
         plan_seed = seed * 1000 + i + 1
         for name in planners:
             if name == "region_guided":
@@ -40,6 +45,9 @@ def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progres
                                        PlannerConfig(algorithm=name, timeout_s=timeout_s))
             r = results[name]
             ok = res.status is PlanStatus.SUCCESS
+            if ok and problem.truth is not None and not problem.truth.path_free(res.path, DENSE_CHECK_RESOLUTION):
+                ok = False                 # free on the perceived map, not in the true row
+                r["hits_truth"] += 1
             r["ok"].append(ok)
             r["time"].append(res.planning_time_s)
             if ok:
@@ -52,11 +60,14 @@ def run_bench(seed: int, runs: int, timeout_s: float, planners=PLANNERS, progres
             return {"median": None, "p95": None}
         return {"median": round(float(np.median(values)), 4), "p95": round(float(np.percentile(values, 95)), 4)}
 
-    out = {"runs": len(results[planners[0]]["ok"]), "timeout_s": timeout_s, "seed": seed, "planners": {}}
+    out = {"runs": len(results[planners[0]]["ok"]), "timeout_s": timeout_s, "seed": seed, "map": map_source,
+           "planners": {}}
     for name, r in results.items():
         out["planners"][name] = {"success_rate": round(float(np.mean(r["ok"])), 3) if r["ok"] else 0.0,
                                  "time_s": stats(r["time"]), "tcp_path_m": stats(r["tcp"]),
                                  "jaic": stats(r["jaic"])}
+        if map_source != "truth":
+            out["planners"][name]["paths_hitting_truth"] = r["hits_truth"]
     return out
 
 
@@ -65,11 +76,12 @@ def run(args) -> int:
         if not args.json:
             print(f"\r  problem {i}/{n}", end="", file=sys.stderr, flush=True)
 
-    out = run_bench(args.seed, args.runs, args.timeout, progress=progress)
+    out = run_bench(args.seed, args.runs, args.timeout, progress=progress, map_source=args.map)
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"\n{out['runs']} problems, time-out {out['timeout_s']} s, same fast checker, same shortcut smoother on every path")
+    print(f"\n{out['runs']} problems on {out['map']} maps, time-out {out['timeout_s']} s, same fast checker, "
+          f"same shortcut smoother on every path")
     print(f"{'planner':15s} {'success':>8s} {'time median':>12s} {'time p95':>9s} {'EE path median':>15s} {'JAIC':>6s}")
     for name, r in out["planners"].items():
         tcp = r["tcp_path_m"]["median"]
@@ -85,5 +97,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the rows and planners (default 0)")
     p.add_argument("--runs", type=int, default=50, help="problems (default 50, as Chen 2023)")
     p.add_argument("--timeout", type=float, default=2.0, help="planning time-out per planner, s (default 2)")
+    p.add_argument("--map", choices=("truth", "perceived"), default="truth",
+                   help="plan on the rows' true primitives (default) or on the maps the simulated camera builds "
+                        "(a path then succeeds only if it is also free in the true row)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

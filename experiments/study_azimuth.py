@@ -44,8 +44,14 @@ def _side_group(side) -> str:
     return {FruitSide.FRONT: "front", FruitSide.BACK: "back"}.get(side, "left_right")
 
 
-def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, config=None) -> dict:
-    """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings."""
+def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, config=None,
+              map_source: str = "truth") -> dict:
+    """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings.
+
+    ``map_source="perceived"``: goals are searched on the map the simulated camera builds along the rail
+    (:mod:`harvest.experiments.perceived_maps`), for the map fruit matched to each true fruit; a true fruit
+    the map missed, or whose goal collides with the true row (FCL, the true target left out), fails.
+    """
     from dataclasses import replace
 
     from harvest.experiments.study_azimuth_config import SMALL_EE_SCALE, WIDE_SPACING_SCALE, AzimuthStudyConfig
@@ -56,32 +62,71 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
 
     cfg = config if config is not None else AzimuthStudyConfig()
     t0 = time.perf_counter()
-    row_rng, search_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    # Three streams: the first two are those of the truth study (SeedSequence children do not depend on
+    # how many are spawned), the third the camera's noise.
+    row_rng, search_rng, sense_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
     scale = WIDE_SPACING_SCALE if spacing == "wide" else 1.0
     row = generate_crop_row(replace(cfg.row, n_fruit=n_fruit, spacing_scale=cfg.row.spacing_scale * scale), row_rng)
     k = SMALL_EE_SCALE if ee == "small" else 1.0
     arm = build_crops_arm(replace(cfg.arm, ee_width=cfg.arm.ee_width * k, ee_length=cfg.arm.ee_length * k,
                                   ee_height=cfg.arm.ee_height * k))
-    scene = CollisionScene(row.as_obstacle_map())
+    truth_scene = CollisionScene(row.as_obstacle_map())
+    targets = dict(enumerate(row.fruit))
+    perceived = None
+    if map_source == "perceived":
+        from harvest.experiments.perceived_maps import match_targets, sense_row
+
+        def sensing(i: int, n: int) -> None:
+            if progress:
+                sys.stderr.write(f"\rsensing the row: frame {i}/{n}" + ("\n" if i == n else ""))
+
+        perceived = sense_row(row, sense_rng, progress=sensing)
+        scene = CollisionScene(perceived.obstacle_map)
+        targets = match_targets(perceived.obstacle_map.fruit, row.fruit)
+        truth_check = FclTruth(arm, truth_scene)
+    elif map_source == "truth":
+        scene = truth_scene
+    else:
+        raise ValueError(f"map_source: must be 'truth' or 'perceived', got {map_source!r}")
     searches = {"constrained": GoalSearch(arm, scene, replace(cfg.goal, azimuths_deg=CONSTRAINED_AZIMUTHS_DEG))}
     searches["full"] = GoalSearch(arm, scene, replace(cfg.goal, azimuths_deg=FULL_AZIMUTHS_DEG),
                                   fast_arm=searches["constrained"].fast_arm)
     groups = [_side_group(f.side) for f in row.fruit]
-    out: dict = {"seed": seed, "fruit": n_fruit, "spacing": spacing, "ee": ee,
+    out: dict = {"seed": seed, "fruit": n_fruit, "spacing": spacing, "ee": ee, "map": map_source,
                  "n_by_side": {s: groups.count(s) for s in SIDES}}
+    if perceived is not None:
+        omap = perceived.obstacle_map
+        out["perceived"] = {"frames": perceived.frames, "map_fruit": len(omap.fruit), "matched": len(targets),
+                            "visible": len(perceived.visible_fruit), "blocking_cells": scene.blocking.counts()}
     total = len(searches) * len(row.fruit)
     done = 0
+    n_positions = len(searches["constrained"].config.robot_positions_m)
     for method, gs in searches.items():
-        found, dev, ms, reasons = [], [], [], {"out_of_reach": 0, "all_collide": 0}
+        found, dev, ms = [], [], []
+        reasons = {"out_of_reach": 0, "all_collide": 0, "not_perceived": 0, "collides_with_truth": 0}
         at_position = []          # per fruit: a free azimuth exists at each robot position (Fig. 11)
-        for f in row.fruit:
-            r = gs.search(f, search_rng)
-            found.append(r.found)
+        for i, f in enumerate(row.fruit):
+            target = targets.get(i)
+            if target is None:    # the map has no fruit here: nothing to search for
+                found.append(False)
+                at_position.append(np.zeros(n_positions, bool))
+                dev.append(0.0)
+                reasons["not_perceived"] += 1
+                done += 1
+                if progress:
+                    progress(done, total)
+                continue
+            r = gs.search(target, search_rng)
+            ok = r.found
+            if ok and perceived is not None and not truth_check.free(r.goal, f.instance):
+                ok = False
+                reasons["collides_with_truth"] += 1
+            elif not r.found:
+                reasons[r.goal.status.value] += 1
+            found.append(ok)
             at_position.append(r.free_counts > 0)
             dev.append(np.degrees(r.goal.phi_dev))
             ms.append(r.elapsed_s * 1000)
-            if not r.found:
-                reasons[r.goal.status.value] += 1
             done += 1
             if progress:
                 progress(done, total)
@@ -94,10 +139,23 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
             "by_position": {f"{p:.1f}": float(v) for p, v in
                             zip(gs.config.robot_positions_m, np.mean(at_position, axis=0))},
             "failures": reasons,
-            "search_ms_median": float(np.median(ms)),
+            "search_ms_median": float(np.median(ms)) if ms else 0.0,
         }
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+class FclTruth:
+    """Whether a goal found on a perceived map is free in the true row (FCL, the true target left out)."""
+
+    def __init__(self, arm, truth_scene):
+        from harvest.planning.collision import FclChecker
+
+        self._fcl = FclChecker(arm, truth_scene, 0.0)
+
+    def free(self, goal, true_instance: int) -> bool:
+        self._fcl.retarget(goal.rail_position, exclude_fruit=true_instance)
+        return self._fcl.is_free(goal.q)
 
 
 def _bar(done: int, total: int) -> None:
@@ -114,7 +172,7 @@ def _human(r: dict) -> str:
     c, f = r["constrained"], r["full"]
     lines = [f"Bac 2015 goal-configuration study: seed {r['seed']}, {r['fruit']} fruit "
              f"(front {r['n_by_side']['front']}, left+right {r['n_by_side']['left_right']}, back {r['n_by_side']['back']}), "
-             f"{r['spacing']} stem spacing, {r['ee']} end effector"
+             f"{r['spacing']} stem spacing, {r['ee']} end effector, {r.get('map', 'truth')} map"
              + (f", what-if settings from {r['config']}" if "config" in r else ""),
              "",
              "Suc_Goal                            ours   paper (narrow, big)"]
@@ -156,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
     from harvest.sim.crop_row import CropRowError
 
     try:
-        r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config)
+        r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config,
+                      map_source=args.map)
     except CropRowError as exc:
         print(f"harvest study azimuth: {exc}", file=sys.stderr)
         return 1
@@ -178,5 +237,8 @@ def register(subparsers) -> None:
     p.add_argument("--config", metavar="FILE",
                    help="YAML or TOML what-if file with 'row' (CropRowConfig), 'goal' (GoalSearchConfig) and 'arm' "
                         "(ArmConfig) tables; the flags above still apply on top")
+    p.add_argument("--map", choices=("truth", "perceived"), default="truth",
+                   help="plan on the row's true primitives (default) or on the map the simulated camera builds "
+                        "along the rail (perception and mapping errors then count against Suc_Goal)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

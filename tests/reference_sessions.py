@@ -42,11 +42,12 @@ def stage_messages(path) -> dict[str, list]:
 def first_difference(expected_path, actual_path, *, final_map_only: bool = False) -> str | None:
     """None when every stage output of the two sessions is equal, else where they first differ.
 
-    ``final_map_only``: compare only the last obstacle map of ``actual_path`` (a mapping node publishes a
-    map after every cloud; the in-process scan one at the end)."""
+    ``final_map_only``: compare only the last obstacle maps of ``actual_path``, as many as the expected
+    session has (a mapping node publishes a map after every cloud, the in-process scan one at the end;
+    then each picked fruit leaves the map, one more map each)."""
     a, b = stage_messages(expected_path), stage_messages(actual_path)
     if final_map_only:
-        b[keys.obstacle_map()] = b[keys.obstacle_map()][-1:]
+        b[keys.obstacle_map()] = b[keys.obstacle_map()][-len(a[keys.obstacle_map()]):]
     for topic in STAGE_TOPICS:
         if len(a[topic]) != len(b[topic]):
             return f"{topic}: {len(a[topic])} messages != {len(b[topic])}"

@@ -104,7 +104,8 @@ def test_stage_channels_and_views_decode_with_an_independent_protobuf_reader(dem
     reader, not our codec); clouds and frames are written once, the derived views are small."""
     _, path = demo_session
     clouds = {m.header.stamp_ns: m for _, _, m in read_messages(path, topics=[keys.labelled_cloud()])}
-    (omap,) = _messages(path, keys.obstacle_map())
+    maps = _messages(path, keys.obstacle_map())     # the scan's, then one per picked fruit (it leaves the map)
+    maps_seen = 0
     seen, cloud_seen = set(), 0
     with open(path, "rb") as fh:
         reader = make_reader(fh, validate_crcs=True, decoder_factories=[ProtobufDecoderFactory()])
@@ -117,8 +118,12 @@ def test_stage_channels_and_views_decode_with_an_independent_protobuf_reader(dem
                 assert proto.points.data == cloud.points.tobytes() and proto.labels.data == cloud.labels.tobytes()
                 cloud_seen += 1
             if schema.name == "foxglove.SceneUpdate" and channel.topic.startswith(keys.obstacle_map()):
+                omap = maps[maps_seen]
                 n_cyl = sum(len(c.points) - 1 for c in (*omap.stems, *omap.wires)) + len(omap.fruit)
                 assert len(proto.entities[0].cylinders) == n_cyl
+                maps_seen += 1
+    assert maps_seen == len(maps) and [len(m.fruit) for m in maps] == sorted((len(m.fruit) for m in maps),
+                                                                              reverse=True)
     assert cloud_seen == len(clouds) > 0
     views = {s for s in seen if s.startswith("foxglove.")}
     assert views == {"foxglove.SceneUpdate", "foxglove.FrameTransform"}     # no second copy of clouds or images
