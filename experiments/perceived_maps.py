@@ -18,12 +18,17 @@ MAP_SOURCES = ("truth", "perceived")
 
 @dataclass(frozen=True, slots=True)
 class SensingConfig:
-    """How a row is sensed; the defaults are the demo pipeline's and the simulated world's."""
+    """How a row is sensed; the defaults are the demo pipeline's and the simulated world's.
+
+    ``camera_heights_m``: a frame from each height at every stop (the demo's platform camera has one, at
+    0.9 m). A what-if for studies: with one height the approach corridors of fruit near the top and bottom
+    of the view pass through space the camera never sees, which the unknown-is-obstacle policy blocks.
+    """
 
     scan_step_m: float = 0.35
     scan_margin_m: float = 0.25
     camera_y_m: float = -0.25
-    camera_z_m: float = 0.9
+    camera_heights_m: tuple[float, ...] = (0.9,)
     camera: object = None            # RgbdCameraConfig; None = its defaults
     cloud: object = None             # RgbdCloudConfig; None = its defaults
     mapping: object = None           # MapBuilderConfig; None = its defaults
@@ -57,18 +62,19 @@ def sense_row(row, rng: np.random.Generator, config: SensingConfig = SensingConf
     builder = ObstacleMapBuilder(c.mapping if c.mapping is not None else MapBuilderConfig())
     segmenter = ColourSegmenter()
     xs = np.arange(row.x_range[0] - c.scan_margin_m, row.x_range[1] + c.scan_margin_m + 1e-9, c.scan_step_m)
+    poses = [(float(x), float(z)) for x in xs for z in c.camera_heights_m]
     seen: set[int] = set()
     fusion = []
-    for i, x in enumerate(xs):
-        render = camera.render(scene, platform_camera_pose(float(x), c.camera_y_m, c.camera_z_m), i, rng)
+    for i, (x, z) in enumerate(poses):
+        render = camera.render(scene, platform_camera_pose(x, c.camera_y_m, z), i, rng)
         seen |= visible_fruit([render])
         cloud = segmenter.segment(rgbd_to_cloud(render.frame, cloud_config))
         t0 = time.perf_counter()
         builder.insert(cloud)
         fusion.append(1e3 * (time.perf_counter() - t0))
         if progress:
-            progress(i + 1, len(xs))
-    return SensedRow(builder.build(0), frozenset(seen), len(xs), tuple(fusion))
+            progress(i + 1, len(poses))
+    return SensedRow(builder.build(0), frozenset(seen), len(poses), tuple(fusion))
 
 
 def match_targets(map_fruit, true_fruit) -> dict[int, object]:

@@ -45,12 +45,13 @@ def _side_group(side) -> str:
 
 
 def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, config=None,
-              map_source: str = "truth") -> dict:
+              map_source: str = "truth", camera_heights_m: tuple[float, ...] = (0.9,)) -> dict:
     """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings.
 
     ``map_source="perceived"``: goals are searched on the map the simulated camera builds along the rail
     (:mod:`harvest.experiments.perceived_maps`), for the map fruit matched to each true fruit; a true fruit
     the map missed, or whose goal collides with the true row (FCL, the true target left out), fails.
+    ``camera_heights_m``: the platform camera's heights, a frame from each at every stop.
     """
     from dataclasses import replace
 
@@ -74,13 +75,14 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
     targets = dict(enumerate(row.fruit))
     perceived = None
     if map_source == "perceived":
-        from harvest.experiments.perceived_maps import match_targets, sense_row
+        from harvest.experiments.perceived_maps import SensingConfig, match_targets, sense_row
 
         def sensing(i: int, n: int) -> None:
             if progress:
                 sys.stderr.write(f"\rsensing the row: frame {i}/{n}" + ("\n" if i == n else ""))
 
-        perceived = sense_row(row, sense_rng, progress=sensing)
+        perceived = sense_row(row, sense_rng, SensingConfig(camera_heights_m=tuple(camera_heights_m)),
+                              progress=sensing)
         scene = CollisionScene(perceived.obstacle_map)
         targets = match_targets(perceived.obstacle_map.fruit, row.fruit)
         truth_check = FclTruth(arm, truth_scene)
@@ -96,7 +98,8 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
                  "n_by_side": {s: groups.count(s) for s in SIDES}}
     if perceived is not None:
         omap = perceived.obstacle_map
-        out["perceived"] = {"frames": perceived.frames, "map_fruit": len(omap.fruit), "matched": len(targets),
+        out["perceived"] = {"frames": perceived.frames, "camera_heights_m": list(camera_heights_m),
+                            "map_fruit": len(omap.fruit), "matched": len(targets),
                             "visible": len(perceived.visible_fruit), "blocking_cells": scene.blocking.counts()}
     total = len(searches) * len(row.fruit)
     done = 0
@@ -215,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config,
-                      map_source=args.map)
+                      map_source=args.map, camera_heights_m=args.camera_heights)
     except CropRowError as exc:
         print(f"harvest study azimuth: {exc}", file=sys.stderr)
         return 1
@@ -240,5 +243,19 @@ def register(subparsers) -> None:
     p.add_argument("--map", choices=("truth", "perceived"), default="truth",
                    help="plan on the row's true primitives (default) or on the map the simulated camera builds "
                         "along the rail (perception and mapping errors then count against Suc_Goal)")
+    p.add_argument("--camera-heights", type=_heights, default=(0.9,), metavar="Z[,Z...]",
+                   help="with --map perceived: the platform camera's heights (m), a frame from each at every "
+                        "stop (default 0.9, the demo robot's)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)
+
+
+def _heights(text: str) -> tuple[float, ...]:
+    """Comma-separated camera heights (m), each in 0.1..2.5."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of heights in m: {text!r}") from None
+    if not values or any(not 0.1 <= v <= 2.5 for v in values):
+        raise argparse.ArgumentTypeError(f"camera heights must be 0.1..2.5 m, got {text!r}")
+    return values
