@@ -51,10 +51,17 @@ class ObstacleMapBuilder:
         self._origins.append(np.repeat(cloud.sensor_origin[None], int(hard.sum()), axis=0))
 
     def build(self, stamp_ns: int) -> ObstacleMap:
+        """Fit the primitives to the points the map still holds: a point whose cell later views have
+        cleared (a stem that moved, a fruit taken away) no longer counts, so the primitives follow the
+        octree in a changing scene."""
         c = self.config
-        pts = np.concatenate(self._points) if self._points else np.zeros((0, 3))
-        labels = np.concatenate(self._labels) if self._labels else np.zeros(0, np.uint8)
-        origins = np.concatenate(self._origins) if self._origins else np.zeros((0, 3))
+        held = [self.fusion.log_odds_at(p) >= 0.0 for p in self._points]   # NaN (unknown) is not held
+        view_points = [p[h] for p, h in zip(self._points, held)]
+        view_labels = [lab[h] for lab, h in zip(self._labels, held)]
+        view_origins = [o[h] for o, h in zip(self._origins, held)]
+        pts = np.concatenate(view_points) if view_points else np.zeros((0, 3))
+        labels = np.concatenate(view_labels) if view_labels else np.zeros(0, np.uint8)
+        origins = np.concatenate(view_origins) if view_origins else np.zeros((0, 3))
 
         stem_pts, stem_org = pts[labels == Label.STEM], origins[labels == Label.STEM]
         flat = stem_pts.copy()
@@ -79,8 +86,8 @@ class ObstacleMapBuilder:
                     wires.append(wire)
 
         # Fruit: associated over views, fragments rejected, fused with a confidence (mapping/fruit_fusion.py).
-        views = [(p, lab, o[0] if len(o) else np.zeros(3)) for p, lab, o in zip(self._points, self._labels,
-                                                                                 self._origins)]
+        views = [(p, lab, o[0] if len(o) else np.zeros(3)) for p, lab, o in zip(view_points, view_labels,
+                                                                                 view_origins)]
         self.fruit_clusters = fuse_fruit(views, stems, c.fit, c.fruit_cluster_eps_m, c.fruit_fusion)
         fruit = mapped_fruit(self.fruit_clusters)
         return ObstacleMap(Header(stamp_ns, "world"), self.fusion.to_bytes(), c.octomap.resolution_m,

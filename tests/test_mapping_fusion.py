@@ -334,3 +334,33 @@ def test_read_octree_round_trips_and_refuses_corrupt_blobs():
     for blob, reason in cases:
         with pytest.raises(MappingError, match=reason):
             read_octree(blob)
+
+
+def test_after_the_stem_moves_the_primitives_and_the_collision_world_follow():
+    """The map, not just the octree: primitives are fitted to the points whose cells the map still holds,
+    so after the move (9 re-observations) the stem primitive stands at the new place, the removed fruit is
+    gone, and the collision world blocks the new stem position and no longer the old one."""
+    from harvest.mapping.collision_scene import CollisionScene
+
+    old_stem, new_stem, fruit = (0.0, 0.6), (0.05, 0.6), (-0.12, 0.55, 0.9)
+    builder = ObstacleMapBuilder()
+    for dx in (-0.05, 0.0, 0.05, -0.05, 0.0, 0.05):
+        builder.insert(cast_scene(ORIGIN + np.array([dx, 0.0, 0.0]), stems=[old_stem], fruit=[fruit]))
+    before = builder.build(0)
+
+    def stem_x(omap):
+        return sorted(round(float(s.points[:, 0].mean()), 3) for s in omap.stems)
+
+    at = {name: np.array([[x, 0.6, z] for z in np.linspace(0.75, 1.05, 7)]) for name, x in
+          (("old", old_stem[0]), ("new", new_stem[0]))}
+    scene = CollisionScene(before)
+    assert stem_x(before) and abs(stem_x(before)[0] - old_stem[0]) < 0.006 and len(before.fruit) == 1
+    assert scene.contains(at["old"]).all() and not scene.contains(at["new"]).any()
+    for _ in range(VIEWS_TO_CLEAR):
+        for dx in (-0.05, 0.0, 0.05):
+            builder.insert(cast_scene(ORIGIN + np.array([dx, 0.0, 0.0]), stems=[new_stem]))
+    after = builder.build(1)
+    scene = CollisionScene(after)
+    assert len(after.stems) == 1 and abs(stem_x(after)[0] - new_stem[0]) < 0.006, stem_x(after)
+    assert len(after.fruit) == 0
+    assert scene.contains(at["new"]).all() and not scene.contains(at["old"]).any()
