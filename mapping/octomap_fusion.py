@@ -558,11 +558,11 @@ class OctomapFusion:
         if len(cloud) == 0:
             return 0
         c = self.config
-        points, labels = cloud.points, cloud.labels
+        # Beams without a return go after the endpoints, free-only (endpoints win). Always a fresh array: a
+        # message's arrays are read-only, and numba compiles a second kernel (seconds, mid-scan) for those.
         free = cloud.free_beam_ends
-        if len(free):   # beams without a return: free-only, after the endpoints (which win)
-            points = np.concatenate([points, free])
-            labels = np.concatenate([labels, np.zeros(len(free), labels.dtype)])
+        points = np.concatenate([cloud.points, free])
+        labels = np.concatenate([cloud.labels, np.zeros(len(free), cloud.labels.dtype)])
         self._store, rays = _integrate(self._store, self._frame + 1, points, labels, cloud.sensor_origin,
                                        c.resolution_m, float(c.max_range_m), c.prefilter_voxel, self._hit,
                                        self._miss, self._lmin, self._lmax, len(cloud))

@@ -364,3 +364,18 @@ def test_after_the_stem_moves_the_primitives_and_the_collision_world_follow():
     assert len(after.stems) == 1 and abs(stem_x(after)[0] - new_stem[0]) < 0.006, stem_x(after)
     assert len(after.fruit) == 0
     assert scene.contains(at["new"]).all() and not scene.contains(at["old"]).any()
+
+
+def test_clouds_with_and_without_free_beams_share_one_compiled_kernel():
+    """Message arrays are read-only; handed to numba as they are, a cloud without free beams would compile a
+    second kernel (seconds, in the middle of a scan) beside the one warm-up compiled."""
+    from harvest.mapping import octomap_fusion
+
+    fusion = OctomapFusion()
+    with_beams = cast_scene(ORIGIN, stems=[(0.0, 0.6)])
+    fusion.insert(with_beams)
+    beams = LabelledCloud(with_beams.header, with_beams.points[:10], with_beams.colours[:10], with_beams.labels[:10],
+                          with_beams.instances[:10], with_beams.sensor_origin,
+                          np.array([[0.3, 0.9, 0.9]], np.float32))
+    fusion.insert(beams)
+    assert len(octomap_fusion._integrate.signatures) == 1, octomap_fusion._integrate.signatures
