@@ -223,7 +223,9 @@ def register(subparsers) -> None:
         description="Scan a seeded demo row along the rail (each fruit in about --views frames), fuse every "
                     "frame into the obstacle map and score it: fusion time per frame (and of a full 640x480 "
                     "frame), fruit precision/recall/centre error/side accuracy, stem radius error, map "
-                    "precision/recall of the occupied cells against the true hard geometry. Progress on stderr.")
+                    "precision/recall of the occupied cells against the true hard geometry, and the share of "
+                    "the row's clutter (stem stubs, a loose wire, a box: what fitting rejects) that the "
+                    "collision world still blocks. Progress on stderr.")
     p.add_argument("--seed", type=int, default=101, help="seed of the demo row and the camera noise (default 101)")
     p.add_argument("--views", type=int, default=5, help="frames each fruit is seen in, about (default 5)")
     p.add_argument("--fruit", type=int, default=6, help="fruit in the row (default 6)")
