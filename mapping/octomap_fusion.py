@@ -74,33 +74,31 @@ def _slot(key, mask):
     return np.int64((h >> np.uint64(29)) & np.uint64(mask))
 
 
+@numba.njit(cache=True, inline="always")
+def _probe(table, key):
+    """Linear probing: the slot holding ``key``, or the empty slot where it would go."""
+    mask = len(table) - 1
+    i = _slot(key, mask)
+    while table[i] != key and table[i] != -1:
+        i = (i + 1) & mask
+    return i
+
+
 @numba.njit(cache=True)
 def _find_or_insert(table, key):
     """(slot of key, whether it was new) — inserts it when absent."""
-    mask = len(table) - 1
-    i = _slot(key, mask)
-    while True:
-        k = table[i]
-        if k == key:
-            return i, False
-        if k == -1:
-            table[i] = key
-            return i, True
-        i = (i + 1) & mask
+    i = _probe(table, key)
+    if table[i] == key:
+        return i, False
+    table[i] = key
+    return i, True
 
 
 @numba.njit(cache=True)
 def _find(table, key):
     """Slot of key, −1 when absent."""
-    mask = len(table) - 1
-    i = _slot(key, mask)
-    while True:
-        k = table[i]
-        if k == key:
-            return i
-        if k == -1:
-            return -1
-        i = (i + 1) & mask
+    i = _probe(table, key)
+    return i if table[i] == key else -1
 
 
 @numba.njit(cache=True, inline="always")
