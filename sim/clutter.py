@@ -142,16 +142,31 @@ def _blocks(n: int, per_point: int):
 def chain_distance(points: np.ndarray, chains) -> np.ndarray:
     """(N,) signed distance from points (N, 3) to the union of the chains' finite cylinders (flat ends),
     exactly the segments the renderer and the collision scene build; +inf without chains."""
-    points = np.asarray(points, float).reshape(-1, 3)
     chains = tuple(chains)
+    if not chains:
+        return _cylinders_distance(points, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    return _cylinders_distance(points, np.concatenate([c.points[:-1] for c in chains]),
+                               np.concatenate([c.points[1:] for c in chains]),
+                               np.concatenate([np.full(len(c.points) - 1, c.radius) for c in chains]))
+
+
+def fruit_distance(points: np.ndarray, fruit) -> np.ndarray:
+    """(N,) signed distance to the fruit's vertical collision cylinders (the hull of the rendered
+    ellipsoid, Bac 2015 §2.3.1); +inf without fruit."""
+    fruit = tuple(fruit)
+    c = np.array([f.centre for f in fruit], float).reshape(-1, 3)
+    up = np.array([[0.0, 0.0, 0.5 * f.height] for f in fruit], float).reshape(-1, 3)
+    return _cylinders_distance(points, c - up, c + up, np.array([f.radius for f in fruit], float))
+
+
+def _cylinders_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(N,) signed distance to the union of flat-ended cylinders with axes a[k]→b[k] and radii r[k]."""
+    points = np.asarray(points, float).reshape(-1, 3)
     out = np.full(len(points), np.inf)
-    if not chains or not len(points):
-        return out
-    a = np.concatenate([c.points[:-1] for c in chains])
-    b = np.concatenate([c.points[1:] for c in chains])
-    r = np.concatenate([np.full(len(c.points) - 1, c.radius) for c in chains])
     length = np.linalg.norm(b - a, axis=1)
     keep = length > 1e-12
+    if not keep.any() or not len(points):
+        return out
     a, r, length = a[keep], r[keep], length[keep]
     u = (b[keep] - a) / length[:, None]
     for s in _blocks(len(points), len(a)):
@@ -160,25 +175,6 @@ def chain_distance(points: np.ndarray, chains) -> np.ndarray:
         radial = np.linalg.norm(v - t[..., None] * u[None], axis=2)
         dx = radial - r[None]
         dy = np.abs(t - 0.5 * length[None]) - 0.5 * length[None]
-        d = np.minimum(np.maximum(dx, dy), 0.0) + np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
-        out[s] = d.min(axis=1)
-    return out
-
-
-def fruit_distance(points: np.ndarray, fruit) -> np.ndarray:
-    """(N,) signed distance to the fruit's vertical collision cylinders (the hull of the rendered
-    ellipsoid, Bac 2015 §2.3.1); +inf without fruit."""
-    points = np.asarray(points, float).reshape(-1, 3)
-    fruit = tuple(fruit)
-    out = np.full(len(points), np.inf)
-    if not fruit or not len(points):
-        return out
-    c = np.array([f.centre for f in fruit], float)
-    r = np.array([f.radius for f in fruit], float)
-    h = np.array([0.5 * f.height for f in fruit], float)
-    for s in _blocks(len(points), len(c)):
-        dx = np.linalg.norm(points[s, None, :2] - c[None, :, :2], axis=2) - r[None]
-        dy = np.abs(points[s, None, 2] - c[None, :, 2]) - h[None]
         d = np.minimum(np.maximum(dx, dy), 0.0) + np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
         out[s] = d.min(axis=1)
     return out
