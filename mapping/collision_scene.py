@@ -131,6 +131,7 @@ class CollisionScene:
         if exclude_fruit is not None and not any(f.instance == exclude_fruit for f in obstacle_map.fruit):
             log.warning("CollisionScene: excluded fruit %d is not in the map", exclude_fruit)
         self.blocking: BlockingCells = blocking_cells(obstacle_map, self.config.cells)
+        self._cube_key_cache: np.ndarray | None = None
         octree = self.blocking.fcl_geometry()
         if octree is not None:
             self._geoms.append(octree)
@@ -188,10 +189,16 @@ class CollisionScene:
         b = self.blocking
         if len(b) and len(pts):
             res = b.resolution
-            unit = unit_cells(b.centre, b.size, res)
-            keys = np.unique(_pack(np.floor(unit / res).astype(np.int64)))
-            inside |= np.isin(_pack(np.floor(pts / res).astype(np.int64)), keys)
+            inside |= np.isin(_pack(np.floor(pts / res).astype(np.int64)), self._cube_keys())
         return inside
+
+    def _cube_keys(self) -> np.ndarray:
+        """Sorted packed keys of every resolution cell the map cubes cover (built on first use, kept)."""
+        if self._cube_key_cache is None:
+            b = self.blocking
+            unit = unit_cells(b.centre, b.size, b.resolution)
+            self._cube_key_cache = np.unique(_pack(np.floor(unit / b.resolution).astype(np.int64)))
+        return self._cube_key_cache
 
     def cube_id(self, row: int) -> ObstacleId:
         """The obstacle a map cube (a row of ``blocking``) stands for."""
