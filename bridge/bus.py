@@ -5,6 +5,8 @@ encoding (``application/protobuf;harvest.perception.LabelledCloud``), so a recei
 message also carries an attachment with a unique message id (``<bus id>/<sequence>``); a Bus with a
 recorder writes every message it publishes, receives, requests or answers through one call site
 (:meth:`Bus._record`), and the id keeps a message seen by two Buses on one recorder from being written twice.
+What the Bus sends is sent first and recorded after (issue #12: a slow, full or broken recorder must never
+hold back a goal, cancel or e-stop); a received message is recorded before its callback runs.
 
 Sessions are configured by :mod:`harvest.bridge.zenoh_config`. Discovery is waited for with Zenoh matching
 listeners (events with time-outs), never a fixed sleep. The recorder is any :class:`MessageSink` (the MCAP
@@ -148,7 +150,8 @@ class MessageSink(Protocol):
     """Where a Bus records what it sends and receives (the MCAP recorder is one).
 
     ``write_encoded`` takes the codec's bytes; ``message_id`` (unique per sent message) lets a sink shared by
-    two Buses write a message once. A sink that fails raises; the bus logs it and carries on.
+    two Buses write a message once. A sink that fails raises; the bus logs it and carries on. It must not
+    block: it runs on Zenoh's threads before a received message's callback (the MCAP recorder only queues).
     """
 
     def write_encoded(self, key: str, schema_name: str, data: bytes, *, publish_time_ns: int | None = None,
@@ -344,7 +347,7 @@ class Bus:
             return entry
 
     def publish(self, key: str, msg: Any) -> None:
-        """Encode ``msg`` with the codec and put it on ``key`` (recorded first, if recording).
+        """Encode ``msg`` with the codec and put it on ``key`` (then recorded, if recording).
 
         Raises TopicTypeError if ``key`` is a stack key of another message type, UnknownSchema if ``msg``
         is not a registered type, PayloadTooLarge beyond the topic's size cap.
@@ -356,9 +359,9 @@ class Bus:
         if len(data) > cap:
             raise PayloadTooLarge(key, len(data), cap)
         message_id = self._next_id()
-        self._record(key, codec.schema_name, data, msg, message_id)
         publisher, _ = self._publisher(key)
         publisher.put(data, encoding=encoding_for(codec.schema_name), attachment=message_id.encode("ascii"))
+        self._record(key, codec.schema_name, data, msg, message_id)   # after the put: it can never hold it back
 
     def wait_for_subscribers(self, key: str, timeout_s: float) -> None:
         """Block until some subscriber matches ``key`` (so a publish will be delivered); TransportTimeout otherwise."""
@@ -511,9 +514,9 @@ class Bus:
                     query.reply_err(f"{type(exc).__name__}: {exc}")
                     return
                 reply_id = self._next_id()
-                self._record(reply_key(query_key), reply_codec.schema_name, reply_data, reply, reply_id)
                 query.reply(query.key_expr, reply_data, encoding=encoding_for(reply_codec.schema_name),
                             attachment=reply_id.encode("ascii"))
+                self._record(reply_key(query_key), reply_codec.schema_name, reply_data, reply, reply_id)
             except Exception:
                 log.exception("queryable %s failed", key)
             finally:
@@ -598,7 +601,7 @@ class Bus:
         if len(data) > qos.max_bytes:
             raise PayloadTooLarge(key, len(data), qos.max_bytes)
         message_id = self._next_id()
-        self._record(key, codec.schema_name, data, msg, message_id)
+        recorded = False
         encoding = encoding_for(codec.schema_name)
         _, matching = self._querier(key)
         for attempt in itertools.count():
@@ -611,6 +614,9 @@ class Bus:
             replies = self.session.get(key, payload=data, encoding=encoding, attachment=message_id.encode("ascii"),
                                        priority=qos.priority, congestion_control=congestion, express=qos.express,
                                        timeout=remaining)
+            if not recorded:   # once, after the request went out (a retry is the same message)
+                recorded = True
+                self._record(key, codec.schema_name, data, msg, message_id)
             for reply in replies:
                 if reply.ok is not None:
                     sample = reply.ok

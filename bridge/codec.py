@@ -25,6 +25,7 @@ from harvest.bridge.codec_errors import DECODE_ERRORS, CodecError, UnknownSchema
 from harvest.bridge.json_codec import JsonCodec
 from harvest.bridge.protobuf_codec import MESSAGE_ENCODING, SCHEMA_ENCODING, ProtobufCodec
 from harvest.control import types as control_types
+from harvest.core import types as core_types
 from harvest.mapping import types as mapping_types
 from harvest.perception import types as perception_types
 from harvest.planning import types as planning_types
@@ -175,6 +176,7 @@ MESSAGE_TYPES: tuple[type, ...] = (
     control_types.Heartbeat,
     control_types.EStop,
     control_types.ControllerHealth,
+    core_types.RecorderStatus,
 )
 for _cls in MESSAGE_TYPES:
     register(_cls)

@@ -7,8 +7,8 @@ the recorder and replay all know what a key carries without looking at the paylo
 
 Controllers (``arm``, ``rail``) take goals on a queryable (``.../goal``; its reply, the acceptance or
 rejection, is recorded on ``.../goal/reply``) and report on feedback/result/state/health topics, with
-cancel. Robot-wide: ``control/estop`` (every controller listens) and ``control/heartbeat`` (commanders'
-heartbeats). Liveliness tokens live under ``harvest/<robot>/alive/{commander,controller}/<name>``.
+cancel. Robot-wide: ``control/estop`` (every controller listens), ``control/heartbeat`` (commanders'
+heartbeats) and ``recordings/status`` (every session recorder's RecorderStatus). Liveliness tokens live under ``harvest/<robot>/alive/{commander,controller}/<name>``.
 QoS follows the key: streams (state, feedback, health) drop the oldest; commands (goal, cancel, result,
 e-stop, heartbeat) are reliable at the highest priority (:func:`is_stream`, :func:`is_command`).
 """
@@ -29,6 +29,7 @@ from harvest.control.types import (
     JointState,
     JointTrajectory,
 )
+from harvest.core.types import RecorderStatus
 from harvest.mapping.types import ObstacleMap
 from harvest.perception.types import (
     CameraModel,
@@ -44,7 +45,7 @@ __all__ = [
     "PREFIX", "DEFAULT_ROBOT", "CONTROLLERS", "UnknownKey", "TopicTypeError", "ControllerKeys", "key",
     "camera_model", "rgbd_frame", "camera_capture", "stereo_frame", "labelled_cloud", "obstacle_map", "target", "goal", "plan",
     "controller", "arm", "rail", "estop", "estop_reset", "heartbeat", "channel_type", "check_type", "parse", "known_keys",
-    "robot_wildcard", "commander_token", "commander_tokens", "controller_token",
+    "recorder_status", "robot_wildcard", "commander_token", "commander_tokens", "controller_token",
 ]
 
 PREFIX = "harvest"
@@ -65,6 +66,7 @@ PLAN_TOPIC = "planning/plan"
 ESTOP_TOPIC = "control/estop"            # every controller of the robot listens; latched until reset
 ESTOP_RESET_TOPIC = "control/estop/reset"  # its own key, so access control can let anyone stop, few reset
 HEARTBEAT_TOPIC = "control/heartbeat"    # commanders' heartbeats (each names its commander)
+RECORDER_STATUS_TOPIC = "recordings/status"  # every session recorder's RecorderStatus (degraded = not on disk)
 
 # Per controller (``control/<controller>/<name>``).
 TRAJECTORY = "trajectory"
@@ -101,6 +103,7 @@ TOPIC_TYPES: dict[str, type] = {
     ESTOP_TOPIC: EStop,
     ESTOP_RESET_TOPIC: EStop,
     HEARTBEAT_TOPIC: Heartbeat,
+    RECORDER_STATUS_TOPIC: RecorderStatus,
     **{f"control/{c}/{name}": t for c in CONTROLLERS for name, t in _CONTROLLER_TYPES.items()},
 }
 
@@ -188,6 +191,10 @@ def estop_reset(robot: str = DEFAULT_ROBOT) -> str:
 
 def heartbeat(robot: str = DEFAULT_ROBOT) -> str:
     return key(HEARTBEAT_TOPIC, robot)
+
+
+def recorder_status(robot: str = DEFAULT_ROBOT) -> str:
+    return key(RECORDER_STATUS_TOPIC, robot)
 
 
 # Liveliness tokens (Zenoh liveliness, not pub/sub): a commander and a controller node each hold one while

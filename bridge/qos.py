@@ -4,7 +4,7 @@ Three classes (the topic tells which; :func:`qos_for`):
 
 * **commands** — goals, cancels, results, heartbeats, the e-stop and its reset: reliable, blocking rather
   than dropped, sent at once (``express``), at the highest priorities (the e-stop above everything).
-* **streams** — controller state, feedback and health, camera models and frames: the newest sample is
+* **streams** — controller state, feedback and health, recorder status, camera models and frames: the newest sample is
   what matters. The publisher drops under congestion (``DROP``), so a stalled subscriber can never hold it
   back, the servo loop included; the subscriber keeps only the newest ``latest_depth`` samples and hands
   them to its callback on its own thread, dropping the oldest when the callback falls behind.
@@ -70,6 +70,7 @@ TOPIC_QOS: dict[str, TopicQos] = {
     keys.LABELLED_CLOUD_TOPIC: STAGE_DATA, keys.OBSTACLE_MAP_TOPIC: STAGE_DATA, keys.TARGET_TOPIC: STAGE_DATA,
     keys.GOAL_TOPIC: STAGE_DATA, keys.PLAN_TOPIC: STAGE_DATA,
     keys.ESTOP_TOPIC: ESTOP, keys.ESTOP_RESET_TOPIC: COMMAND, keys.HEARTBEAT_TOPIC: COMMAND,
+    keys.RECORDER_STATUS_TOPIC: STREAM,    # like health: the newest status is what matters
     **{f"control/{c}/{name}": q for c in keys.CONTROLLERS for name, q in _CONTROLLER_QOS.items()},
 }
 assert TOPIC_QOS.keys() == keys.TOPIC_TYPES.keys(), "every topic has its QoS"

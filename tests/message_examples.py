@@ -23,6 +23,7 @@ from harvest.control.types import (
     JointTrajectory,
 )
 from harvest.core.header import Header
+from harvest.core.types import RecorderStatus
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap, OccupiedCells
 from harvest.perception.types import (
     CameraModel,
@@ -156,6 +157,11 @@ def capture_reply(rng: np.random.Generator) -> CaptureReply:
     return CaptureReply(header(), True, 1_700_000_000_223_456_789, float(rng.uniform(-0.5, 1.5)), "")
 
 
+def recorder_status(rng: np.random.Generator) -> RecorderStatus:
+    return RecorderStatus(header(), "degraded", "[Errno 28] No space left on device", "sessions/run.mcap",
+                          int(rng.integers(0, 10**6)), 17, 3)
+
+
 BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
     CameraModel: camera_model,
     RgbdFrame: rgbd_frame,
@@ -176,6 +182,7 @@ BUILDERS: dict[type, Callable[[np.random.Generator], object]] = {
     ControllerHealth: controller_health,
     ControllerFeedback: controller_feedback,
     ControllerResult: controller_result,
+    RecorderStatus: recorder_status,
 }
 
 

@@ -22,7 +22,7 @@ ALL_TYPES = codec.registered_types()
 
 def test_every_registered_type_has_an_example_and_vice_versa():
     assert set(ALL_TYPES) == set(BUILDERS)
-    assert len(ALL_TYPES) == 19
+    assert len(ALL_TYPES) == 20
 
 
 @pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
