@@ -3,7 +3,8 @@
 //
 // harvest arrays are `harvest.core.Array {dtype, shape, data}`: raw little-endian buffers ("float32",
 // "uint8", "int32", ...). A LabelledCloud is points (N,3) float32, colours (N,3) uint8, labels (N,) uint8,
-// instances (N,) int32; an RgbdFrame has colour (H,W,3) uint8 RGB and depth (H,W) float32 metres.
+// instances (N,) int32; an RgbdFrame has colour (H,W,3) uint8 RGB and depth (H,W) float32 metres; an
+// ObstacleMap's cells (OccupiedCells) are centres (M,3) float64, sizes (M,) float64, labels (M,) uint8.
 
 export type Time = { sec: number; nsec: number };
 
@@ -128,9 +129,83 @@ export function rgbdFrameToRawImage(msg: Record<string, unknown>): Record<string
   };
 }
 
+// harvest.perception.Label values and the colour each class of occupied cell is drawn in (r, g, b, a).
+// Stem, wire and fruit match the primitives of the recorded obstacle view (recordings/foxglove_views.py);
+// leaves are soft obstacles, drawn translucent so the hard ones inside the canopy stay visible.
+export const CELL_CLASSES = ["other", "fruit", "stem", "wire", "leaf"] as const;
+export const CELL_COLOURS: readonly { r: number; g: number; b: number; a: number }[] = [
+  { r: 0.6, g: 0.35, b: 0.85, a: 1.0 }, // other: purple
+  { r: 0.9, g: 0.15, b: 0.1, a: 1.0 }, // fruit: red
+  { r: 0.2, g: 0.7, b: 0.2, a: 1.0 }, // stem: green
+  { r: 0.6, g: 0.6, b: 0.65, a: 1.0 }, // wire: grey
+  { r: 0.75, g: 0.9, b: 0.3, a: 0.25 }, // leaf: translucent yellow-green
+];
+const LEAF = 4;
+const IDENTITY = { x: 0, y: 0, z: 0, w: 1 };
+
+function emptyEntity(timestamp: Time, frame_id: string, id: string): Record<string, unknown> & { cubes: unknown[] } {
+  return {
+    timestamp, frame_id, id, lifetime: { sec: 0, nsec: 0 }, frame_locked: false, metadata: [],
+    arrows: [], cubes: [], spheres: [], cylinders: [], lines: [], triangles: [], texts: [], models: [],
+  };
+}
+
+/** harvest.mapping.ObstacleMap → foxglove.SceneUpdate of its occupied cells (schema 1.1 `cells`), one cube
+ * per cell at its centre and size, coloured by class. Two entities, because Foxglove draws an entity's cubes
+ * as one instanced mesh and turns off depth writes for all of them when any is translucent: `cells` holds
+ * the opaque classes (stem, wire, fruit, other), `cells/leaf` the translucent leaves. The primitives are
+ * drawn by the recorded `<key>/foxglove` view; the cells are converted here so they are written only once. */
+export function obstacleMapToSceneUpdate(msg: Record<string, unknown>): Record<string, unknown> {
+  const header = field<HarvestHeader>(msg, "header");
+  const timestamp = stampToTime(header);
+  const frame_id = frameId(header) || "world";
+  const solid = emptyEntity(timestamp, frame_id, "cells");
+  const leaf = emptyEntity(timestamp, frame_id, "cells/leaf");
+  const cells = field<Record<string, unknown>>(msg, "cells");
+  const centresArray = cells == undefined ? undefined : field<HarvestArray>(cells, "centres");
+  if (cells != undefined && (centresArray?.data?.length ?? 0) > 0) {
+    const centres = view(bytes(centresArray, "float64", "cells.centres"));
+    const sizes = view(bytes(field(cells, "sizes"), "float64", "cells.sizes"));
+    const labels = bytes(field(cells, "labels"), "uint8", "cells.labels");
+    const m = labels.length;
+    if (centres.byteLength !== 24 * m || sizes.byteLength !== 8 * m) {
+      throw new Error(`harvest: cell arrays disagree on the cell count (${m} labels)`);
+    }
+    const sizeObjects = new Map<number, { x: number; y: number; z: number }>(); // one object per leaf size
+    for (let i = 0; i < m; i++) {
+      const label = labels[i]!;
+      const colour = CELL_COLOURS[label];
+      if (colour == undefined) {
+        throw new Error(`harvest: cell ${i} has an unknown label ${label}`);
+      }
+      const s = sizes.getFloat64(8 * i, true);
+      let size = sizeObjects.get(s);
+      if (size == undefined) {
+        size = { x: s, y: s, z: s };
+        sizeObjects.set(s, size);
+      }
+      const cube = {
+        pose: {
+          position: {
+            x: centres.getFloat64(24 * i, true), y: centres.getFloat64(24 * i + 8, true),
+            z: centres.getFloat64(24 * i + 16, true),
+          },
+          orientation: IDENTITY,
+        },
+        size,
+        color: colour,
+      };
+      (label === LEAF ? leaf : solid).cubes.push(cube);
+    }
+  }
+  return { deletions: [], entities: [solid, leaf] };
+}
+
 export const CONVERTERS = [
   { fromSchemaName: "harvest.perception.LabelledCloud", toSchemaName: "foxglove.PointCloud",
     converter: labelledCloudToPointCloud },
   { fromSchemaName: "harvest.perception.RgbdFrame", toSchemaName: "foxglove.RawImage",
     converter: rgbdFrameToRawImage },
+  { fromSchemaName: "harvest.mapping.ObstacleMap", toSchemaName: "foxglove.SceneUpdate",
+    converter: obstacleMapToSceneUpdate },
 ];

@@ -2,7 +2,8 @@ import { ExtensionContext } from "@foxglove/extension";
 
 import { CONVERTERS } from "./converters";
 
-/** Registers harvest's message converters: labelled clouds draw in the 3-D panel, frames in Image panels. */
+/** Registers harvest's message converters: labelled clouds and the obstacle map's cells draw in the 3-D panel,
+ * frames in Image panels. */
 export function activate(extensionContext: ExtensionContext): void {
   for (const c of CONVERTERS) {
     extensionContext.registerMessageConverter({
