@@ -102,41 +102,73 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from harvest.recordings.replay import play_session, replay_session
-
     if args.publish:
-        from harvest.bridge.bus import Bus
-        from harvest.bridge.zenoh_config import zenoh_config_from_args
+        return _publish_session(args)
+    from harvest.app.stage_replay import STAGES, replay_stages
 
+    stages = STAGES if args.stage == "all" else (args.stage,)
+    report = replay_stages(args.file, stages)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{args.file}: {report['messages']} messages on {len(report['channels'])} channels "
+              f"(+{len(report['view_channels'])} viewer channels), {report['duration_s']:.1f} s; "
+              f"seed {report['seed']}, configuration from {report['config']}")
+        if report["end"]:
+            print(f"note: {report['end']}")
+        for name in stages:
+            s = report[name]
+            line = (f"  {name:<10} {s['messages']:4d} recorded, {s['identical']:4d} identical, "
+                    f"{s['different']:4d} different, {s['skipped']:3d} skipped ({s['seconds']:.2f} s)")
+            print(line)
+            if s["first_difference"]:
+                print(f"             first difference: {s['first_difference']}")
+            for reason in s["skip_reasons"]:
+                print(f"             skipped: {reason}")
+        if report["real_time_factor"]:
+            print(f"perception and mapping re-ran at {report['real_time_factor']:.0f}x real time")
+    return 0 if report["different"] == 0 else 1
+
+
+def _publish_session(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from harvest.bridge.bus import Bus
+    from harvest.bridge.zenoh_config import zenoh_config_from_args
+    from harvest.recordings.replay import parse_rate, play_session
+
+    try:
+        rate = parse_rate(args.rate if args.rate is not None else ("max" if args.speed == "max" else "1"))
+    except ValueError as exc:
+        print(f"harvest replay: --rate: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
         with Bus.open(zenoh_config_from_args(args)) as bus:
             def progress(n, total):
                 if not args.json and (n % 100 == 0 or n == total):
                     print(f"\rpublished {n}/{total}", end="", file=sys.stderr, flush=True)
-            sent = play_session(args.file, bus, args.speed, progress=progress, include_control=args.include_control)
-        if args.json:
-            print(json.dumps({"file": args.file, "published": sent, "speed": args.speed,
-                              "control": args.include_control}))
-        else:
-            print(f"\n{args.file}: published {sent} messages at {args.speed} speed")
-        return 0
-
-    report = replay_session(args.file)
+            sent = play_session(args.file, bus, rate, progress=progress, include_control=args.include_control,
+                                loops=0 if args.loop else 1, stop=stop)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    pace = "max" if rate is None else f"{rate:g}x"
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps({"file": args.file, "published": sent, "rate": pace, "loop": args.loop,
+                          "control": args.include_control, "stopped": stop.is_set()}))
     else:
-        print(f"{args.file}: {report['messages']} messages on {len(report['channels'])} channels, all decoded")
-        for topic, info in sorted(report["channels"].items()):
-            print(f"  {info['count']:6d}  {topic}  [{info['schema']}]")
-        p = report["perception"]
-        print(f"perception re-run on {p['frames']} recorded frames: "
-              f"{p['identical']} identical to the recorded labelled clouds, {p['different']} different")
-    return 0 if report["perception"]["different"] == 0 else 1
+        print(f"\n{args.file}: published {sent} messages at {pace} the recorded pace"
+              + (" (stopped)" if stop.is_set() else ""))
+    return 0
 
 
 # Modules that add subcommands. Each has ``register(subparsers)`` adding its parser(s) with
 # ``set_defaults(func=...)``; bench areas register under `harvest bench`, studies under `harvest study`.
 COMMAND_MODULES: tuple[str, ...] = ("harvest.app.robot_cli", "harvest.app.operator_cli", "harvest.app.network_cli",
-                                      "harvest.app.node_cli")
+                                      "harvest.app.node_cli", "harvest.app.record_cli", "harvest.app.recordings_cli")
 BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harvest.experiments.bench_perception",
                                   "harvest.experiments.bench_planners", "harvest.experiments.bench_control",
                                   "harvest.experiments.bench_bridge", "harvest.experiments.bench_mapping")
@@ -199,18 +231,29 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("replay", help="decode a recorded session and re-run perception on its frames",
-                       description="Read an MCAP session (checking CRCs), decode every message, re-run perception "
-                                   "on every recorded RGB-D frame and compare with the recorded labelled clouds "
-                                   "(exit status 1 if any differs); or, with --publish, play it onto Zenoh.")
+    p = sub.add_parser("replay", help="re-run a recorded session's stages and diff them, or play it onto Zenoh",
+                       description="Read an MCAP session (checking CRCs) and re-run each stage on its recorded "
+                                   "inputs, diffing its outputs with the recorded ones: perception (frames to "
+                                   "labelled clouds), mapping (clouds to maps, picks), goal (targets to goal "
+                                   "configurations), plan (goals to paths) and control (paths to timed "
+                                   "trajectories). Exact, header stamps and planning times aside: the session's "
+                                   "seed and configuration (its metadata) make every stage deterministic. Exit "
+                                   "status 1 on any difference. With --publish, play the session onto Zenoh "
+                                   "instead. A truncated file replays up to its last complete chunk.",
+                       epilog="examples:  harvest replay s.mcap --stage plan    "
+                              "harvest replay s.mcap --publish --rate 2 --loop")
     p.add_argument("file", help="the .mcap session")
+    p.add_argument("--stage", choices=("perception", "mapping", "goal", "plan", "control", "all"), default="all",
+                   help="the stage to re-run and diff (default all)")
     p.add_argument("--publish", action="store_true",
-                   help="instead of re-running perception, play the session onto Zenoh on its recorded keys")
+                   help="instead of re-running stages, play the session onto Zenoh on its recorded keys")
+    p.add_argument("--rate", metavar="R|max",
+                   help="with --publish: R times the recorded pace (default 1), or max: as fast as possible")
+    p.add_argument("--loop", action="store_true", help="with --publish: play it again and again until Ctrl-C")
     p.add_argument("--include-control", action="store_true",
                    help="with --publish: also play the control messages (goals, cancels, e-stops, states); "
                         "refused while any controller of the robot is up")
-    p.add_argument("--speed", choices=("recorded", "max"), default="recorded",
-                   help="with --publish: keep the recorded timing (default) or send as fast as possible")
+    p.add_argument("--speed", choices=("recorded", "max"), default="recorded", help=argparse.SUPPRESS)
     add_zenoh_arguments(p)
     _add_json(p)
     p.set_defaults(func=cmd_replay)

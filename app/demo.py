@@ -21,10 +21,10 @@ from harvest.app.pipeline import (
     PipelineConfig,
     ScanOutcome,
     harvest_row,
-    planner_rng,
 )
 from harvest.bridge.bus import Bus
 from harvest.bridge.controller_node import ControllerNode
+from harvest.bridge.recorder_status import RecorderStatusPublisher
 from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
 from harvest.control.clock import Clock
 from harvest.core.config_file import save_config_file
@@ -140,7 +140,7 @@ def controllers_in_process(endpoint: str, robot: str,
 
 def demo_world(seed: int, fruit: int) -> SimWorld:
     """The demo's simulated world for a seed: the row and the camera noise draw from ``default_rng(seed)``
-    (the planner from its own stream, :func:`planner_rng`). Tests and `harvest node camera` rebuild a
+    (the planner from its own streams, :func:`stage_rng`). Tests and `harvest node camera` rebuild a
     demo's true row with it."""
     return SimWorld(SimWorldConfig(row=CropRowConfig(n_fruit=fruit)), np.random.default_rng(seed))
 
@@ -157,17 +157,21 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     endpoint = free_loopback_endpoint()
     robot = config.pipeline.robot
-    with McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
-            Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus:
+    with McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews(),
+                      config={"demo": config, "pipeline": config.pipeline}) as recorder, \
+            Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus, \
+            RecorderStatusPublisher(bus, robot, recorder):
         runner = controllers_in_thread(endpoint, config.robot, robot, clock) if config.controllers == "thread" \
             else controllers_in_process(endpoint, robot, config.robot)
         stopped = ""
         with runner:
-            pipeline = HarvestPipeline(bus, world.capture, planner_rng(config.seed), config.pipeline)
+            pipeline = HarvestPipeline(bus, world.capture, config.seed, config.pipeline)
             try:
                 scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
             except JobStopped as stop:
                 scan, outcomes, stopped = stop.scan, stop.outcomes, str(stop)
             finally:
                 pipeline.close()
+    if recorder.degraded_summary():
+        progress(recorder.degraded_summary())
     return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start, stopped)

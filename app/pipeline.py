@@ -115,15 +115,96 @@ class ScanOutcome:
     refused: int = 0           # frames mapping refused (each logged with its reason)
 
 
-#: The spawn key of the planner's stream of a session seed (:func:`planner_rng`).
+#: The spawn key of the planner's streams of a session seed (:func:`stage_rng`).
 PLANNER_STREAM = 1
+#: One random stream per fruit and stage, so each stage replays alone from its recorded inputs.
+GOAL_STREAM, PLAN_STREAM, HOME_STREAM = 0, 1, 2
 
 
-def planner_rng(seed: int) -> np.random.Generator:
-    """The planner's random stream for a session seed: its own stream of the seed (SeedSequence spawn key
-    1), independent of the simulated world's draws, so a planner in another process than the camera draws
-    exactly what the in-process demo draws."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(PLANNER_STREAM,)))
+def stage_rng(seed: int, fruit: int, stream: int) -> np.random.Generator:
+    """The random stream of one stage for one fruit of a session seed: its own SeedSequence child (spawn key
+    (1, fruit + 1, stream)), independent of the simulated world's draws and of every other fruit and stage.
+    So a planner in another process draws what the in-process demo draws, and ``harvest replay --stage plan``
+    re-plans fruit 3 without re-running fruits 1 and 2. ``fruit`` −1 means none (a way home after a failure)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(PLANNER_STREAM, int(fruit) + 1,
+                                                                            int(stream))))
+
+
+def collision_world(arm: ArmModel, omap: ObstacleMap, config: "PipelineConfig") -> "MapCollision":
+    """The collision scene, the goal search (its sphere octrees and scene grid) and the FCL reference of a map."""
+    scene = CollisionScene(omap, config.scene)
+    search = GoalSearch(arm, scene, config.goal_search)
+    return MapCollision(scene, search, FclChecker(arm, scene, 0.0))
+
+
+def checkers(arm: ArmModel, world: "MapCollision", rail: float, fruit: int) -> tuple[FastChecker, FclChecker]:
+    """The fast checker of the planners and the FCL reference at ``rail``, ignoring fruit ``fruit``."""
+    fast = FastChecker(arm, world.scene, rail, world.search.config.checker, fast_arm=world.search.fast_arm,
+                       fast_scene=world.search.fast_scene, skip_fruit=fruit)
+    world.fcl.retarget(rail, exclude_fruit=fruit)
+    return fast, world.fcl
+
+
+def search_goal(world: "MapCollision", fruit: FruitPrimitive, seed: int, home: np.ndarray,
+                stamp_ns: int) -> GoalConfiguration:
+    """Bac 2015's goal configuration for ``fruit`` on ``world``, from the fruit's own goal stream."""
+    return world.search.search(fruit, stage_rng(seed, fruit.instance, GOAL_STREAM), start=home,
+                               stamp_ns=stamp_ns).goal
+
+
+def _plan_with(arm: ArmModel, config: "PipelineConfig", planner: str, checker, start: np.ndarray,
+               goal: np.ndarray, rng: np.random.Generator) -> PlanResult:
+    if planner == "region_guided":
+        return plan_region_guided(arm, checker, start, goal, rng, config.region_guided, stamp_ns=time.time_ns())
+    if planner == "rrt_connect":
+        return plan_rrt_connect(arm, checker, start, goal, int(rng.integers(1, 2**31)), config.rrt_connect,
+                                stamp_ns=time.time_ns())
+    raise ValueError(f"PipelineConfig.planner: 'region_guided' or 'rrt_connect', got {planner!r}")
+
+
+def plan_motion(arm: ArmModel, config: "PipelineConfig", checker, start: np.ndarray, goal: np.ndarray,
+                rng: np.random.Generator) -> PlanResult:
+    """The configured planner; on a time-out, the fallback planner (its result says so)."""
+    c = config
+    first = _plan_with(arm, c, c.planner, checker, start, goal, rng)
+    if first.status is not PlanStatus.TIMEOUT or not c.fallback_planner or c.fallback_planner == c.planner:
+        return first
+    second = _plan_with(arm, c, c.fallback_planner, checker, start, goal, rng)
+    return dataclasses.replace(second, planning_time_s=first.planning_time_s + second.planning_time_s,
+                               reason=f"{c.planner}: {first.reason}; then {c.fallback_planner}: {second.reason}")
+
+
+def plan_checked(arm: ArmModel, config: "PipelineConfig", checker, fcl: FclChecker, start: np.ndarray,
+                 goal: np.ndarray, rng: np.random.Generator) -> PlanResult:
+    """:func:`plan_motion` on the fast conservative checker, its path then checked densely by FCL, the
+    reference: a path FCL finds in collision becomes INVALID_PATH."""
+    plan = plan_motion(arm, config, checker, start, goal, rng)
+    if plan.status is PlanStatus.SUCCESS and not fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
+        plan = PlanResult(plan.header, PlanStatus.INVALID_PATH, plan.joint_names, np.empty((0, arm.nq)),
+                          plan.rail_position, plan.planning_time_s, 0.0, 0.0,
+                          f"the path failed the FCL reference check at {FCL_CHECK_RESOLUTION} per joint")
+    return plan
+
+
+def timed_path(config: "PipelineConfig", path: np.ndarray, names: tuple[str, ...], vmax: np.ndarray,
+               amax: np.ndarray, fcl: FclChecker | None = None,
+               limits: tuple[np.ndarray, np.ndarray] | None = None,
+               stamp_ns: int | None = None) -> JointTrajectory:
+    """The path timed within the limits: with ``fcl``, the fastest of the toppra splines through the
+    waypoints that FCL finds free, densely (``timing_spacings``), else the exact straight segments."""
+    header = Header(time.time_ns() if stamp_ns is None else int(stamp_ns), "base")
+    if fcl is None:
+        return time_parameterise(path, names, vmax, amax, header, config.timing, limits)
+    return time_parameterise_checked(path, names, vmax, amax, header,
+                                     lambda q: fcl.path_free(q, FCL_CHECK_RESOLUTION), config.timing,
+                                     config.timing_spacings, limits)
+
+
+def rail_path(start: np.ndarray, target_m: float) -> np.ndarray:
+    """The platform's straight move from ``start`` to ``target_m`` along the rail (other axes stay)."""
+    target = np.asarray(start, float).copy()
+    target[0] = target_m
+    return np.stack([np.asarray(start, float), target])
 
 
 class PipelineError(RuntimeError):
@@ -144,7 +225,7 @@ class HarvestPipeline:
     ``close()`` gives up the controllers' leases.
     """
 
-    def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame] | None, rng: np.random.Generator,
+    def __init__(self, bus: Bus, capture: Callable[[float, int], RgbdFrame] | None, seed: int,
                  config: PipelineConfig = PipelineConfig(), arm: ArmModel | None = None,
                  segmenter: Segmenter | None = None, publish_frames: bool = True,
                  scanner: Callable[["HarvestPipeline", tuple[float, float]], "ScanOutcome"] | None = None):
@@ -152,7 +233,7 @@ class HarvestPipeline:
         self.capture = capture
         self.scanner = scanner
         self.publish_frames = publish_frames
-        self.rng = rng
+        self.seed = int(seed)   # each fruit's goal and plan draw from their own streams of it (stage_rng)
         self.config = config
         self.arm = arm if arm is not None else build_crops_arm()
         self.segmenter = segmenter if segmenter is not None else ColourSegmenter()
@@ -171,15 +252,8 @@ class HarvestPipeline:
     def timed(self, path: np.ndarray, names: tuple[str, ...], vmax: np.ndarray, amax: np.ndarray,
               fcl: FclChecker | None = None,
               limits: tuple[np.ndarray, np.ndarray] | None = None) -> JointTrajectory:
-        """The path timed within the limits: with ``fcl``, the fastest of the toppra splines through the
-        waypoints that FCL finds free, densely (``timing_spacings``), else the exact straight segments."""
-        c = self.config
-        header = Header(time.time_ns(), "base")
-        if fcl is None:
-            return time_parameterise(path, names, vmax, amax, header, c.timing, limits)
-        return time_parameterise_checked(path, names, vmax, amax, header,
-                                         lambda q: fcl.path_free(q, FCL_CHECK_RESOLUTION), c.timing,
-                                         c.timing_spacings, limits)
+        """The path timed within the limits (:func:`timed_path`)."""
+        return timed_path(self.config, path, names, vmax, amax, fcl, limits)
 
     def run(self, client: ControllerClient, traj: JointTrajectory) -> ControllerResult:
         """Publish the trajectory, execute it as this commander's goal; the result."""
@@ -197,15 +271,13 @@ class HarvestPipeline:
         # From where the last goal put it when the platform is still there: the same motion every run.
         start = now if self._platform_at is None or np.max(np.abs(now - self._platform_at)) > 1e-3 \
             else self._platform_at
-        target = start.copy()
-        target[0] = target_m
         p = c.platform
-        traj = self.timed(np.stack([start, target]), p.joint_names, p.array("velocity_m_s"),
+        traj = self.timed(rail_path(start, target_m), p.joint_names, p.array("velocity_m_s"),
                           p.array("acceleration_m_s2"), limits=(p.array("lower_m"), p.array("upper_m")))
         result = self.run(self.rail_client, traj)
         if result.status is not ControllerStatus.SUCCEEDED:
             raise PipelineError(f"rail did not reach {target_m:.3f} m: {result.status.value} {result.reason}")
-        self._platform_at = target
+        self._platform_at = rail_path(start, target_m)[1]
         return result
 
     def arm_start(self) -> np.ndarray:
@@ -257,36 +329,13 @@ class HarvestPipeline:
 
     # ------------------------------------------------------------------ planning and execution per fruit
     def collision_world(self, omap: ObstacleMap) -> "MapCollision":
-        """The collision scene, the goal search (its sphere octrees and scene grid) and the FCL reference of a
-        map: built once per map and shared by every fruit of it; each fruit only names itself as the target."""
+        """The map's collision world (:func:`collision_world`): built once per map and shared by every fruit
+        of it; each fruit only names itself as the target."""
         if self._world_for is not omap:
-            c = self.config
-            scene = CollisionScene(omap, c.scene)
-            search = GoalSearch(self.arm, scene, c.goal_search)
-            self._world = MapCollision(scene, search, FclChecker(self.arm, scene, 0.0))
+            self._world = collision_world(self.arm, omap, self.config)
             self._world_for = omap
         assert self._world is not None
         return self._world
-
-    def _plan_with(self, planner: str, checker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
-        c = self.config
-        if planner == "region_guided":
-            return plan_region_guided(self.arm, checker, start, goal, self.rng, c.region_guided,
-                                      stamp_ns=time.time_ns())
-        if planner == "rrt_connect":
-            return plan_rrt_connect(self.arm, checker, start, goal, int(self.rng.integers(1, 2**31)),
-                                    c.rrt_connect, stamp_ns=time.time_ns())
-        raise ValueError(f"PipelineConfig.planner: 'region_guided' or 'rrt_connect', got {planner!r}")
-
-    def plan(self, checker, start: np.ndarray, goal: np.ndarray) -> PlanResult:
-        """The configured planner; on a time-out, the fallback planner (its result says so)."""
-        c = self.config
-        first = self._plan_with(c.planner, checker, start, goal)
-        if first.status is not PlanStatus.TIMEOUT or not c.fallback_planner or c.fallback_planner == c.planner:
-            return first
-        second = self._plan_with(c.fallback_planner, checker, start, goal)
-        return dataclasses.replace(second, planning_time_s=first.planning_time_s + second.planning_time_s,
-                                   reason=f"{c.planner}: {first.reason}; then {c.fallback_planner}: {second.reason}")
 
     def harvest(self, omap: ObstacleMap, fruit: FruitPrimitive) -> FruitOutcome:
         """One fruit, never raising for what goes wrong with it: a stage failure becomes the outcome's
@@ -306,18 +355,14 @@ class HarvestPipeline:
                                 reason=f"failed: {type(exc).__name__}: {exc}")
 
     def _checkers(self, world: "MapCollision", rail: float, fruit: int) -> tuple[FastChecker, FclChecker]:
-        """The fast checker of the planners and the FCL reference at ``rail``, ignoring fruit ``fruit``."""
-        fast = FastChecker(self.arm, world.scene, rail, world.search.config.checker, fast_arm=world.search.fast_arm,
-                           fast_scene=world.search.fast_scene, skip_fruit=fruit)
-        world.fcl.retarget(rail, exclude_fruit=fruit)
-        return fast, world.fcl
+        return checkers(self.arm, world, rail, fruit)
 
     def _harvest(self, omap: ObstacleMap, fruit: FruitPrimitive, base: dict) -> FruitOutcome:
         c = self.config
         self.bus.publish(keys.target(c.robot), HarvestTarget(Header(time.time_ns(), "world"), fruit))
         world = self.collision_world(omap)   # built once per map (sphere octrees, scene grid): not goal time
         t0 = time.perf_counter()
-        goal = world.search.search(fruit, self.rng, start=self.home, stamp_ns=time.time_ns()).goal
+        goal = search_goal(world, fruit, self.seed, self.home, time.time_ns())
         goal_ms = 1e3 * (time.perf_counter() - t0)
         self.bus.publish(keys.goal(c.robot), goal)
         if goal.status is not GoalStatus.FOUND:
@@ -332,11 +377,7 @@ class HarvestPipeline:
         # Planning runs on the fast conservative checker; FCL, the reference, checks the result densely.
         checker, fcl = self._checkers(world, goal.rail_position, fruit.instance)
         t0 = time.perf_counter()
-        plan = self.plan(checker, start, goal.q)
-        if plan.status is PlanStatus.SUCCESS and not fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
-            plan = PlanResult(plan.header, PlanStatus.INVALID_PATH, plan.joint_names, np.empty((0, self.arm.nq)),
-                              plan.rail_position, plan.planning_time_s, 0.0, 0.0,
-                              f"the path failed the FCL reference check at {FCL_CHECK_RESOLUTION} per joint")
+        plan = plan_checked(self.arm, c, checker, fcl, start, goal.q, stage_rng(self.seed, fruit.instance, PLAN_STREAM))
         plan_ms = 1e3 * (time.perf_counter() - t0)
         self.bus.publish(keys.plan(c.robot), plan)
         if plan.status is not PlanStatus.SUCCESS:
@@ -382,8 +423,9 @@ class HarvestPipeline:
                 float(self.rail_client.wait_for_state(c.controller_timeout_s).position[0])
             start = np.clip(q, self.arm.lower, self.arm.upper)
             checker, fcl = self._checkers(self.collision_world(omap), rail, -1 if fruit is None else fruit)
-            plan = self.plan(checker, start, self.home)
-            if plan.status is not PlanStatus.SUCCESS or not fcl.path_free(plan.path, FCL_CHECK_RESOLUTION):
+            plan = plan_checked(self.arm, c, checker, fcl, start, self.home,
+                                stage_rng(self.seed, -1 if fruit is None else fruit, HOME_STREAM))
+            if plan.status is not PlanStatus.SUCCESS:
                 raise ArmUnsafe(f"arm held at q={where}: no collision-free way home ({plan.reason})")
             arm = self.arm
             traj = self.timed(plan.path, arm.joint_names, arm.velocity_limit, arm.acceleration_limit, fcl,

@@ -13,11 +13,11 @@ from harvest.app.pipeline import (
     PipelineConfig,
     ScanOutcome,
     harvest_row,
-    planner_rng,
 )
 from harvest.app.remote_stages import RemoteStages
 from harvest.bridge.bus import Bus
 from harvest.bridge.camera_node import ZenohCamera
+from harvest.bridge.recorder_status import RecorderStatusPublisher
 from harvest.recordings.foxglove_views import FoxgloveViews
 from harvest.recordings.recorder import McapRecorder
 
@@ -61,17 +61,19 @@ def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] =
         raise ValueError(f"RunConfig.stages: 'local' or 'remote', got {config.stages!r}")
     t0 = time.perf_counter()
     record = config.record or str(Path("sessions") / f"run-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
-    with McapRecorder(record, robot=config.pipeline.robot, seed=config.seed, views=FoxgloveViews()) as recorder, \
-            Bus.open(zenoh_conf, recorder=recorder) as bus:
+    with McapRecorder(record, robot=config.pipeline.robot, seed=config.seed, views=FoxgloveViews(),
+                      config={"run": config, "pipeline": config.pipeline}) as recorder, \
+            Bus.open(zenoh_conf, recorder=recorder) as bus, \
+            RecorderStatusPublisher(bus, config.pipeline.robot, recorder):
         robot = config.pipeline.robot
         if config.stages == "remote":
             remote = RemoteStages(bus, robot, config.stage_timeout_s)
-            pipeline = HarvestPipeline(bus, None, planner_rng(config.seed), config.pipeline, publish_frames=False,
+            pipeline = HarvestPipeline(bus, None, config.seed, config.pipeline, publish_frames=False,
                                        scanner=remote)
         else:
             remote = None
             camera = ZenohCamera(bus, robot, config.camera_timeout_s)
-            pipeline = HarvestPipeline(bus, camera.capture, planner_rng(config.seed), config.pipeline,
+            pipeline = HarvestPipeline(bus, camera.capture, config.seed, config.pipeline,
                                        publish_frames=False)
         stopped = ""
         try:
@@ -82,6 +84,8 @@ def run_session(config: RunConfig, zenoh_conf, progress: Callable[[str], None] =
             pipeline.close()
             if remote is not None:
                 remote.close()
+    if recorder.degraded_summary():
+        progress(recorder.degraded_summary())
     return RunReport(record, scan, tuple(outcomes), time.perf_counter() - t0, stopped)
 
 

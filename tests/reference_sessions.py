@@ -1,12 +1,11 @@
 """The committed reference sessions (recordings/reference/) and how a run is compared with them."""
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from harvest.bridge import keys
 from harvest.bridge.codec import message_diff
-from harvest.core.header import Header
+from harvest.recordings.compare import without_times
 from harvest.recordings.reader import read_messages
 
 REFERENCE_DIR = Path(__file__).resolve().parents[1] / "recordings" / "reference"
@@ -16,22 +15,6 @@ DEMO_SEED, DEMO_FRUIT = 2, 2
 #: The stage outputs a run must reproduce: perception, mapping, planning and the timed motions.
 STAGE_TOPICS = (keys.labelled_cloud(), keys.obstacle_map(), keys.target(), keys.goal(), keys.plan(),
                 keys.arm().trajectory, keys.rail().trajectory)
-#: Fields that hold wall-clock measurements, not stage results.
-TIMING_FIELDS = frozenset({"planning_time_s"})
-
-
-def without_times(msg):
-    """The message with every header stamp and wall-clock field zeroed, so that two runs compare."""
-    if isinstance(msg, Header):
-        return Header(0, msg.frame_id)
-    if isinstance(msg, tuple):
-        return tuple(without_times(m) for m in msg)
-    if dataclasses.is_dataclass(msg):
-        return dataclasses.replace(msg, **{f.name: 0.0 if f.name in TIMING_FIELDS else without_times(getattr(msg, f.name))
-                                           for f in dataclasses.fields(msg)})
-    return msg
-
-
 def stage_messages(path) -> dict[str, list]:
     out: dict[str, list] = {t: [] for t in STAGE_TOPICS}
     for key, _, msg in read_messages(path, topics=list(STAGE_TOPICS)):

@@ -73,13 +73,13 @@ def test_replay_publishes_the_reference_session_onto_zenoh_without_its_control_m
             if len(got) >= total:
                 done.set()
         bus.subscribe(keys.robot_wildcard(), on_message, with_key=True)
-        assert main(["replay", "--publish", "--speed", "max", "--json", "--connect", endpoint,
+        assert main(["replay", "--publish", "--rate", "max", "--json", "--connect", endpoint,
                      str(DEMO_REFERENCE)]) == 0
         assert json.loads(capsys.readouterr().out)["published"] == total
         assert done.wait(20.0), f"received {len(got)} of {total}"
         assert dict(collections.Counter(got)) == expected
         # A controller announces itself: replaying control messages is refused.
         bus.declare_token(keys.controller_token("arm"))
-        assert main(["replay", "--publish", "--include-control", "--speed", "max", "--connect", endpoint,
+        assert main(["replay", "--publish", "--include-control", "--rate", "max", "--connect", endpoint,
                      str(DEMO_REFERENCE)]) == 1
         assert "controllers are up" in capsys.readouterr().err

@@ -134,7 +134,7 @@ def test_fallback_planner_runs_after_a_time_out_and_says_so():
     """A region-guided planner that cannot finish in its budget hands over to RRT-Connect."""
     import dataclasses
 
-    from harvest.app.pipeline import HarvestPipeline, PipelineConfig
+    from harvest.app.pipeline import PipelineConfig, plan_motion
     from harvest.planning.fast_collision import FastChecker
     from harvest.planning.region_guided import RegionGuidedConfig
     from harvest.planning.types import PlanStatus
@@ -144,10 +144,8 @@ def test_fallback_planner_runs_after_a_time_out_and_says_so():
     arm, scene, rail, home, q_goal = blocked_problem()
     checker = FastChecker(arm, scene, rail)
     cfg = PipelineConfig(region_guided=RegionGuidedConfig(timeout_s=1e-3, n_max=1))
-    pipe = HarvestPipeline.__new__(HarvestPipeline)      # planning only: no bus, no controllers
-    pipe.config, pipe.arm, pipe.rng = cfg, arm, np.random.default_rng(0)
-    res = pipe.plan(checker, home, q_goal)
+    res = plan_motion(arm, cfg, checker, home, q_goal, np.random.default_rng(0))   # planning only: no bus
     assert res.status is PlanStatus.SUCCESS, res.reason
     assert res.reason.startswith("region_guided:") and "then rrt_connect" in res.reason
-    pipe.config = dataclasses.replace(cfg, fallback_planner="")
-    assert pipe.plan(checker, home, q_goal).status is PlanStatus.TIMEOUT
+    no_fallback = dataclasses.replace(cfg, fallback_planner="")
+    assert plan_motion(arm, no_fallback, checker, home, q_goal, np.random.default_rng(0)).status is PlanStatus.TIMEOUT

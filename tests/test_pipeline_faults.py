@@ -22,16 +22,18 @@ from harvest.sim.robot import SimRobotConfig
 
 
 def test_a_stage_that_fails_for_one_fruit_is_reported_and_the_job_goes_on(tmp_path, monkeypatch):
-    real_plan = HarvestPipeline.plan
+    import harvest.app.pipeline as pipeline
+
+    real_plan = pipeline.plan_checked
     calls = []
 
-    def flaky_plan(self, checker, start, goal):
+    def flaky_plan(*args):
         calls.append(1)
         if len(calls) == 1:
             raise RuntimeError("planner crashed on purpose")
-        return real_plan(self, checker, start, goal)
+        return real_plan(*args)
 
-    monkeypatch.setattr(HarvestPipeline, "plan", flaky_plan)
+    monkeypatch.setattr(pipeline, "plan_checked", flaky_plan)
     report = run_demo(DemoConfig(seed=2, fruit=2, record=str(tmp_path / "f.mcap"), controllers="thread"),
                       clock=ScaledClock(4.0))
     first, second = report.fruit
@@ -44,7 +46,7 @@ def test_an_arm_with_no_way_home_is_held_and_the_job_stops_with_the_reason():
     endpoint = free_loopback_endpoint()
     with Bus.open(zenoh_config(listen=[endpoint])) as bus, \
             controllers_in_thread(endpoint, SimRobotConfig(), "r1", ScaledClock(4.0)):
-        pipe = HarvestPipeline(bus, lambda x, t: None, np.random.default_rng(0), PipelineConfig())
+        pipe = HarvestPipeline(bus, lambda x, t: None, 0, PipelineConfig())
         try:
             arm = pipe.arm
             pipe.move_rail(0.0)

@@ -30,9 +30,17 @@ def test_a_fresh_demo_reproduces_the_reference_stage_by_stage(demo_session):
                           f"(recordings/reference/README.md).")
 
 
-def test_replay_re_runs_perception_on_the_reference_identically(capsys):
-    assert main(["replay", "--json", str(DEMO_REFERENCE)]) == 0
+def test_replay_re_runs_every_stage_of_the_reference_identically(capsys):
+    """The regression harness: every stage re-run on the reference's recorded inputs gives its recorded
+    outputs exactly (stamps and planning times aside); a change to any stage shows here as a difference."""
+    assert main(["replay", "--json", "--stage", "all", str(DEMO_REFERENCE)]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["perception"]["frames"] == 2 and report["perception"]["different"] == 0
-    assert report["messages"] == sum(c["count"] for c in report["channels"].values())
+    assert report["seed"] == DEMO_SEED and report["config"] == "the session's harvest.config record"
+    expected = {"perception": 2, "mapping": 3, "goal": DEMO_FRUIT, "plan": DEMO_FRUIT}
+    for stage, n in expected.items():
+        assert report[stage]["messages"] == report[stage]["identical"] == n, (stage, report[stage])
+    assert report["control"]["identical"] == report["control"]["messages"] >= 2 * DEMO_FRUIT
+    assert report["different"] == 0
+    assert report["messages"] == sum(c["count"] for c in report["channels"].values()) + \
+        sum(c["count"] for c in report["view_channels"].values())
     assert report["view_channels"] and all(t.endswith("/foxglove") for t in report["view_channels"])

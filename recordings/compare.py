@@ -1,0 +1,28 @@
+"""Comparing stage messages across runs: equal field by field once wall-clock measurements are set aside."""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from harvest.bridge.codec import message_diff
+from harvest.core.header import Header
+
+#: Fields that hold wall-clock measurements, not stage results (a planner's time varies run to run).
+TIMING_FIELDS = frozenset({"planning_time_s"})
+
+
+def without_times(msg: Any) -> Any:
+    """The message with every header stamp and wall-clock field zeroed, so that two runs compare."""
+    if isinstance(msg, Header):
+        return Header(0, msg.frame_id)
+    if isinstance(msg, tuple):
+        return tuple(without_times(m) for m in msg)
+    if dataclasses.is_dataclass(msg) and not isinstance(msg, type):
+        return dataclasses.replace(msg, **{f.name: 0.0 if f.name in TIMING_FIELDS else without_times(getattr(msg, f.name))
+                                           for f in dataclasses.fields(msg) if f.init})
+    return msg
+
+
+def stage_diff(expected: Any, actual: Any) -> str | None:
+    """None when the two messages are equal apart from stamps and timings, else the first differing field."""
+    return message_diff(without_times(expected), without_times(actual))
