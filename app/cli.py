@@ -23,6 +23,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     config = load_config_file(DemoConfig, args.config) if args.config else DemoConfig()
     overrides = {name: getattr(args, name) for name in ("seed", "fruit", "record", "controllers")
                  if getattr(args, name) is not None}
+    if args.no_record:
+        overrides["recording"] = False
     config = dataclasses.replace(config, **overrides)
     if config.fruit < 1:
         print("harvest demo: --fruit must be >= 1", file=sys.stderr)
@@ -40,7 +42,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"(goal {summary['goal_found']}, path {summary['path_found']}) in {summary['wall_s']:.1f} s")
         if summary["stopped"]:
             print(f"job stopped: {summary['stopped']}")
-        print(f"recorded: {summary['record']}")
+        print(f"recorded: {summary['record']}" if summary["record"] else "not recorded (--no-record)")
     return 1 if summary["stopped"] else 0
 
 
@@ -171,7 +173,8 @@ COMMAND_MODULES: tuple[str, ...] = ("harvest.app.robot_cli", "harvest.app.operat
                                       "harvest.app.node_cli", "harvest.app.record_cli", "harvest.app.recordings_cli")
 BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harvest.experiments.bench_perception",
                                   "harvest.experiments.bench_planners", "harvest.experiments.bench_control",
-                                  "harvest.experiments.bench_bridge", "harvest.experiments.bench_mapping")
+                                  "harvest.experiments.bench_bridge", "harvest.experiments.bench_mapping",
+                                  "harvest.experiments.bench_recording")
 STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity")
 
 
@@ -200,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed of every random choice (default 0)")
     p.add_argument("--fruit", type=int, help="number of fruit in the row to harvest (default 3)")
     p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/demo-<time>-seed<S>.mcap)")
+    p.add_argument("--no-record", action="store_true", help="record nothing (what recording costs: harvest bench recording)")
     p.add_argument("--controllers", choices=("thread", "process"),
                    help="run the simulated controllers in a child process (`harvest controllers`, the "
                         "default, as on a robot) or in a thread of this process (own Zenoh session)")

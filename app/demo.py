@@ -44,6 +44,7 @@ class DemoConfig:
     seed: int = 0
     fruit: int = 3
     record: str = ""                       # MCAP path; "" = sessions/demo-<time>-seed<S>.mcap
+    recording: bool = True                 # False: record nothing (to measure what recording costs)
     # "process": `harvest controllers` in a child process, as on a robot (the default: their servo loops
     # keep time); "thread": in this process on their own Zenoh session (they then share the interpreter
     # with planning and miss about 5 of 1000 deadlines).
@@ -61,6 +62,7 @@ class DemoReport:
     world: SimWorld
     wall_s: float
     stopped: str = ""          # why the job stopped before its last fruit ("" when it did not)
+    recording: dict | None = None   # the recorder's final status (state, written, dropped); None: not recorded
 
     @property
     def summary(self) -> dict:
@@ -85,6 +87,7 @@ class DemoReport:
                        "reason": f.reason} for f in self.fruit],
             "wall_s": round(self.wall_s, 2),
             "stopped": self.stopped,
+            "recording": self.recording,
         }
 
 
@@ -153,14 +156,17 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
     """
     t_start = time.perf_counter()
     world = demo_world(config.seed, config.fruit)
-    record = config.record or default_record_path(config.seed)
-    Path(record).parent.mkdir(parents=True, exist_ok=True)
+    record = (config.record or default_record_path(config.seed)) if config.recording else ""
+    if record:
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
     endpoint = free_loopback_endpoint()
     robot = config.pipeline.robot
-    with McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews(),
-                      config={"demo": config, "pipeline": config.pipeline}) as recorder, \
+    recording = McapRecorder(record, robot=robot, seed=config.seed, views=FoxgloveViews(),
+                             config={"demo": config, "pipeline": config.pipeline}) if record \
+        else contextlib.nullcontext(None)
+    with recording as recorder, \
             Bus.open(zenoh_config(listen=[endpoint]), recorder=recorder) as bus, \
-            RecorderStatusPublisher(bus, robot, recorder):
+            (RecorderStatusPublisher(bus, robot, recorder) if recorder is not None else contextlib.nullcontext()):
         runner = controllers_in_thread(endpoint, config.robot, robot, clock) if config.controllers == "thread" \
             else controllers_in_process(endpoint, robot, config.robot)
         stopped = ""
@@ -172,6 +178,11 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
                 scan, outcomes, stopped = stop.scan, stop.outcomes, str(stop)
             finally:
                 pipeline.close()
-    if recorder.degraded_summary():
-        progress(recorder.degraded_summary())
-    return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start, stopped)
+    status = None
+    if recorder is not None:
+        if recorder.degraded_summary():
+            progress(recorder.degraded_summary())
+        st = recorder.status()
+        status = {"state": st.state, "reason": st.reason, "written": st.written, "dropped": st.dropped}
+    return DemoReport(config.seed, record, scan, tuple(outcomes), world, time.perf_counter() - t_start, stopped,
+                      status)

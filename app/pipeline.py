@@ -256,8 +256,8 @@ class HarvestPipeline:
         return timed_path(self.config, path, names, vmax, amax, fcl, limits)
 
     def run(self, client: ControllerClient, traj: JointTrajectory) -> ControllerResult:
-        """Publish the trajectory, execute it as this commander's goal; the result."""
-        self.bus.publish(client.keys.trajectory, traj)
+        """Execute the trajectory as this commander's goal; the result. (The goal carries the trajectory,
+        and is recorded: the trajectory is not published on its own too, so it is written once.)"""
         return client.execute(client.goal(traj), timeout_s=self.config.controller_timeout_s)
 
     def move_rail(self, target_m: float) -> ControllerResult | None:

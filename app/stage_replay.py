@@ -9,8 +9,8 @@ the comparison is exact, header stamps and planning times aside (:mod:`harvest.r
   new cloud before it is a pick: the previous recorded map without the last target → that map;
 - goal: the target on the map in effect → the goal configuration recorded after it;
 - plan: the goal, from the arm's recorded state, on the map in effect → the plan recorded after it;
-- control: a plan's path timed (FCL-checked splines) → the arm trajectory sent for it, the next one its
-  reverse (the way home), and each rail trajectory re-timed between its recorded ends.
+- control: a plan's path timed (FCL-checked splines) → the trajectory of the arm goal sent for it, the next
+  one its reverse (the way home), and each rail goal's trajectory re-timed between its recorded ends.
 
 A recorded message a stage cannot pair with its inputs (a way home after a failure, a map published
 before any cloud) is counted as skipped, with the reason, never as identical.
@@ -51,12 +51,10 @@ from harvest.planning.types import GoalStatus, PlanStatus
 from harvest.recordings.compare import stage_diff
 from harvest.recordings.info import file_info
 from harvest.recordings.reader import VIEW_SUFFIX, describe_end, read_messages, summarise
-from harvest.recordings.recorder import SESSION_METADATA_NAME
+from harvest.recordings.recorder import CONFIG_METADATA_NAME, SESSION_METADATA_NAME
 from harvest.recordings.replay import SessionNotFound
 
 STAGES = ("perception", "mapping", "goal", "plan", "control")
-#: The metadata record holding the session's configuration, one JSON document per section.
-CONFIG_METADATA_NAME = "harvest.config"
 #: Within this of home (every joint) the pipeline plans from home exactly (pipeline.HOME_TOLERANCE).
 HOME_TOLERANCE = 1e-3
 
@@ -151,8 +149,13 @@ class SessionReplay:
         return {k.rgbd_frame(self.robot): self._on_frame, k.labelled_cloud(self.robot): self._on_cloud,
                 k.obstacle_map(self.robot): self._on_map, k.target(self.robot): self._on_target,
                 k.goal(self.robot): self._on_goal, k.plan(self.robot): self._on_plan,
-                arm.state: self._on_arm_state, arm.trajectory: self._on_arm_trajectory,
-                rail.trajectory: self._on_rail_trajectory}
+                arm.state: self._on_arm_state, arm.goal: self._on_arm_goal, rail.goal: self._on_rail_goal}
+
+    def _on_arm_goal(self, goal) -> None:
+        self._on_arm_trajectory(goal.trajectory)
+
+    def _on_rail_goal(self, goal) -> None:
+        self._on_rail_trajectory(goal.trajectory)
 
     def run(self, messages: Iterator[tuple[str, int, Any]]) -> None:
         handlers = self.topics()

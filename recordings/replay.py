@@ -25,6 +25,17 @@ class ReplayRefused(RuntimeError):
 CONTROL_PREFIX = "control/"
 
 
+#: The recorders' own status: a past session's is never played onto a live bus.
+RECORDER_PREFIX = "recordings/"
+
+
+def is_recorder_key(key: str) -> bool:
+    try:
+        return keys.parse(key)[1].startswith(RECORDER_PREFIX)
+    except keys.UnknownKey:
+        return False
+
+
 def is_control_key(key: str) -> bool:
     try:
         return keys.parse(key)[1].startswith(CONTROL_PREFIX)
@@ -51,8 +62,8 @@ def play_session(path: str, bus, rate: float | None = None, wait_for_subscriber_
                  stop: threading.Event | None = None) -> int:
     """Publish every recorded stage message of ``path`` on its key, in log-time order; returns the count.
 
-    Control messages (goals, cancels, e-stops, heartbeats, states, results: ``.../control/...``) are left
-    out unless ``include_control``, and even then refused (ReplayRefused) while any controller of the
+    The recorder's status is never played. Control messages (goals, cancels, e-stops, heartbeats, states,
+    results: ``.../control/...``) are left out unless ``include_control``, and even then refused (ReplayRefused) while any controller of the
     recording's robot is alive on the bus: a playback never drives a live arm. ``rate`` is a factor of the
     recorded pace (1.0 keeps the recorded gaps between messages); None sends as fast as Zenoh takes them.
     ``loops`` plays the session that many times (0: until ``stop`` is set). Waits up to
@@ -70,7 +81,7 @@ def play_session(path: str, bus, rate: float | None = None, wait_for_subscriber_
         if live:
             raise ReplayRefused(f"controllers are up ({', '.join(sorted(live))}): refusing to replay control "
                                 "messages onto a live robot")
-    topics = [t for t in channels if include_control or not is_control_key(t)]
+    topics = [t for t in channels if (include_control or not is_control_key(t)) and not is_recorder_key(t)]
     per_pass = sum(channels[t]["count"] for t in topics)
     if not topics:
         return 0

@@ -14,11 +14,13 @@ DEMO_SEED, DEMO_FRUIT = 2, 2
 
 #: The stage outputs a run must reproduce: perception, mapping, planning and the timed motions.
 STAGE_TOPICS = (keys.labelled_cloud(), keys.obstacle_map(), keys.target(), keys.goal(), keys.plan(),
-                keys.arm().trajectory, keys.rail().trajectory)
+                keys.arm().goal, keys.rail().goal)
+#: Goals are compared by the trajectory they carry (their ids are random, their commander the same).
+GOAL_TOPICS = frozenset({keys.arm().goal, keys.rail().goal})
 def stage_messages(path) -> dict[str, list]:
     out: dict[str, list] = {t: [] for t in STAGE_TOPICS}
     for key, _, msg in read_messages(path, topics=list(STAGE_TOPICS)):
-        out[key].append(without_times(msg))
+        out[key].append(without_times(msg.trajectory if key in GOAL_TOPICS else msg))
     return out
 
 

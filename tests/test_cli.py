@@ -59,10 +59,11 @@ def test_replay_publishes_the_reference_session_onto_zenoh_without_its_control_m
     from harvest.bridge.bus import Bus
     from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
     from harvest.recordings.reader import VIEW_SUFFIX, summarise
-    from harvest.recordings.replay import is_control_key
+    from harvest.recordings.replay import is_control_key, is_recorder_key
 
     channels = {t: c["count"] for t, c in summarise(DEMO_REFERENCE).items() if not t.endswith(VIEW_SUFFIX)}
-    expected = {t: n for t, n in channels.items() if not is_control_key(t)}
+    expected = {t: n for t, n in channels.items() if not is_control_key(t) and not is_recorder_key(t)}
+    assert any(is_recorder_key(t) for t in channels)     # the recorder's status is recorded, never replayed
     assert len(expected) < len(channels) and any("control/arm/goal" in t for t in channels)
     total = sum(expected.values())
     endpoint = free_loopback_endpoint()

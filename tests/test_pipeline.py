@@ -22,8 +22,8 @@ from reference_sessions import DEMO_FRUIT, DEMO_SEED
 
 # The boundaries of DESIGN.md, each of which must be a channel of its own in the session file.
 BOUNDARY_KEYS = (keys.rgbd_frame(), keys.labelled_cloud(), keys.obstacle_map(), keys.target(), keys.goal(),
-                 keys.plan(), keys.arm().trajectory, keys.arm().goal, keys.arm().feedback, keys.arm().result,
-                 keys.arm().state, keys.rail().trajectory, keys.rail().goal, keys.rail().result, keys.rail().state)
+                 keys.plan(), keys.arm().goal, keys.arm().feedback, keys.arm().result,
+                 keys.arm().state, keys.rail().goal, keys.rail().result, keys.rail().state)
 
 
 def _messages(path, key):

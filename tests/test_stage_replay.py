@@ -97,3 +97,36 @@ def test_the_text_report_lists_every_stage(capsys):
     out = capsys.readouterr().out
     assert "perception" in out and "identical" in out and "real time" in out
     assert np.isfinite(float(out.split("re-ran at ")[1].split("x")[0]))
+
+
+def test_a_truncated_session_replays_up_to_its_last_complete_chunk_and_says_where_it_ends(tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    with open(DEMO_REFERENCE, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    last = chunks[-2]       # cut inside the second-to-last chunk: everything before it replays
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(DEMO_REFERENCE.read_bytes()[:last.chunk_start_offset + last.chunk_length // 2])
+    code, report = _replay(cut, "all", capsys)
+    assert code == 0 and report["different"] == 0
+    assert report["end"] and str(last.chunk_start_offset) in report["end"]
+    assert report["perception"]["identical"] >= 1
+    assert main(["replay", str(cut), "--stage", "perception"]) == 0
+    assert "note: " in capsys.readouterr().out
+
+
+def test_playback_loops_and_refuses_a_bad_rate(capsys):
+    from harvest.bridge.bus import Bus
+    from harvest.bridge.zenoh_config import free_loopback_endpoint, zenoh_config
+    from harvest.recordings.replay import parse_rate, play_session
+
+    assert parse_rate("max") is None and parse_rate("2.5") == 2.5
+    for bad in ("0", "-1", "fast", "inf"):
+        with pytest.raises(ValueError, match="rate must be a positive number"):
+            parse_rate(bad)
+    assert main(["replay", str(DEMO_REFERENCE), "--publish", "--rate", "fast"]) == 2
+    assert "--rate" in capsys.readouterr().err
+    with Bus.open(zenoh_config(listen=[free_loopback_endpoint()])) as bus:
+        once = play_session(str(DEMO_REFERENCE), bus, None, wait_for_subscriber_s=0)
+        twice = play_session(str(DEMO_REFERENCE), bus, None, wait_for_subscriber_s=0, loops=2)
+    assert once > 0 and twice == 2 * once
