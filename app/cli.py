@@ -128,7 +128,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             for reason in s["skip_reasons"]:
                 print(f"             skipped: {reason}")
         if report["real_time_factor"]:
-            print(f"perception and mapping re-ran at {report['real_time_factor']:.0f}x real time")
+            scan = report["scan_real_time_factor"]
+            print(f"perception and mapping re-ran at {report['real_time_factor']:.0f}x real time"
+                  + (f" ({scan:.1f}x the scan's {report['scan_s']:.1f} s)" if scan else ""))
     return 0 if report["different"] == 0 else 1
 
 

@@ -143,6 +143,8 @@ class SessionReplay:
         self._arm_trajectory = None       # the last recorded arm trajectory, for its reverse
         self._expect = ""                 # what the next arm trajectory is: "plan", "reverse" or ""
         self._sent = {"arm": 0, "rail": 0}    # trajectories seen per controller, to name them
+        self._now = 0                         # log time of the message being handled
+        self.scan_span: list[int | None] = [None, None]   # first frame .. last map fused from new clouds
 
     def topics(self) -> dict[str, Callable[[Any], None]]:
         k, arm, rail = keys, keys.arm(self.robot), keys.rail(self.robot)
@@ -159,7 +161,8 @@ class SessionReplay:
 
     def run(self, messages: Iterator[tuple[str, int, Any]]) -> None:
         handlers = self.topics()
-        for key, _, msg in messages:
+        for key, log_time, msg in messages:
+            self._now = log_time
             handlers[key](msg)
 
     def _on(self, stage: str) -> StageReplay | None:
@@ -168,6 +171,8 @@ class SessionReplay:
     # ------------------------------------------------------------------ perception
     def _on_frame(self, frame) -> None:
         self._frames.append(frame)
+        if self.scan_span[0] is None:
+            self.scan_span[0] = self._now
 
     def _on_cloud(self, cloud) -> None:
         self._pending_clouds.append(cloud)
@@ -185,6 +190,8 @@ class SessionReplay:
 
     # ------------------------------------------------------------------ mapping
     def _on_map(self, omap: ObstacleMap) -> None:
+        if self._pending_clouds:
+            self.scan_span[1] = self._now
         stage = self._on("mapping")
         if stage is not None:
             stage.messages += 1
@@ -315,7 +322,7 @@ def replay_stages(path: str, stages: tuple[str, ...] = STAGES,
     The report has the file's ``messages``, ``channels`` and ``view_channels``, the session's
     ``duration_s``, where the configuration came from, one entry per stage (messages, identical, different,
     skipped, first_difference, seconds) and ``real_time_factor`` (session time / re-run time) for perception
-    and mapping together; ``different`` is 0 everywhere when the stages reproduce the recording."""
+    and mapping together, ``scan_real_time_factor`` the same against the scan's time only; ``different`` is 0 everywhere when the stages reproduce the recording."""
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
         raise ValueError(f"unknown stage {unknown[0]!r}: one of {', '.join(STAGES)} or all")
@@ -356,6 +363,12 @@ def replay_stages(path: str, stages: tuple[str, ...] = STAGES,
         report["perception"]["frames"] = replay.report["perception"].messages
     fast = [replay.report[s].seconds for s in ("perception", "mapping") if s in replay.report]
     report["real_time_factor"] = round(duration / sum(fast), 1) if fast and sum(fast) > 0 else None
+    # The same against the scan alone (first frame to the last map fused from new clouds): the part of the
+    # session perception and mapping ran in. Rail moves between frames are most of it.
+    scan = replay.scan_span
+    scan_s = 1e-9 * (scan[1] - scan[0]) if scan[0] is not None and scan[1] is not None else 0.0
+    report["scan_s"] = round(scan_s, 3)
+    report["scan_real_time_factor"] = round(scan_s / sum(fast), 1) if fast and sum(fast) > 0 and scan_s else None
     report["different"] = sum(s.different for s in replay.report.values())
     return report
 
