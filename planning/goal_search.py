@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.core.header import Header
+from harvest.mapping.cell_obstacles import CellKind
 from harvest.mapping.collision_scene import CollisionScene
 from harvest.mapping.types import FruitPrimitive
 from harvest.perception.types import Label
@@ -38,6 +39,8 @@ from harvest.planning.harvest_pose import harvest_poses
 from harvest.planning.ik import IkConfig, ik_batch
 from harvest.planning.platform import world_T_base
 from harvest.planning.types import GoalConfiguration, GoalStatus
+
+UNKNOWN_CUBE = int(CellKind.UNKNOWN)
 
 __all__ = ["CONSTRAINED_AZIMUTHS_DEG", "FULL_AZIMUTHS_DEG", "ROBOT_POSITIONS_M", "GoalSearchConfig",
            "GoalSearchResult", "GoalSearch", "choose_position"]
@@ -211,7 +214,14 @@ class GoalSearch:
         n_self = int(np.count_nonzero(hit_kind == HitKind.SELF))
         if n_self:
             hits["SELF"] = n_self
-        env_labels = self.fast_scene.cylinders.label[hit_obst[hit_kind != HitKind.SELF]]
+        cyl = self.fast_scene.cylinders
+        env = hit_obst[hit_kind != HitKind.SELF]
+        env_labels = cyl.label[env]
+        if cyl.kind is not None:    # never-observed space is not OTHER: name it as the user should read it
+            unknown = cyl.kind[env] == UNKNOWN_CUBE
+            if unknown.any():
+                hits["UNKNOWN"] = int(np.count_nonzero(unknown))
+            env_labels = env_labels[~unknown]
         for code, count in zip(*np.unique(env_labels, return_counts=True)):
             hits[Label(int(code)).name] += int(count)
         header = Header(stamp_ns, "world")

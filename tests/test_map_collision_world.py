@@ -189,3 +189,26 @@ def test_fast_checker_is_conservative_against_the_fcl_octree(arm, tcp, rng):
     g = np.array([ref.is_free(q) for q in qs])
     assert (~g).sum() > 100 and g.sum() > 100           # both outcomes sampled
     assert np.sum(f & ~g) == 0
+
+
+def test_a_goal_blocked_by_never_observed_space_says_unknown_not_other(arm):
+    """The goal search names what blocks: space never observed is UNKNOWN in its first contacts, not OTHER."""
+    from harvest.bridge import keys
+    from harvest.planning.goal_search import GoalSearch
+    from harvest.planning.types import GoalStatus
+    from harvest.recordings.reader import read_messages
+
+    from reference_sessions import DEMO_REFERENCE
+
+    omap0 = next(m for _, _, m in read_messages(DEMO_REFERENCE, topics=[keys.obstacle_map()]))
+    fruit = omap0.fruit[0]
+    corners = fruit.centre + np.array([[-0.3, -0.3, -0.3], [0.3, 0.3, 0.3]])   # the crop's box: all unseen
+    omap = _map(corners, [Label.OTHER, Label.OTHER], fruit=(fruit,))
+    for unknown, blocked in (("obstacle", True), ("free", False)):
+        scene = CollisionScene(omap, CollisionSceneConfig(cells=CellWorldConfig(unknown=unknown)))
+        result = GoalSearch(arm, scene).search(fruit, np.random.default_rng(0))
+        if blocked:
+            assert result.goal.status is GoalStatus.ALL_COLLIDE
+            assert "UNKNOWN" in result.hit_classes and "mostly UNKNOWN" in result.goal.reason
+        else:
+            assert "UNKNOWN" not in result.hit_classes and result.goal.status is GoalStatus.FOUND
