@@ -5,7 +5,10 @@ The update of a cloud is computed here, not by OctoMap's ``insertPointCloud`` (a
 3-D DDA (Amanatides & Woo 1987, the traversal of OctoMap's ``computeRayKeys``) from the sensor origin to each
 endpoint updates OctoMap's log-odds (hit/miss, clamping, threshold of the OcTree's defaults) in a voxel-block
 store; each cell is updated once per cloud, occupied endpoints winning over free, rays longer than
-``max_range_m`` truncated to free-only beams, as OctoMap's ``computeUpdate`` (Hornung 2013 §5.1). The OcTree
+``max_range_m`` truncated to free-only beams, as OctoMap's ``computeUpdate`` (Hornung 2013 §5.1). The rays
+only mark the cells they pass in a byte grid over the cloud's bounding box (deduplication without a look-up
+per step); the marked cells are then updated block by block (a full 640×480 frame at 1 cm: ~8 M steps,
+~1.6 M free cells, ~35 ms on one core). The OcTree
 itself is built from the store when asked for (``tree``, ``to_bytes``, ``occupied_cells``), one
 ``updateNodes`` batch per log-odds value, pruned as OctoMap prunes; it equals ``insertPointCloud`` of the
 prefiltered points cell for cell, bar float ties at cell faces (the twin test bounds them).
@@ -61,8 +64,10 @@ class OctomapConfig:
 # The log-odds live in voxel blocks (Nießner 2013 voxel hashing): 8×8×8 cells per block, blocks found by
 # their packed key (kx << 32 | ky << 16 | kz of the 16-bit OctoMap key shifted by 3) in an open-addressing
 # hash table (linear probing, −1 = empty, kept under half load). Steps along a ray mostly stay in one block,
-# so most steps need no hash look-up. NaN log-odds = unknown cell. ``stamp`` holds the last cloud that
-# updated a cell: each cell is updated once per cloud, occupied endpoints first (occupied wins over free).
+# so most steps need no hash look-up. NaN log-odds = unknown cell. A cloud is deduplicated in a dense byte
+# grid over its box (``_integrate_grid``); a box too large for that falls back to ``stamp``, the last cloud
+# that updated a cell (``_integrate_stamped``): each cell is updated once per cloud, occupied endpoints first
+# (occupied wins over free). Both give the same log-odds and votes, bit for bit.
 
 _BLOCK = 8
 _BLOCK_CELLS = _BLOCK ** 3
@@ -139,20 +144,23 @@ def _first_border(k, step, d, o, res):
 def _alloc_many(s, keys, n):
     """Store ``s`` with the blocks ``keys[:n]`` added where absent (all cells unknown), grown once."""
     btab, bidx, bkeys, lo, stamp, votes, nb = s
-    need = nb + n
+    need = nb
+    for i in range(n):   # sized by the blocks really new (keys are distinct): no growth for the blocks it has
+        need += _find(btab, keys[i]) < 0
     while 2 * need > len(btab):
         btab, bidx = _grow_table(btab, bidx)
     if need > len(bkeys):
         cap = len(bkeys)
-        while cap < need:
+        while cap < 2 * need:   # room for as many again: each growth copies the whole store
             cap *= 2
         bkeys2 = np.empty(cap, np.int64)
         bkeys2[:nb] = bkeys[:nb]
         lo2 = np.empty((cap, _BLOCK_CELLS), np.float32)
         lo2[:nb] = lo[:nb]
-        stamp2 = np.zeros((cap, _BLOCK_CELLS), np.int32)
+        # Not zeroed: a block is initialised when allocated (below), and untouched pages cost nothing.
+        stamp2 = np.empty((cap, _BLOCK_CELLS), np.int32)
         stamp2[:nb] = stamp[:nb]
-        votes2 = np.zeros((cap, _BLOCK_CELLS, votes.shape[2]), np.uint8)
+        votes2 = np.empty((cap, _BLOCK_CELLS, votes.shape[2]), np.uint8)
         votes2[:nb] = votes[:nb]
         bkeys, lo, stamp, votes = bkeys2, lo2, stamp2, votes2
     for i in range(n):
@@ -288,47 +296,225 @@ def _cast(btab, bidx, lo, stamp, votes, frame, ox, oy, oz, ex, ey, ez, res, inv_
     return np.int64(-1)
 
 
+#: Cells a cloud's bounding box (padded, at map resolution) may have for the cloud to be deduplicated in a
+#: dense byte grid over that box (64 MB at most, for the time of an insert; an RGB-D frustum to 2.5 m at
+#: 1 cm has ~27 M); a larger box (a far-reaching sensor, a fine resolution) takes the slower path (~3×) that
+#: deduplicates by per-cell stamps in the store. Read at each insert (a test lowers it to force that path).
+_GRID_MAX_CELLS = 1 << 26
+
+# Bits of a cell of the dense grid: endpoint of this cloud, on some ray of it, a truncated end already cast.
+_G_HIT = 1
+_G_FREE = 2
+_G_TRUNC = 4
+
+
 @numba.njit(cache=True)
-def _integrate(s, frame, points, labels, origin, res, max_range, prefilter, hit, miss, lmin, lmax, n_hits):
+def _integrate(s, frame, points, labels, origin, res, max_range, prefilter, hit, miss, lmin, lmax, n_hits,
+               grid_max):
     """OctoMap's computeUpdate and the log-odds update of one cloud into store ``s``: returns (store, rays).
 
     Endpoints within ``max_range`` get one hit per cell and their labels' votes (while the cell is
     occupied; counts saturate at 255 by halving the cell's counts); rays longer are truncated to free-only
     beams. With ``prefilter`` only the first point of each endpoint cell (or truncated end's cell) is cast.
-    Blocks are allocated before the update (endpoints' blocks and a coarse DDA of the rays), so the fine
-    loops run on fixed arrays. Points from index ``n_hits`` on are the ends of beams that returned nothing:
-    free-only beams, like truncated ones.
+    Points from index ``n_hits`` on are the ends of beams that returned nothing: free-only beams, like
+    truncated ones. Clouds whose bounding box has at most ``grid_max`` cells are deduplicated in a dense
+    grid over it (``_integrate_grid``), others by the store's stamps (``_integrate_stamped``): the same update.
     """
     inv_res = 1.0 / res
     ox, oy, oz = origin[0], origin[1], origin[2]
     n = len(points)
-    ctab = np.full(1 << 12, -1, np.int64)   # endpoint cells (and truncated ends' cells) seen in this cloud
-    ccount = 0
     ends = np.empty((n, 3))
-    hits = np.empty(n, np.int64)             # per point: its endpoint cell key, −1 when truncated
-    cast = np.zeros(n, np.bool_)
-    first = np.zeros(n, np.bool_)            # the first point of its cell in this cloud
-    last = np.int64(-1)
+    keys = np.empty(n, np.int64)            # per point: the packed key of its end's cell
+    truncated = np.empty(n, np.bool_)       # per point: a free-only beam (no endpoint)
+    lox = hix = _key(ox, inv_res)
+    loy = hiy = _key(oy, inv_res)
+    loz = hiz = _key(oz, inv_res)
     for i in range(n):
         px, py, pz = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
         dx, dy, dz = px - ox, py - oy, pz - oz
         dist = np.sqrt(dx * dx + dy * dy + dz * dz)
         beyond = max_range >= 0.0 and dist > max_range
-        truncated = beyond or i >= n_hits
+        truncated[i] = beyond or i >= n_hits
         if beyond:   # beyond max range: a free-only beam to the max-range point, no endpoint
             sc = max_range / dist
             px, py, pz = ox + dx * sc, oy + dy * sc, oz + dz * sc
-        k = _pack(_key(px, inv_res), _key(py, inv_res), _key(pz, inv_res))
+        kx, ky, kz = _key(px, inv_res), _key(py, inv_res), _key(pz, inv_res)
+        keys[i] = _pack(kx, ky, kz)
+        ends[i, 0], ends[i, 1], ends[i, 2] = px, py, pz
+        lox, hix = min(lox, kx), max(hix, kx)
+        loy, hiy = min(loy, ky), max(hiy, ky)
+        loz, hiz = min(loz, kz), max(hiz, kz)
+    # The box of the origin's and the ends' cells, two cells of margin (a ray stepping past its end's cell
+    # by float error stays inside), aligned to the store's blocks.
+    x0, y0, z0 = ((lox - 2) >> 3) << 3, ((loy - 2) >> 3) << 3, ((loz - 2) >> 3) << 3
+    nx = ((((hix + 2) >> 3) + 1) << 3) - x0
+    ny = ((((hiy + 2) >> 3) + 1) << 3) - y0
+    nz = ((((hiz + 2) >> 3) + 1) << 3) - z0
+    if nx * ny * nz <= grid_max:
+        return _integrate_grid(s, ends, keys, truncated, labels, origin, res, prefilter, hit, miss, lmin, lmax,
+                               x0, y0, z0, nx, ny, nz)
+    return _integrate_stamped(s, frame, ends, keys, truncated, labels, origin, res, prefilter, hit, miss, lmin,
+                              lmax)
+
+
+@numba.njit(cache=True)
+def _cast_grid(grid, ox, oy, oz, ex, ey, ez, res, inv_res, x0, y0, z0, ny, nz):
+    """``_cast`` into the dense grid (origin ``x0, y0, z0``, ``ny × nz`` cells a plane): marks the cells the
+    ray passes (the same traversal, the same stops) with ``_G_FREE``; the update comes later, once per cell."""
+    kx, ky, kz = _key(ox, inv_res), _key(oy, inv_res), _key(oz, inv_res)
+    ekx, eky, ekz = _key(ex, inv_res), _key(ey, inv_res), _key(ez, inv_res)
+    if kx == ekx and ky == eky and kz == ekz:
+        return
+    dx, dy, dz = ex - ox, ey - oy, ez - oz
+    length = np.sqrt(dx * dx + dy * dy + dz * dz)
+    dx, dy, dz = dx / length, dy / length, dz / length
+    sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
+    sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
+    sz = 1 if dz > 0.0 else (-1 if dz < 0.0 else 0)
+    tx = _first_border(kx, sx, dx, ox, res)
+    ty = _first_border(ky, sy, dy, oy, res)
+    tz = _first_border(kz, sz, dz, oz, res)
+    ddx = res / abs(dx) if sx != 0 else np.inf
+    ddy = res / abs(dy) if sy != 0 else np.inf
+    ddz = res / abs(dz) if sz != 0 else np.inf
+    syz = ny * nz
+    g = (kx - x0) * syz + (ky - y0) * nz + (kz - z0)
+    end = (ekx - x0) * syz + (eky - y0) * nz + (ekz - z0)
+    gx, gy, gz = sx * syz, sy * nz, sz
+    grid[g] |= _G_FREE
+    # Each step moves one cell along one axis towards the end: its cell is reached in exactly the keys'
+    # Manhattan distance of steps; two more bound a ray that float error carries past it (inside the margin).
+    for _ in range(abs(ekx - kx) + abs(eky - ky) + abs(ekz - kz) + 2):
+        if tx < ty:
+            if tx < tz:
+                g += gx
+                tx += ddx
+            else:
+                g += gz
+                tz += ddz
+        elif ty < tz:
+            g += gy
+            ty += ddy
+        else:
+            g += gz
+            tz += ddz
+        if g == end:
+            break
+        if min(tx, min(ty, tz)) > length:   # numerical error: stepped past the end without meeting its cell
+            break
+        grid[g] |= _G_FREE
+
+
+@numba.njit(cache=True)
+def _integrate_grid(s, ends, keys, truncated, labels, origin, res, prefilter, hit, miss, lmin, lmax,
+                    x0, y0, z0, nx, ny, nz):
+    """The update of ``_integrate`` with a byte per cell of the cloud's box (origin ``x0, y0, z0`` in keys,
+    ``nx × ny × nz`` cells, block-aligned): rays mark the cells they pass, endpoints theirs, then each marked
+    cell is updated once, block by block (an endpoint's cell a hit, occupied winning, any other a miss),
+    then the endpoints' votes in point order. Returns (store, rays)."""
+    inv_res = 1.0 / res
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    syz = ny * nz
+    grid = np.zeros(nx * syz, np.uint8)
+    nrays = 0
+    for i in range(len(keys)):
+        k = keys[i]
+        g = ((k >> 32) - x0) * syz + (((k >> 16) & 0xFFFF) - y0) * nz + ((k & 0xFFFF) - z0)
+        bit = _G_TRUNC if truncated[i] else _G_HIT
+        seen = grid[g] & bit
+        grid[g] |= bit
+        if seen and prefilter:   # not the first point of its cell: same map, no ray
+            continue
+        nrays += 1
+        _cast_grid(grid, ox, oy, oz, ends[i, 0], ends[i, 1], ends[i, 2], res, inv_res, x0, y0, z0, ny, nz)
+    # The blocks with a marked cell (eight cells along z are one uint64 of the grid).
+    bnx, bny, bnz = nx >> 3, ny >> 3, nz >> 3
+    words = grid.view(np.uint64)
+    marked = np.uint64(0x0303030303030303)   # _G_HIT | _G_FREE in each byte
+    bkeys = np.empty(bnx * bny * bnz, np.int64)
+    bgrid = np.empty(bnx * bny * bnz, np.int64)   # their index in the grid's blocks
+    nb = 0
+    for bx in range(bnx):
+        for by in range(bny):
+            for bz in range(bnz):
+                acc = np.uint64(0)
+                for cx in range(8):
+                    row = ((bx << 3) + cx) * syz + (bz << 3)
+                    for cy in range(8):
+                        acc |= words[(row + ((by << 3) + cy) * nz) >> 3]
+                if acc & marked:
+                    bkeys[nb] = _pack((x0 >> 3) + bx, (y0 >> 3) + by, (z0 >> 3) + bz)
+                    bgrid[nb] = (bx * bny + by) * bnz + bz
+                    nb += 1
+    s = _alloc_many(s, bkeys, nb)
+    btab, bidx, lo, votes = s[0], s[1], s[3], s[5]
+    blocks = np.full(bnx * bny * bnz, -1, np.int64)   # grid block → store block
+    for q in range(nb):
+        b = bidx[_find(btab, bkeys[q])]
+        gb = bgrid[q]
+        blocks[gb] = b
+        bx, by, bz = gb // (bny * bnz), (gb // bnz) % bny, gb % bnz
+        for cx in range(8):
+            for cy in range(8):
+                row = ((bx << 3) + cx) * syz + ((by << 3) + cy) * nz + (bz << 3)
+                if (words[row >> 3] & marked) == 0:   # eight cells untouched by this cloud
+                    continue
+                for cz in range(8):
+                    v = grid[row + cz]
+                    if (v & (_G_HIT | _G_FREE)) == 0:
+                        continue
+                    c = cx | (cy << 3) | (cz << 6)
+                    old = lo[b, c]
+                    was = 0.0 if np.isnan(old) else old
+                    if v & _G_HIT:   # occupied wins over free
+                        lo[b, c] = min(max(was + hit, lmin), lmax)
+                    else:
+                        new = min(max(was + miss, lmin), lmax)
+                        lo[b, c] = new
+                        if was >= 0.0 and new < 0.0:
+                            for lab in range(votes.shape[2]):
+                                votes[b, c, lab] = 0
+    for i in range(len(keys)):
+        if truncated[i]:
+            continue
+        k = keys[i]
+        kx, ky, kz = k >> 32, (k >> 16) & 0xFFFF, k & 0xFFFF
+        b = blocks[(((kx - x0) >> 3) * bny + ((ky - y0) >> 3)) * bnz + ((kz - z0) >> 3)]
+        c = _cell(kx, ky, kz)
+        if lo[b, c] >= 0.0:
+            lab = labels[i]
+            if votes[b, c, lab] == 255:
+                for q in range(votes.shape[2]):
+                    votes[b, c, q] //= 2
+            votes[b, c, lab] += 1
+    return s, nrays
+
+
+@numba.njit(cache=True)
+def _integrate_stamped(s, frame, ends, keys, truncated, labels, origin, res, prefilter, hit, miss, lmin, lmax):
+    """The update of ``_integrate`` for any box: endpoint cells deduplicated in a hash set, blocks allocated
+    before the update (endpoints' blocks and a coarse DDA of the rays), so the fine loops run on fixed
+    arrays, each cell updated once per cloud by its ``stamp``. Returns (store, rays)."""
+    inv_res = 1.0 / res
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    n = len(keys)
+    ctab = np.full(1 << 12, -1, np.int64)   # endpoint cells (and truncated ends' cells) seen in this cloud
+    ccount = 0
+    hits = np.empty(n, np.int64)             # per point: its endpoint cell key, −1 when truncated
+    cast = np.zeros(n, np.bool_)
+    first = np.zeros(n, np.bool_)            # the first point of its cell in this cloud
+    last = np.int64(-1)
+    for i in range(n):
+        k = keys[i]
         # Truncated ends are told apart from endpoints by bit 62 (keys are 48 bits).
-        tagged = k | (np.int64(1) << 62) if truncated else k
+        tagged = k | (np.int64(1) << 62) if truncated[i] else k
         if tagged != last:   # neighbouring pixels mostly share a cell: no look-up needed
             before = ccount
             ctab, ccount = _add_key(ctab, ccount, tagged)
             first[i] = ccount > before
             last = tagged
         cast[i] = first[i] or not prefilter
-        ends[i, 0], ends[i, 1], ends[i, 2] = px, py, pz
-        hits[i] = -1 if truncated else k
+        hits[i] = -1 if truncated[i] else k
     btab_new = np.full(1 << 10, -1, np.int64)
     bcount = 0
     bres = res * _BLOCK
@@ -563,7 +749,7 @@ class OctomapFusion:
         labels = np.concatenate([cloud.labels, np.zeros(len(free), cloud.labels.dtype)])
         self._store, rays = _integrate(self._store, self._frame + 1, points, labels, cloud.sensor_origin,
                                        c.resolution_m, float(c.max_range_m), c.prefilter_voxel, self._hit,
-                                       self._miss, self._lmin, self._lmax, len(cloud))
+                                       self._miss, self._lmin, self._lmax, len(cloud), _GRID_MAX_CELLS)
         self._frame += 1
         self._tree = None
         return int(rays)

@@ -98,6 +98,38 @@ def test_fast_update_equals_octomaps_insert_point_cloud():
     np.testing.assert_array_equal(lo_new, lo_ref)
 
 
+def test_grid_and_stamped_deduplication_give_the_same_map(monkeypatch):
+    """A cloud is deduplicated in a byte grid over its bounding box or, when the box is too large for that, by
+    the store's per-cell stamps: the same log-odds and votes bit for bit (free beams, max-range truncation,
+    occupied winning over free, votes cleared by a free update), and still one compiled kernel."""
+    from harvest.mapping import octomap_fusion
+
+    clouds = []
+    for k, dx in enumerate((0.0, 0.04, -0.03, 0.02)):
+        origin = ORIGIN + np.array([dx, 0.01 * k, 0.0])
+        # The stem seen at y = 0.5 m first, then at 0.6 m: its old cells are freed and lose their votes.
+        c = cast_scene(origin, stems=[(0.0, 0.5 if k == 0 else 0.6)], fruit=[(0.1, 0.55, 0.9)] if k != 1 else [])
+        wall = c.points[c.labels == Label.OTHER][::7]
+        free = (origin + 0.8 * (wall - origin)).astype(np.float32)   # beams without a return, short of the wall
+        clouds.append(LabelledCloud(c.header, c.points, c.colours, c.labels, c.instances, c.sensor_origin, free))
+
+    def fuse():
+        fusion = OctomapFusion(OctomapConfig(max_range_m=1.1))
+        rays = [fusion.insert(c) for c in clouds]
+        keys, values = octomap_fusion._known(fusion._store)
+        order = np.argsort(keys)
+        return keys[order], values[order], octomap_fusion._lookup(fusion._store, keys[order])[1], rays
+
+    grid = fuse()
+    monkeypatch.setattr(octomap_fusion, "_GRID_MAX_CELLS", 0)
+    stamped = fuse()
+    assert len(grid[0]) > 10000 and grid[3] == stamped[3]
+    assert np.count_nonzero(grid[2]) > 100   # some votes survive, some were cleared
+    for a, b in zip(grid[:3], stamped[:3]):
+        np.testing.assert_array_equal(a, b)
+    assert len(octomap_fusion._integrate.signatures) == 1, octomap_fusion._integrate.signatures
+
+
 def test_free_along_rays_occupied_at_ends_and_max_range_honoured():
     cloud = cast_scene(ORIGIN, stems=[(0.0, 0.6)])
     fusion = OctomapFusion(OctomapConfig(max_range_m=1.0))
