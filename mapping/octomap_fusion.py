@@ -33,6 +33,7 @@ import numpy as np
 import octomap
 
 from harvest.core.header import InvalidMessage
+from harvest.mapping.octree_binary import write_binary
 from harvest.mapping.types import OccupiedCells
 from harvest.perception.types import Label, LabelledCloud
 
@@ -625,6 +626,66 @@ def _far_points(points, origin, limit):
     return n, worst
 
 
+def _morton(keys: np.ndarray) -> np.ndarray:
+    """(N,) depth-first order of (N, 3) OctoMap keys: bits interleaved from the top, x lowest (child index
+    x + 2y + 4z), so that sorting by it is the order OctoMap's leaf iterator visits the cells."""
+    code = np.zeros(len(keys), np.int64)
+    for b in range(16):
+        for axis in range(3):
+            code |= ((keys[:, axis] >> b) & 1) << (3 * b + axis)
+    return code
+
+
+def _occupied_leaves(keys: np.ndarray, values: np.ndarray, threshold_log: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The occupied leaves of the OcTree :meth:`OctomapFusion.tree` builds, from the store alone: min-corner
+    keys (M, 3), levels (M,) (a leaf of level L spans 2^L cells) and log-odds, in the tree's leaf order.
+
+    That tree is built by non-lazy ``updateNodes``, which collapses eight sibling leaves of exactly equal
+    log-odds into their parent, recursively up to the root's children. Only occupied cells can make an
+    occupied leaf, so the free cells (most of them) need not be looked at."""
+    occ = values.astype(np.float32) >= np.float32(threshold_log)
+    cur, val = keys[occ].astype(np.int64), values[occ].astype(np.float32)   # keys at the current level
+    done_k, done_l, done_v = [], [], []
+    for level in range(15):                 # a merge at this level makes a node of level + 1 (root: 16)
+        if len(cur) == 0:
+            break
+        parent = cur >> 1
+        pid = (parent[:, 0] << 32) | (parent[:, 1] << 16) | parent[:, 2]
+        order = np.lexsort((val, pid))
+        cur, val, pid = cur[order], val[order], pid[order]
+        starts = np.flatnonzero(np.r_[True, pid[1:] != pid[:-1]])
+        sizes = np.diff(np.r_[starts, len(pid)])
+        first = val[starts]
+        last = val[starts + sizes - 1]                    # a group sorted by value: all equal iff first == last
+        merge = (sizes == 8) & (first == last)
+        in_merge = np.repeat(merge, sizes)
+        done_k.append(cur[~in_merge] << level)
+        done_l.append(np.full(int((~in_merge).sum()), level, np.int64))
+        done_v.append(val[~in_merge])
+        cur, val = cur[starts[merge]] >> 1, first[merge]
+    else:
+        level = 15
+    if len(cur):
+        done_k.append(cur << level)
+        done_l.append(np.full(len(cur), level, np.int64))
+        done_v.append(val)
+    if not done_k:
+        return np.empty((0, 3), np.int64), np.empty(0, np.int64), np.empty(0, np.float32)
+    k, lv, v = np.concatenate(done_k), np.concatenate(done_l), np.concatenate(done_v)
+    order = np.argsort(_morton(k), kind="stable")
+    return k[order], lv[order], v[order]
+
+
+def _leaf_geometry(corner_keys: np.ndarray, levels: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (M, 3) and edge lengths (M,) of leaves as OctoMap's iterator reports them: ``keyToCoord`` in
+    double, stored in a float32 point; ``getSize`` = resolution · 2^level."""
+    size = resolution * (1 << levels).astype(np.float64)
+    cells = ((corner_keys - _KEY_OFFSET) >> levels[:, None]).astype(np.float64)
+    centres = ((cells + 0.5) * size[:, None]).astype(np.float32).astype(np.float64)
+    return centres, size
+
+
 def _unpack(packed: np.ndarray) -> np.ndarray:
     """(N,) packed keys → (N, 3) int64 OctoMap keys."""
     return np.stack([(packed >> 32) & 0xFFFF, (packed >> 16) & 0xFFFF, packed & 0xFFFF], axis=1)
@@ -681,6 +742,7 @@ class OctomapFusion:
         probe = octomap.OcTree(config.resolution_m)
         self._hit, self._miss = probe.getProbHitLog(), probe.getProbMissLog()
         self._lmin, self._lmax = probe.getClampingThresMinLog(), probe.getClampingThresMaxLog()
+        self._occ_thres_log = probe.getOccupancyThresLog()
         self._store = _empty_store()
         self._frame = 0
         self._tree: octomap.OcTree | None = probe
@@ -755,27 +817,22 @@ class OctomapFusion:
         return int(rays)
 
     def occupied_cells(self) -> OccupiedCells:
-        """Every occupied leaf of the tree (pruned leaves are larger) with the label seen most in it (OTHER
-        when none was); a pruned leaf pools the votes of the cells it covers."""
-        centres, sizes = [], []
-        tree = self.tree
-        for leaf in tree.begin_leafs():
-            if tree.isNodeOccupied(leaf):
-                centres.append(leaf.getCoordinate())
-                sizes.append(leaf.getSize())
-        if not centres:
+        """Every occupied leaf of :meth:`tree` (pruned leaves are larger) with the label seen most in it (OTHER
+        when none was); a pruned leaf pools the votes of the cells it covers. Computed from the store, without
+        building the tree (the same leaves, in the same order: tested against it)."""
+        keys, values = _known(self._store)
+        corner, levels, _ = _occupied_leaves(_unpack(keys), values, self._occ_thres_log)
+        if not len(corner):
             return OccupiedCells.empty()
-        centres_a = np.asarray(centres, np.float64).reshape(-1, 3)
-        sizes_a = np.asarray(sizes, np.float64)
         res = self.config.resolution_m
+        centres_a, sizes_a = _leaf_geometry(corner, levels, res)
         counts = np.zeros((len(sizes_a), _N_LABELS), np.int64)
-        cells_per_edge = np.rint(sizes_a / res).astype(np.int64)
+        cells_per_edge = np.int64(1) << levels
         for m in np.unique(cells_per_edge):
             sel = np.flatnonzero(cells_per_edge == m)
-            corner = np.floor((centres_a[sel] - 0.5 * sizes_a[sel, None]) / res + 0.5).astype(np.int64) + _KEY_OFFSET
             offs = np.stack(np.meshgrid(*(np.arange(m),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-            keys = (corner[:, None, :] + offs[None]).reshape(-1, 3)
-            votes = _lookup(self._store, _pack_keys(keys))[1]
+            cell_keys = (corner[sel][:, None, :] + offs[None]).reshape(-1, 3)
+            votes = _lookup(self._store, _pack_keys(cell_keys))[1]
             counts[sel] = votes.reshape(len(sel), -1, _N_LABELS).sum(axis=1)
         # argmax takes the first of equal counts: no votes at all gives OTHER (0).
         return OccupiedCells(centres_a, sizes_a, np.argmax(counts, axis=1).astype(np.uint8))
@@ -786,14 +843,8 @@ class OctomapFusion:
         return np.asarray(occupied, np.float64).reshape(-1, 3)
 
     def to_bytes(self) -> bytes:
-        """The tree as OctoMap binary (``.bt``), leaving the tree as it was.
-
-        OctoMap's ``writeBinary`` converts the tree it writes to maximum likelihood and prunes it, which
-        would change what later insertions make of it (a map built mid-scan would then differ from one
-        built at the end): it writes a copy (the full ``.ot`` form, log-odds kept) instead.
-        """
-        copy = octomap.OcTree.read(self.tree.write())
-        copy.setOccupancyThres(self.tree.getOccupancyThres())
-        copy.setClampingThresMin(self.tree.getClampingThresMin())
-        copy.setClampingThresMax(self.tree.getClampingThresMax())
-        return bytes(copy.writeBinary())
+        """The map as OctoMap binary (``.bt``), written straight from the store (:mod:`octree_binary`): the
+        same bytes as OctoMap's ``writeBinary`` of :meth:`tree` (tested), without building the tree, which
+        costs about 0.6 µs a cell in octomap-python (0.8 s for a scanned row, against 60 ms)."""
+        keys, values = _known(self._store)
+        return write_binary(_unpack(keys), values, self.config.resolution_m, self._occ_thres_log)
