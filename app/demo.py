@@ -171,7 +171,7 @@ def run_demo(config: DemoConfig, progress: Callable[[str], None] = lambda line: 
             else controllers_in_process(endpoint, robot, config.robot)
         stopped = ""
         with runner:
-            pipeline = HarvestPipeline(bus, world.capture, config.seed, config.pipeline)
+            pipeline = HarvestPipeline(bus, world.capture_all, config.seed, config.pipeline)
             try:
                 scan, outcomes = harvest_row(pipeline, world.row.x_range, config.fruit, progress)
             except JobStopped as stop:

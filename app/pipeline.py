@@ -145,6 +145,22 @@ def checkers(arm: ArmModel, world: "MapCollision", rail: float, fruit: int) -> t
     return fast, world.fcl
 
 
+def planning_checkers(arm: ArmModel, world: "MapCollision", rail: float, fruit: int,
+                      goal_q: np.ndarray) -> tuple[FastChecker, FclChecker, bool]:
+    """The checkers a path to ``fruit`` is planned and timed on, and whether the fruit is in them.
+
+    Bac 2015 §2.3.2 leaves the target fruit out of the goal check, since the end effector must reach it.
+    Left out of the path too, a path may pass through the fruit on its way to the pre-grasp pose beside it
+    (seen: the demo's first fruit touched from behind). So the fruit stays an obstacle for the path whenever
+    the goal is free of it in both checkers (the pre-grasp pose stands off its surface), and is left out
+    only when the goal itself touches it."""
+    fast, fcl = checkers(arm, world, rail, -1)
+    if fast.is_free(goal_q) and fcl.is_free(goal_q):
+        return fast, fcl, True
+    fast, fcl = checkers(arm, world, rail, fruit)
+    return fast, fcl, False
+
+
 def search_goal(world: "MapCollision", fruit: FruitPrimitive, seed: int, home: np.ndarray,
                 stamp_ns: int) -> GoalConfiguration:
     """Bac 2015's goal configuration for ``fruit`` on ``world``, from the fruit's own goal stream."""
@@ -218,7 +234,8 @@ class ArmUnsafe(PipelineError):
 class HarvestPipeline:
     """Runs the job on a robot reached through ``bus``, as one commander of its arm and platform.
 
-    ``capture(camera_x, stamp_ns)`` supplies a camera frame once the platform stands still; with
+    ``capture(camera_x, stamp_ns)`` supplies a camera frame (or a rig's frames, a tuple) once the platform
+    stands still; with
     ``publish_frames`` the pipeline puts each frame on the bus (a local camera), otherwise the frame
     came from the bus already (a camera node) and is recorded as received. ``scanner(pipeline, x_range)``,
     when given, replaces the in-process scan (perception and mapping on other nodes: ``app/remote_stages``).
@@ -302,29 +319,31 @@ class HarvestPipeline:
         c = self.config
         builder = ObstacleMapBuilder(c.mapping)
         xs = self.scan_positions(x_range)
-        per_frame, points, map_s, refused = [], 0, 0.0, 0
+        per_frame, points, map_s, refused, n_frames = [], 0, 0.0, 0, 0
         for i, x in enumerate(xs):
             self.move_rail(float(x))
-            frame = self.capture(float(x) + c.camera_offset_x_m, time.time_ns())
-            if self.publish_frames:
-                self.bus.publish(keys.rgbd_frame(c.robot), frame)
-            t0 = time.perf_counter()
-            cloud = self.segmenter.segment(rgbd_to_cloud(frame, c.cloud))
-            per_frame.append(time.perf_counter() - t0)
-            self.bus.publish(keys.labelled_cloud(c.robot), cloud)
-            points += len(cloud)
-            t0 = time.perf_counter()
-            try:
-                builder.insert(cloud)
-            except (MappingError, InvalidMessage) as exc:   # this frame is left out; the map stays as it was
-                refused += 1
-                log.warning("scan frame %d at x = %.3f m refused by mapping: %s", i, x, exc)
-            map_s += time.perf_counter() - t0
+            got = self.capture(float(x) + c.camera_offset_x_m, time.time_ns())
+            for frame in (got if isinstance(got, (tuple, list)) else (got,)):   # a rig gives one per camera
+                n_frames += 1
+                if self.publish_frames:
+                    self.bus.publish(keys.rgbd_frame(c.robot), frame)
+                t0 = time.perf_counter()
+                cloud = self.segmenter.segment(rgbd_to_cloud(frame, c.cloud))
+                per_frame.append(time.perf_counter() - t0)
+                self.bus.publish(keys.labelled_cloud(c.robot), cloud)
+                points += len(cloud)
+                t0 = time.perf_counter()
+                try:
+                    builder.insert(cloud)
+                except (MappingError, InvalidMessage) as exc:   # this frame is left out; the map stays as it was
+                    refused += 1
+                    log.warning("scan frame %d at x = %.3f m refused by mapping: %s", n_frames - 1, x, exc)
+                map_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         omap = builder.build(time.time_ns())
         map_s += time.perf_counter() - t0
         self.bus.publish(keys.obstacle_map(c.robot), omap)
-        return ScanOutcome(len(xs), points, 1e3 * float(np.median(per_frame)) if per_frame else 0.0,
+        return ScanOutcome(n_frames, points, 1e3 * float(np.median(per_frame)) if per_frame else 0.0,
                            1e3 * map_s, omap, refused)
 
     # ------------------------------------------------------------------ planning and execution per fruit
@@ -372,10 +391,10 @@ class HarvestPipeline:
 
         self.move_rail(goal.rail_position)
         start = self.arm_start()
-        # Bac 2015 §2.3.2 leaves the target fruit out of the goal check; the end effector must reach it,
-        # so the path is planned without it too (every other fruit, stem and wire stays an obstacle).
-        # Planning runs on the fast conservative checker; FCL, the reference, checks the result densely.
-        checker, fcl = self._checkers(world, goal.rail_position, fruit.instance)
+        # The target fruit stays an obstacle for the path unless the goal itself touches it (see
+        # planning_checkers). Planning runs on the fast conservative checker; FCL, the reference, checks
+        # the result densely.
+        checker, fcl, _ = planning_checkers(self.arm, world, goal.rail_position, fruit.instance, goal.q)
         t0 = time.perf_counter()
         plan = plan_checked(self.arm, c, checker, fcl, start, goal.q, stage_rng(self.seed, fruit.instance, PLAN_STREAM))
         plan_ms = 1e3 * (time.perf_counter() - t0)

@@ -1,8 +1,8 @@
 """The scan with perception and mapping on other nodes: a triggered camera (`harvest node camera`), a
 perception node and a mapping node, reached over Zenoh; the planner node runs the rest of the job.
 
-Per scan position the platform moves, the camera is asked for one frame there (``camera/capture``), and
-the scan waits for that frame's labelled cloud and for a map that holds it (stamped at least the frame's
+Per scan position the platform moves, the camera is asked for its frames there (``camera/capture``: one
+per camera of its rig), and the scan waits for each frame's labelled cloud and for a map that holds them (stamped at least the frame's
 stamp). The frames, clouds and the final map are what the in-process scan makes of the same frames.
 """
 from __future__ import annotations
@@ -68,22 +68,25 @@ class RemoteStages:
     def __call__(self, pipeline: HarvestPipeline, x_range: tuple[float, float]) -> ScanOutcome:
         c = pipeline.config
         xs = pipeline.scan_positions(x_range)
-        per_frame, map_s, points = [], 0.0, 0
+        per_frame, map_s, points, frames = [], 0.0, 0, 0
         omap = None
         for x in xs:
             pipeline.move_rail(float(x))
             t0 = time.perf_counter()
-            stamp = self.capture(float(x) + c.camera_offset_x_m).frame_stamp_ns
-            n, cloud_at = self._wait(lambda: self._clouds.get(stamp),
-                                     f"no labelled cloud of frame {stamp} from the perception node")
-            omap = self._wait(lambda: self._map if self._map is not None and self._map.header.stamp_ns >= stamp
-                              else None, f"no map holding frame {stamp} from the mapping node")
-            per_frame.append(cloud_at - t0)
+            reply = self.capture(float(x) + c.camera_offset_x_m)
+            last = reply.frame_stamp_ns
+            for stamp in range(last - max(reply.frames, 1) + 1, last + 1):   # a rig: one frame per camera
+                n, cloud_at = self._wait(lambda: self._clouds.get(stamp),
+                                         f"no labelled cloud of frame {stamp} from the perception node")
+                per_frame.append(cloud_at - t0)
+                points += n
+                frames += 1
+            omap = self._wait(lambda: self._map if self._map is not None and self._map.header.stamp_ns >= last
+                              else None, f"no map holding frame {last} from the mapping node")
             map_s += max(0.0, self._map_at - cloud_at)
-            points += n
         if omap is None:
             raise PipelineError(f"the scan of {x_range} has no positions")
-        return ScanOutcome(len(xs), points, 1e3 * float(np.median(per_frame)), 1e3 * map_s, omap)
+        return ScanOutcome(frames, points, 1e3 * float(np.median(per_frame)), 1e3 * map_s, omap)
 
     def close(self) -> None:
         for sub in self._subs:

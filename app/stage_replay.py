@@ -29,9 +29,9 @@ from harvest.app.pipeline import (
     PLAN_STREAM,
     MapCollision,
     PipelineConfig,
-    checkers,
     collision_world,
     plan_checked,
+    planning_checkers,
     reversed_trajectory,
     search_goal,
     stage_rng,
@@ -273,7 +273,8 @@ class SessionReplay:
             return
         fruit = self._target.fruit.instance
         with _Timer(stage):
-            fast, fcl = checkers(self.arm, self._world_now(), self._goal.rail_position, fruit)
+            fast, fcl, _ = planning_checkers(self.arm, self._world_now(), self._goal.rail_position, fruit,
+                                             self._goal.q)
             expected = plan_checked(self.arm, self.config, fast, fcl, self._start(), self._goal.q,
                                     stage_rng(self.seed, fruit, PLAN_STREAM))
         stage.compare(f"plan[{stage.messages - 1}] (fruit {fruit})", expected, plan)
@@ -292,7 +293,8 @@ class SessionReplay:
         if expect == "plan" and self._plan is not None and self._target is not None and self._map is not None:
             arm = self.arm
             with _Timer(stage):
-                _, fcl = checkers(arm, self._world_now(), self._plan.rail_position, self._target.fruit.instance)
+                _, fcl, _ = planning_checkers(arm, self._world_now(), self._plan.rail_position,
+                                              self._target.fruit.instance, self._plan.path[-1])
                 expected = timed_path(self.config, self._plan.path, arm.joint_names, arm.velocity_limit,
                                       arm.acceleration_limit, fcl, (arm.lower, arm.upper), traj.header.stamp_ns)
             stage.compare(f"{name} (the plan timed)", expected, traj)

@@ -24,8 +24,8 @@ class SimCameraNode:
     """A simulated platform camera on Zenoh, streaming or triggered.
 
     Streaming (``trigger=False``): publishes ``world.capture`` frames at ``rate_hz`` from the rail position
-    it hears on the rail state. Triggered: serves ``camera/capture``; each CaptureRequest gets one frame,
-    published on the frame key, rendered at the requested camera x once the measured rail position agrees
+    it hears on the rail state. Triggered: serves ``camera/capture``; each CaptureRequest gets the scan
+    rig's frames (``world.capture_all``: one per camera height), published on the frame key, rendered at the requested camera x once the measured rail position agrees
     within ``POSITION_TOLERANCE_M`` (as the demo's in-process camera renders where the commander stands
     the platform), and a CaptureReply naming its stamp. Triggered frames are the scan's frames only, so a
     perception node downstream fuses no frame taken on the move.
@@ -72,9 +72,11 @@ class SimCameraNode:
                                 f"(tolerance {POSITION_TOLERANCE_M} m)")
         with self._capture_lock:
             stamp = max(time.time_ns(), request.header.stamp_ns)
-            frame = self.world.capture(request.camera_x, stamp)
-            self.bus.publish(self.key, frame)
-        return CaptureReply(Header(time.time_ns(), "world"), True, frame.header.stamp_ns, request.camera_x, "")
+            frames = self.world.capture_all(request.camera_x, stamp)   # one per camera of the scan rig
+            for frame in frames:
+                self.bus.publish(self.key, frame)
+        return CaptureReply(Header(time.time_ns(), "world"), True, frames[-1].header.stamp_ns, request.camera_x, "",
+                            len(frames))
 
     def _loop(self) -> None:
         while not self._stop.wait(1.0 / self.rate_hz):

@@ -140,14 +140,15 @@ def _bench(seed: int, views: int, n_fruit: int, progress) -> dict:
     ObstacleMapBuilder(config).insert(segmenter.segment(rgbd_to_cloud(world.capture(float(xs[0]), 0), cloud_config)))
     world.renders.clear()
     ms, points = [], []
-    for i, x in enumerate(xs):
-        frame = world.capture(float(x), i + 1)
+    frames = [f for i, x in enumerate(xs) for f in world.capture_all(float(x), 10 * (i + 1))]   # the demo's rig
+    for i, frame in enumerate(frames):
+        x = frame.camera.world_T_camera[0, 3]
         cloud = segmenter.segment(rgbd_to_cloud(frame, cloud_config))
         t0 = time.perf_counter()
         builder.insert(cloud)
         ms.append(1e3 * (time.perf_counter() - t0))
         points.append(len(cloud))
-        progress(f"frame {i + 1}/{len(xs)} at x = {x:+.3f} m: {len(cloud)} points fused in {ms[-1]:.1f} ms")
+        progress(f"frame {i + 1}/{len(frames)} at x = {x:+.3f} m: {len(cloud)} points fused in {ms[-1]:.1f} ms")
     t0 = time.perf_counter()
     omap = builder.build(0)
     build_ms = 1e3 * (time.perf_counter() - t0)

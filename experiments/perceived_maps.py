@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harvest.sim.world import SimWorldConfig
+
 __all__ = ["MAP_SOURCES", "SensingConfig", "SensedRow", "sense_row", "match_targets"]
 
 MAP_SOURCES = ("truth", "perceived")
@@ -20,15 +22,16 @@ MAP_SOURCES = ("truth", "perceived")
 class SensingConfig:
     """How a row is sensed; the defaults are the demo pipeline's and the simulated world's.
 
-    ``camera_heights_m``: a frame from each height at every stop (the demo's platform camera has one, at
-    0.9 m). A what-if for studies: with one height the approach corridors of fruit near the top and bottom
-    of the view pass through space the camera never sees, which the unknown-is-obstacle policy blocks.
+    ``camera_heights_m``: a frame from each height at every stop; the default is the demo robot's scan rig
+    (``SimWorldConfig.scan_heights_m``). With one height (0.9 m) the approach corridors of fruit near the
+    top and bottom of the view pass through space the camera never sees, which the unknown-is-obstacle
+    policy blocks.
     """
 
     scan_step_m: float = 0.35
     scan_margin_m: float = 0.25
     camera_y_m: float = -0.25
-    camera_heights_m: tuple[float, ...] = (0.9,)
+    camera_heights_m: tuple[float, ...] = SimWorldConfig().scan_heights_m
     camera: object = None            # RgbdCameraConfig; None = its defaults
     cloud: object = None             # RgbdCloudConfig; None = its defaults
     mapping: object = None           # MapBuilderConfig; None = its defaults

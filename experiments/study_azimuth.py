@@ -45,7 +45,8 @@ def _side_group(side) -> str:
 
 
 def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, config=None,
-              map_source: str = "truth", camera_heights_m: tuple[float, ...] = (0.9,)) -> dict:
+              map_source: str = "truth",
+              camera_heights_m: tuple[float, ...] | None = None) -> dict:
     """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings.
 
     ``map_source="perceived"``: goals are searched on the map the simulated camera builds along the rail
@@ -81,7 +82,8 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
             if progress:
                 sys.stderr.write(f"\rsensing the row: frame {i}/{n}" + ("\n" if i == n else ""))
 
-        perceived = sense_row(row, sense_rng, SensingConfig(camera_heights_m=tuple(camera_heights_m)),
+        how = SensingConfig() if camera_heights_m is None else SensingConfig(camera_heights_m=tuple(camera_heights_m))
+        perceived = sense_row(row, sense_rng, how,
                               progress=sensing)
         scene = CollisionScene(perceived.obstacle_map)
         targets = match_targets(perceived.obstacle_map.fruit, row.fruit)
@@ -98,7 +100,7 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
                  "n_by_side": {s: groups.count(s) for s in SIDES}}
     if perceived is not None:
         omap = perceived.obstacle_map
-        out["perceived"] = {"frames": perceived.frames, "camera_heights_m": list(camera_heights_m),
+        out["perceived"] = {"frames": perceived.frames, "camera_heights_m": list(how.camera_heights_m),
                             "map_fruit": len(omap.fruit), "matched": len(targets),
                             "visible": len(perceived.visible_fruit), "blocking_cells": scene.blocking.counts()}
     total = len(searches) * len(row.fruit)
@@ -243,9 +245,9 @@ def register(subparsers) -> None:
     p.add_argument("--map", choices=("truth", "perceived"), default="truth",
                    help="plan on the row's true primitives (default) or on the map the simulated camera builds "
                         "along the rail (perception and mapping errors then count against Suc_Goal)")
-    p.add_argument("--camera-heights", type=_heights, default=(0.9,), metavar="Z[,Z...]",
+    p.add_argument("--camera-heights", type=_heights, default=None, metavar="Z[,Z...]",
                    help="with --map perceived: the platform camera's heights (m), a frame from each at every "
-                        "stop (default 0.9, the demo robot's)")
+                        "stop (default 0.7,1.1: the demo robot's scan rig; 0.9 alone: one camera)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)
 

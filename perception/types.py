@@ -185,15 +185,26 @@ class CaptureRequest:
         check_finite_scalar(self, "camera_x")
 
 
+#: Frames one capture request may give (one per camera of a rig): a bound a decoded reply must respect.
+MAX_RIG_FRAMES = 16
+
+
 @dataclass(frozen=True, slots=True)
 class CaptureReply:
-    """A triggered camera's answer: the stamp of the frame it published (on the frame key), or why not."""
+    """A triggered camera's answer: the stamp of the frame it published (on the frame key), or why not.
+
+    A camera rig publishes one frame per camera for one request: ``frames`` of them, stamped
+    ``frame_stamp_ns - frames + 1`` .. ``frame_stamp_ns`` (schema 1.1; a 1.0 reply reads as 0: one frame).
+    """
+
+    SCHEMA_VERSION = (1, 1)
 
     header: Header
     ok: bool
-    frame_stamp_ns: int       # the published frame's header stamp; 0 when not ok
+    frame_stamp_ns: int       # the (last) published frame's header stamp; 0 when not ok
     camera_x: float           # where the frame was taken (world x, m)
     reason: str
+    frames: int = 1           # frames published for this request (0 read from a 1.0 reply: one)
 
     def __post_init__(self):
         check_type(self, "header", Header)
@@ -204,3 +215,7 @@ class CaptureReply:
         object.__setattr__(self, "frame_stamp_ns", int(v))
         check_finite_scalar(self, "camera_x")
         check_type(self, "reason", str)
+        n = self.frames
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 <= n <= MAX_RIG_FRAMES:
+            raise InvalidMessage("CaptureReply", "frames", f"must be an integer in [0, {MAX_RIG_FRAMES}], got {n!r}")
+        object.__setattr__(self, "frames", int(n))

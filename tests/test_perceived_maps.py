@@ -83,10 +83,10 @@ def test_bench_mapping_json_on_the_command_line():
 
 
 def test_the_study_senses_from_every_camera_height_given():
-    one = run_study(8, 3, "narrow", "big", map_source="perceived")
-    two = run_study(8, 3, "narrow", "big", map_source="perceived", camera_heights_m=(0.7, 1.1))
+    one = run_study(8, 3, "narrow", "big", map_source="perceived", camera_heights_m=(0.9,))
+    two = run_study(8, 3, "narrow", "big", map_source="perceived")      # the demo robot's rig by default
     assert two["perceived"]["frames"] == 2 * one["perceived"]["frames"]
-    assert two["perceived"]["camera_heights_m"] == [0.7, 1.1]
+    assert two["perceived"]["camera_heights_m"] == [0.7, 1.1] and one["perceived"]["camera_heights_m"] == [0.9]
     bad = subprocess.run([sys.executable, "-m", "harvest.app.cli", "study", "azimuth", "--camera-heights", "0.9,x"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--camera-heights" in bad.stderr and "Traceback" not in bad.stderr

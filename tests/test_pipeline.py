@@ -149,3 +149,39 @@ def test_fallback_planner_runs_after_a_time_out_and_says_so():
     assert res.reason.startswith("region_guided:") and "then rrt_connect" in res.reason
     no_fallback = dataclasses.replace(cfg, fallback_planner="")
     assert plan_motion(arm, no_fallback, checker, home, q_goal, np.random.default_rng(0)).status is PlanStatus.TIMEOUT
+
+
+def test_the_target_fruit_blocks_the_path_unless_the_goal_itself_touches_it():
+    """Bac 2015 leaves the target out of the goal check; the path keeps it as an obstacle when the goal is
+    free of it, so no path passes through the fruit on its way to the pre-grasp pose beside it."""
+    import dataclasses
+
+    from harvest.app.pipeline import PipelineConfig, collision_world, planning_checkers
+    from harvest.planning.chain import chain_of, fk_batch
+    from harvest.planning.platform import world_T_base
+
+    from reference_sessions import DEMO_REFERENCE
+
+    arm = build_crops_arm()
+    omap = _messages(DEMO_REFERENCE, keys.obstacle_map())[0]
+    goal = _messages(DEMO_REFERENCE, keys.goal())[0]
+    fruit = omap.fruit_by_instance(goal.fruit_instance)
+    world = collision_world(arm, omap, PipelineConfig())
+    fast, fcl, included = planning_checkers(arm, world, goal.rail_position, fruit.instance, goal.q)
+    assert included and fast.is_free(goal.q) and fcl.is_free(goal.q)
+    # The same fruit moved onto the tool centre point: the goal touches it, so it is left out (as Bac does).
+    tcp = (world_T_base(goal.rail_position) @ fk_batch(chain_of(arm), goal.q[None])[0])[:3, 3]
+    moved = dataclasses.replace(omap, fruit=tuple(dataclasses.replace(f, centre=tcp.copy()) if f.instance == fruit.instance
+                                                  else f for f in omap.fruit))
+    world = collision_world(arm, moved, PipelineConfig())
+    fast, fcl, included = planning_checkers(arm, world, goal.rail_position, fruit.instance, goal.q)
+    assert not included and fast.is_free(goal.q) and fcl.is_free(goal.q)
+    assert not checkers_free_with(arm, world, goal, fruit)
+
+
+def checkers_free_with(arm, world, goal, fruit) -> bool:
+    """Whether the goal is free with the (moved) fruit kept as an obstacle."""
+    from harvest.app.pipeline import checkers
+
+    fast, _ = checkers(arm, world, goal.rail_position, -1)
+    return fast.is_free(goal.q)

@@ -36,7 +36,7 @@ def test_replay_re_runs_every_stage_of_the_reference_identically(capsys):
     assert main(["replay", "--json", "--stage", "all", str(DEMO_REFERENCE)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["seed"] == DEMO_SEED and report["config"] == "the session's harvest.config record"
-    expected = {"perception": 2, "mapping": 3, "goal": DEMO_FRUIT, "plan": DEMO_FRUIT}
+    expected = {"perception": 4, "mapping": 3, "goal": DEMO_FRUIT, "plan": DEMO_FRUIT}   # 2 stops × 2 cameras
     for stage, n in expected.items():
         assert report[stage]["messages"] == report[stage]["identical"] == n, (stage, report[stage])
     assert report["control"]["identical"] == report["control"]["messages"] >= 2 * DEMO_FRUIT
