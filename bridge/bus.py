@@ -119,6 +119,42 @@ def _attachment_id(value: Any) -> str | None:
         return None
 
 
+_KEY_CACHE_MAX = 4096   # distinct keys remembered below (wildcard subscriptions may see many)
+_CAPS: dict[str, int] = {}
+_EXPECTED: dict[str, tuple[str | None, Any]] = {}
+
+
+def _cap_of(key: str) -> int:
+    """``qos_for(key).max_bytes``, looked up once per key."""
+    cap = _CAPS.get(key)
+    if cap is None:
+        cap = qos_for(key).max_bytes
+        if len(_CAPS) < _KEY_CACHE_MAX:
+            _CAPS[key] = cap
+    return cap
+
+
+def _expected_schema(key: str) -> tuple[str | None, Any]:
+    """(schema name, codec) of the one type a stack key carries, or (None, None) off the stack's layout."""
+    found = _EXPECTED.get(key)
+    if found is None:
+        try:
+            kind = channel_type(key)
+        except UnknownKey:
+            found = (None, None)
+        else:
+            try:
+                codec = codec_mod.codec_for(kind)
+            except codec_mod.UnknownSchema:
+                codec = None
+            found = (codec_mod.schema_name_for(kind), codec)
+            if codec is not None and (codec.schema_name != found[0] or codec.type is not kind):
+                found = (found[0], None)
+        if len(_EXPECTED) < _KEY_CACHE_MAX:
+            _EXPECTED[key] = found
+    return found
+
+
 class _NoPayload(TransportError):
     """A sample or query without a payload."""
 
@@ -248,6 +284,9 @@ class Bus:
         self._sequence = itertools.count(1)
         self._lock = threading.Lock()
         self._publishers: dict[str, tuple[zenoh.Publisher, _Matching]] = {}
+        # (key, message type) -> (codec, size cap, publisher, encoding): what publish() would otherwise look up
+        # (and check_type re-check) on every message; filled after the first publish of a type on a key passed.
+        self._publish_plan: dict[tuple[str, type], tuple[Any, int, zenoh.Publisher, zenoh.Encoding]] = {}
         self._queriers: dict[str, tuple[zenoh.Querier, _Matching]] = {}
         self._entities: list[Declared] = []
         self._closed = False
@@ -352,16 +391,28 @@ class Bus:
         Raises TopicTypeError if ``key`` is a stack key of another message type, UnknownSchema if ``msg``
         is not a registered type, PayloadTooLarge beyond the topic's size cap.
         """
-        codec = codec_mod.codec_for(type(msg))
-        check_type(key, msg)
+        plan = self._publish_plan.get((key, type(msg)))
+        if plan is None or self._closed:
+            plan = self._plan_publish(key, msg)
+        codec, cap, publisher, encoding = plan
         data = codec.encode(msg)
-        cap = qos_for(key).max_bytes
         if len(data) > cap:
             raise PayloadTooLarge(key, len(data), cap)
-        message_id = self._next_id()
-        publisher, _ = self._publisher(key)
-        publisher.put(data, encoding=encoding_for(codec.schema_name), attachment=message_id.encode("ascii"))
-        self._record(key, codec.schema_name, data, msg, message_id)   # after the put: it can never hold it back
+        message_id = f"{self.id}/{next(self._sequence)}"
+        publisher.put(data, encoding=encoding, attachment=message_id.encode("ascii"))
+        if self.recorder is not None:   # after the put: it can never hold it back
+            self._record(key, codec.schema_name, data, msg, message_id)
+
+    def _plan_publish(self, key: str, msg: Any) -> tuple[Any, int, zenoh.Publisher, zenoh.Encoding]:
+        """Look up (and check) once what publishing a ``type(msg)`` on ``key`` takes; raises as publish does."""
+        codec = codec_mod.codec_for(type(msg))
+        check_type(key, msg)
+        publisher, _ = self._publisher(key)   # raises TransportError once the bus is closed
+        plan = (codec, qos_for(key).max_bytes, publisher, encoding_for(codec.schema_name))
+        with self._lock:
+            if not self._closed:
+                self._publish_plan[(key, type(msg))] = plan
+        return plan
 
     def wait_for_subscribers(self, key: str, timeout_s: float) -> None:
         """Block until some subscriber matches ``key`` (so a publish will be delivered); TransportTimeout otherwise."""
@@ -383,7 +434,7 @@ class Bus:
                 return
             sample_key = str(sample.key_expr)
             payload = sample.payload
-            cap = qos_for(sample_key).max_bytes
+            cap = _cap_of(sample_key)
             if payload is not None and len(payload) > cap:
                 self._dropped(sample_key, "oversize", f"payload of {len(payload)} bytes (cap {cap})")
                 return
@@ -391,7 +442,8 @@ class Bus:
             if decoded is None:
                 return
             schema_name, data, msg = decoded
-            self._record(sample_key, schema_name, data, msg, _attachment_id(sample.attachment))
+            if self.recorder is not None:
+                self._record(sample_key, schema_name, data, msg, _attachment_id(sample.attachment))
             try:
                 callback(sample_key, msg) if with_key else callback(msg)
             except Exception:  # never let a user callback kill Zenoh's thread
@@ -447,20 +499,19 @@ class Bus:
     def _decode_or_raise(key: str, encoding: zenoh.Encoding | None, data: bytes | None) -> tuple[str, bytes, Any]:
         if data is None:
             raise _NoPayload(f"{key}: no payload")
+        expected, expected_codec = _expected_schema(key)
         schema_name = schema_from_encoding(encoding)
         if schema_name is None:
-            try:  # a foreign publisher without our encoding: fall back on the key's one type
-                schema_name = codec_mod.schema_name_for(channel_type(key))
-            except UnknownKey:
+            if expected is None:   # a foreign publisher without our encoding: fall back on the key's one type
                 raise _ForeignEncoding(f"{key}: encoding {encoding} names no harvest schema") from None
-        try:   # a stack key carries one type: refuse another schema before spending a decode on it
-            expected = codec_mod.schema_name_for(channel_type(key))
-        except UnknownKey:
-            expected = None
-        if expected is not None and schema_name != expected:
-            raise TopicTypeError(key, channel_type(key).__name__, schema_name)
-        msg = codec_mod.decode(schema_name, data)
-        check_type(key, msg)
+            schema_name = expected
+        if expected is not None and schema_name != expected:   # a stack key carries one type: refuse another
+            raise TopicTypeError(key, channel_type(key).__name__, schema_name)   # schema before decoding it
+        if expected_codec is not None:
+            msg = expected_codec.decode(data)   # the key's type: check_type holds by construction
+        else:
+            msg = codec_mod.decode(schema_name, data)
+            check_type(key, msg)
         return schema_name, data, msg
 
     # ---------------------------------------------------------------------------------------------
@@ -650,6 +701,7 @@ class Bus:
             self._closed = True
             entities, self._entities = self._entities, []
             publishers, self._publishers = self._publishers, {}
+            self._publish_plan = {}
             queriers, self._queriers = self._queriers, {}
         for entity in entities:
             entity.close()

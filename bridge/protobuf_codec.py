@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import operator
 import types
 import typing
 from dataclasses import dataclass
@@ -34,7 +35,13 @@ import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError, Message
 
-from harvest.bridge.array_buffers import array_from_buffer, decoded_dtype, little_endian_buffer
+from harvest.bridge.array_buffers import (
+    _LITTLE_ENDIAN,
+    ALLOWED_DTYPE_KINDS,
+    array_from_buffer,
+    decoded_dtype,
+    little_endian_buffer,
+)
 from harvest.bridge.codec_errors import Bad, CodecError, UnsupportedVersion, join
 from harvest.core.header import InvalidMessage
 
@@ -266,6 +273,53 @@ def _read_array(message: Message, path: str) -> np.ndarray:
     return array_from_buffer(message.data, decoded_dtype(message.dtype, path), tuple(message.shape), path)
 
 
+# Fast paths (issue #10: a 1 KB command's per-message Python work). Each field also compiles to a variant that
+# builds no field paths and takes the common case only; anything unusual in it raises, and the caller then
+# runs the full, path-naming converters above from scratch, which accept and refuse exactly as before (the fast
+# variants are never more permissive: they run the same checks, or refuse and fall back).
+
+class _Slow(Exception):
+    """Internal: the fast path does not handle this value; run the full converter."""
+
+
+#: dtype -> its name, for dtypes the full path encodes without conversion (plain numeric, native little-endian).
+_FAST_DTYPE_NAMES: dict[np.dtype, str] = {}
+#: dtype name -> dtype, for names ``decoded_dtype`` accepts.
+_FAST_DTYPES: dict[str, np.dtype] = {}
+
+
+def _fast_dtype_name(dtype: np.dtype) -> str:
+    name = _FAST_DTYPE_NAMES.get(dtype)
+    if name is None:
+        if (dtype.kind not in ALLOWED_DTYPE_KINDS or dtype.fields is not None or dtype.subdtype is not None
+                or dtype.newbyteorder("<") != dtype or len(_FAST_DTYPE_NAMES) > 256):
+            raise _Slow
+        name = _FAST_DTYPE_NAMES[dtype] = dtype.name
+    return name
+
+
+def _fill_array_fast(value: Any, message: Message) -> None:
+    if type(value) is not np.ndarray:
+        raise _Slow
+    message.dtype = _fast_dtype_name(value.dtype)
+    message.shape.extend(value.shape)
+    message.data = value.tobytes()     # C order, as the full path's contiguous copy
+
+
+def _read_array_fast(message: Message) -> np.ndarray:
+    dtype = _FAST_DTYPES.get(message.dtype)
+    if dtype is None:
+        name = message.dtype
+        dtype = decoded_dtype(name, "")   # raises Bad for what the full path refuses
+        if len(_FAST_DTYPES) < 256:
+            _FAST_DTYPES[name] = dtype
+    shape = tuple(message.shape)
+    data = message.data
+    if len(data) != math.prod(shape) * dtype.itemsize or not _LITTLE_ENDIAN:
+        raise _Slow
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
 @dataclass(frozen=True, slots=True)
 class _Struct:
     """A compiled dataclass <-> message converter; ``fields``: (name, put, is_array) of each field."""
@@ -273,6 +327,8 @@ class _Struct:
     fill: Callable[[Any, Message, str], None]
     build: Callable[[Message, str], Any]
     fields: tuple[tuple[str, Any, bool], ...] = ()
+    fill_fast: Callable[[Any, Message], None] | None = None    # no paths; raises (anything) to fall back
+    build_fast: Callable[[Message], Any] | None = None
 
 
 #: Arrays at least this large (bytes) in a message's own fields are written straight after the rest of the
@@ -317,10 +373,14 @@ class _Compiler:
         major, minor = version_of(cls)
         puts: list[_Put] = []
         gets: list[tuple[str, _Get]] = []
+        fast_puts: list[tuple[str, Callable[[Any, Message], None]]] = []
+        fast_gets: list[tuple[str, Callable[[Message], Any]]] = []
         for name, hint in fields:
-            put, get = self._field(name, hint)
+            put, get, fast_put, fast_get = self._field(name, hint)
             puts.append(put)
             gets.append((name, get))
+            fast_puts.append((name, fast_put))
+            fast_gets.append((name, fast_get))
         names = [name for name, _ in fields]
         # Fields appended in a minor version (with a default), of message type (an array or a nested
         # dataclass): absent from an older payload, they take the dataclass's default. (Scalars have no
@@ -357,31 +417,94 @@ class _Compiler:
                 raise Bad(path or cls.__name__,
                           f"{cls.__name__} rejected the payload: {type(exc).__name__}: {exc}") from exc
 
+        def fill_fast(value: Any, message: Message) -> None:
+            if type(value) is not cls:
+                raise _Slow
+            message.schema_major = major
+            message.schema_minor = minor
+            for name, put in fast_puts:
+                put(getattr(value, name), message)
+
+        def build_fast(message: Message) -> Any:
+            if message.schema_major != major:
+                raise _Slow
+            if defaulted:
+                return cls(**{name: get(message) for name, get in fast_gets
+                              if name not in defaulted or message.HasField(name)})
+            return cls(**{name: get(message) for name, get in fast_gets})
+
         is_array = [hint is np.ndarray or typing.get_origin(hint) is np.ndarray for _, hint in fields]
-        converter = _Struct(fill, build, tuple(zip(names, puts, is_array)))
+        converter = _Struct(fill, build, tuple(zip(names, puts, is_array)), fill_fast, build_fast)
         self.structs[cls] = converter
         return converter
 
-    def _item(self, hint: Any) -> tuple[Callable[[Any, Message | None, str], Any], Callable[[Any, str], Any], bool]:
-        """(encode item, decode item, is_message) for one (non-repeated) value of ``hint``."""
+    def _item(self, hint: Any) -> tuple[Callable[[Any, Message | None, str], Any], Callable[[Any, str], Any], bool,
+                                        Callable[..., Any], Callable[[Any], Any]]:
+        """(encode item, decode item, is_message, fast encode item, fast decode item) for one (non-repeated)
+        value of ``hint``; the fast ones take (value, message) / message for messages, a value otherwise."""
         if hint is np.ndarray or typing.get_origin(hint) is np.ndarray:
-            return _fill_array, _read_array, True
+            return _fill_array, _read_array, True, _fill_array_fast, _read_array_fast
         if isinstance(hint, type) and issubclass(hint, enum.Enum):
             to_value, from_value = _enum_check(hint)
-            return (lambda v, _m, p: to_value(v, p)), from_value, False
+            return ((lambda v, _m, p: to_value(v, p)), from_value, False, (lambda v: to_value(v, "")),
+                    (lambda v: from_value(v, "")))
         check = _CHECKS.get(hint)
         if check is not None:
-            if hint is float:
-                return (lambda v, _m, p: check(v, p)), _check_float, False   # a decoded NaN/inf is refused too
-            return (lambda v, _m, p: check(v, p)), (lambda v, _p: v), False
+            if hint is float:   # a decoded NaN/inf is refused too
+                return (lambda v, _m, p: check(v, p)), _check_float, False, (lambda v: check(v, "")), \
+                    (lambda v: _check_float(v, ""))
+            return (lambda v, _m, p: check(v, p)), (lambda v, _p: v), False, (lambda v: check(v, "")), None
         struct = self.struct(hint)
-        return struct.fill, struct.build, True
+        return struct.fill, struct.build, True, struct.fill_fast, struct.build_fast
 
-    def _field(self, name: str, hint: Any) -> tuple[_Put, _Get]:
+    def _field(self, name: str, hint: Any) -> tuple[_Put, _Get, Callable[[Any, Message], None], Callable[[Message], Any]]:
+        """(put, get, fast put, fast get) of one field."""
+        put, get = self._full_field(name, hint)
         repeated = typing.get_origin(hint) is tuple
         if repeated:
             hint = _tuple_item(hint, name)
-        encode_item, decode_item, is_message = self._item(hint)
+        _, _, is_message, fast_encode, fast_decode = self._item(hint)
+        if repeated and is_message:
+            def fast_put(value, message):
+                if type(value) is not tuple and type(value) is not list:
+                    raise _Slow
+                container = getattr(message, name)
+                for v in value:
+                    fast_encode(v, container.add())
+
+            def fast_get(message):
+                return tuple(map(fast_decode, getattr(message, name)))
+        elif repeated:   # the full converters, with no path: they already work a whole field at C speed
+            def fast_put(value, message):
+                put(value, message, "")
+
+            def fast_get(message):
+                return get(message, "")
+        elif is_message:
+            def fast_put(value, message):
+                fast_encode(value, getattr(message, name))
+
+            def fast_get(message):
+                return fast_decode(getattr(message, name))
+        else:
+            def fast_put(value, message):
+                setattr(message, name, fast_encode(value))
+
+            if fast_decode is None:   # upb's own parse already gave the value its type
+                getter = operator.attrgetter(name)
+
+                def fast_get(message):
+                    return getter(message)
+            else:
+                def fast_get(message):
+                    return fast_decode(getattr(message, name))
+        return put, get, fast_put, fast_get
+
+    def _full_field(self, name: str, hint: Any) -> tuple[_Put, _Get]:
+        repeated = typing.get_origin(hint) is tuple
+        if repeated:
+            hint = _tuple_item(hint, name)
+        encode_item, decode_item, is_message, _, _ = self._item(hint)
         if repeated and is_message:
             def put(value, message, path):
                 if not isinstance(value, (tuple, list)):
@@ -471,6 +594,12 @@ class ProtobufCodec:
         big = [name for name in self._numbers
                if splice and isinstance(getattr(msg, name, None), np.ndarray)
                and getattr(msg, name).nbytes >= SPLICE_MIN_BYTES] if type(msg) is self.type else []
+        if not big:
+            try:
+                self._struct.fill_fast(msg, message)
+                return message.SerializeToString()
+            except Exception:   # unusual, or wrong: the full converters below say exactly what (or encode it)
+                message = self.message_class()
         try:
             if not big:
                 self._struct.fill(msg, message, "")
@@ -493,6 +622,10 @@ class ProtobufCodec:
             message.ParseFromString(data)
         except (DecodeError, RecursionError, ValueError, TypeError) as exc:
             raise CodecError(self.schema_name, "", f"payload is not a {self.schema_name} protobuf: {exc}") from None
+        try:
+            return self._struct.build_fast(message)
+        except Exception:   # unusual, or invalid: the full converter below names the field and the problem
+            pass
         try:
             return self._struct.build(message, "")
         except _VersionBad as bad:
