@@ -686,9 +686,21 @@ def _leaf_geometry(corner_keys: np.ndarray, levels: np.ndarray, resolution: floa
     return centres, size
 
 
+@numba.njit(cache=True)
+def _unpack_kernel(packed, out):
+    for i in range(packed.shape[0]):
+        k = packed[i]
+        out[i, 0] = (k >> 32) & 0xFFFF
+        out[i, 1] = (k >> 16) & 0xFFFF
+        out[i, 2] = k & 0xFFFF
+
+
 def _unpack(packed: np.ndarray) -> np.ndarray:
-    """(N,) packed keys → (N, 3) int64 OctoMap keys."""
-    return np.stack([(packed >> 32) & 0xFFFF, (packed >> 16) & 0xFFFF, packed & 0xFFFF], axis=1)
+    """(N,) packed keys → (N, 3) int64 OctoMap keys (one pass: a map's millions of known cells)."""
+    packed = np.ascontiguousarray(packed, np.int64)
+    out = np.empty((len(packed), 3), np.int64)
+    _unpack_kernel(packed, out)
+    return out
 
 
 def _key_centres(packed: np.ndarray, res: float) -> np.ndarray:
@@ -821,7 +833,8 @@ class OctomapFusion:
         when none was); a pruned leaf pools the votes of the cells it covers. Computed from the store, without
         building the tree (the same leaves, in the same order: tested against it)."""
         keys, values = _known(self._store)
-        corner, levels, _ = _occupied_leaves(_unpack(keys), values, self._occ_thres_log)
+        occupied = values >= np.float32(self._occ_thres_log)    # only occupied cells make occupied leaves
+        corner, levels, _ = _occupied_leaves(_unpack(keys[occupied]), values[occupied], self._occ_thres_log)
         if not len(corner):
             return OccupiedCells.empty()
         res = self.config.resolution_m
