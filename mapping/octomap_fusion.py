@@ -244,18 +244,16 @@ def _ray_blocks(table, count, ox, oy, oz, ex, ey, ez, bres):
     return table, count
 
 
-@numba.njit(cache=True)
-def _cast(btab, bidx, lo, stamp, votes, frame, ox, oy, oz, ex, ey, ez, res, inv_res, miss, lmin, lmax):
-    """OctoMap's computeRayKeys (Amanatides & Woo 1987): a free update of the cells from the origin's up to,
-    not including, the end's (the origin's included unless it is the end's); each cell once per cloud, and a
-    cell this turns free loses its votes. Returns the key of a block missing from the store (the ray stops
-    there, to be cast again once it is allocated), or −1."""
+@numba.njit(cache=True, inline="always")
+def _ray_start(ox, oy, oz, ex, ey, ez, res, inv_res):
+    """The DDA's start for a ray (Amanatides & Woo 1987): the origin's and the end's cells, the length, the
+    step signs, the distances to the first borders and between borders per axis. Shared by both casts."""
     kx, ky, kz = _key(ox, inv_res), _key(oy, inv_res), _key(oz, inv_res)
     ekx, eky, ekz = _key(ex, inv_res), _key(ey, inv_res), _key(ez, inv_res)
-    if kx == ekx and ky == eky and kz == ekz:
-        return np.int64(-1)
     dx, dy, dz = ex - ox, ey - oy, ez - oz
     length = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if kx == ekx and ky == eky and kz == ekz:   # no cell to cross (and length may be 0)
+        return kx, ky, kz, ekx, eky, ekz, length, 0, 0, 0, np.inf, np.inf, np.inf, np.inf, np.inf, np.inf
     dx, dy, dz = dx / length, dy / length, dz / length
     sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
     sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
@@ -266,6 +264,19 @@ def _cast(btab, bidx, lo, stamp, votes, frame, ox, oy, oz, ex, ey, ez, res, inv_
     ddx = res / abs(dx) if sx != 0 else np.inf
     ddy = res / abs(dy) if sy != 0 else np.inf
     ddz = res / abs(dz) if sz != 0 else np.inf
+    return kx, ky, kz, ekx, eky, ekz, length, sx, sy, sz, tx, ty, tz, ddx, ddy, ddz
+
+
+@numba.njit(cache=True)
+def _cast(btab, bidx, lo, stamp, votes, frame, ox, oy, oz, ex, ey, ez, res, inv_res, miss, lmin, lmax):
+    """OctoMap's computeRayKeys (Amanatides & Woo 1987): a free update of the cells from the origin's up to,
+    not including, the end's (the origin's included unless it is the end's); each cell once per cloud, and a
+    cell this turns free loses its votes. Returns the key of a block missing from the store (the ray stops
+    there, to be cast again once it is allocated), or −1."""
+    kx, ky, kz, ekx, eky, ekz, length, sx, sy, sz, tx, ty, tz, ddx, ddy, ddz = _ray_start(ox, oy, oz, ex, ey, ez,
+                                                                                          res, inv_res)
+    if kx == ekx and ky == eky and kz == ekz:
+        return np.int64(-1)
     bk = np.int64(-2)
     b = 0
     first = True
@@ -362,22 +373,10 @@ def _integrate(s, frame, points, labels, origin, res, max_range, prefilter, hit,
 def _cast_grid(grid, ox, oy, oz, ex, ey, ez, res, inv_res, x0, y0, z0, ny, nz):
     """``_cast`` into the dense grid (origin ``x0, y0, z0``, ``ny × nz`` cells a plane): marks the cells the
     ray passes (the same traversal, the same stops) with ``_G_FREE``; the update comes later, once per cell."""
-    kx, ky, kz = _key(ox, inv_res), _key(oy, inv_res), _key(oz, inv_res)
-    ekx, eky, ekz = _key(ex, inv_res), _key(ey, inv_res), _key(ez, inv_res)
+    kx, ky, kz, ekx, eky, ekz, length, sx, sy, sz, tx, ty, tz, ddx, ddy, ddz = _ray_start(ox, oy, oz, ex, ey, ez,
+                                                                                          res, inv_res)
     if kx == ekx and ky == eky and kz == ekz:
         return
-    dx, dy, dz = ex - ox, ey - oy, ez - oz
-    length = np.sqrt(dx * dx + dy * dy + dz * dz)
-    dx, dy, dz = dx / length, dy / length, dz / length
-    sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
-    sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
-    sz = 1 if dz > 0.0 else (-1 if dz < 0.0 else 0)
-    tx = _first_border(kx, sx, dx, ox, res)
-    ty = _first_border(ky, sy, dy, oy, res)
-    tz = _first_border(kz, sz, dz, oz, res)
-    ddx = res / abs(dx) if sx != 0 else np.inf
-    ddy = res / abs(dy) if sy != 0 else np.inf
-    ddz = res / abs(dz) if sz != 0 else np.inf
     syz = ny * nz
     g = (kx - x0) * syz + (ky - y0) * nz + (kz - z0)
     end = (ekx - x0) * syz + (eky - y0) * nz + (ekz - z0)
