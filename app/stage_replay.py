@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from harvest.app.pipeline import (
+    HOME_TOLERANCE,
     PLAN_STREAM,
     MapCollision,
     PipelineConfig,
@@ -55,8 +56,6 @@ from harvest.recordings.recorder import CONFIG_METADATA_NAME, SESSION_METADATA_N
 from harvest.recordings.replay import SessionNotFound
 
 STAGES = ("perception", "mapping", "goal", "plan", "control")
-#: Within this of home (every joint) the pipeline plans from home exactly (pipeline.HOME_TOLERANCE).
-HOME_TOLERANCE = 1e-3
 
 
 @dataclass
@@ -227,6 +226,14 @@ class SessionReplay:
         return self._world
 
     # ------------------------------------------------------------------ goal
+    def _seeded(self, stage: StageReplay) -> bool:
+        """Count a goal or plan; False (skipped, with why) when the session names no seed to re-draw from."""
+        stage.messages += 1
+        if self.seed is None:
+            stage.skip("the session names no seed")
+            return False
+        return True
+
     def _on_target(self, target) -> None:
         self._target = target
 
@@ -235,9 +242,7 @@ class SessionReplay:
         stage = self._on("goal")
         if stage is None:
             return
-        stage.messages += 1
-        if self.seed is None:
-            stage.skip("the session names no seed")
+        if not self._seeded(stage):
             return
         if self._target is None or self._map is None:
             stage.skip("a goal with no target or map before it")
@@ -263,9 +268,7 @@ class SessionReplay:
         stage = self._on("plan")
         if stage is None:
             return
-        stage.messages += 1
-        if self.seed is None:
-            stage.skip("the session names no seed")
+        if not self._seeded(stage):
             return
         if self._goal is None or self._goal.status is not GoalStatus.FOUND or self._target is None \
                 or self._map is None:
