@@ -245,6 +245,15 @@ def _ray_blocks(table, count, ox, oy, oz, ex, ey, ez, bres):
 
 
 @numba.njit(cache=True, inline="always")
+def _vote(votes, b, c, lab):
+    """One label vote for an occupied cell; at 255 every count of the cell halves (uint8, ratios kept)."""
+    if votes[b, c, lab] == 255:
+        for q in range(votes.shape[2]):
+            votes[b, c, q] //= 2
+    votes[b, c, lab] += 1
+
+
+@numba.njit(cache=True, inline="always")
 def _ray_start(ox, oy, oz, ex, ey, ez, res, inv_res):
     """The DDA's start for a ray (Amanatides & Woo 1987): the origin's and the end's cells, the length, the
     step signs, the distances to the first borders and between borders per axis. Shared by both casts."""
@@ -482,11 +491,7 @@ def _integrate_grid(s, ends, keys, truncated, labels, origin, res, prefilter, hi
         b = blocks[(((kx - x0) >> 3) * bny + ((ky - y0) >> 3)) * bnz + ((kz - z0) >> 3)]
         c = _cell(kx, ky, kz)
         if lo[b, c] >= 0.0:
-            lab = labels[i]
-            if votes[b, c, lab] == 255:
-                for q in range(votes.shape[2]):
-                    votes[b, c, q] //= 2
-            votes[b, c, lab] += 1
+            _vote(votes, b, c, labels[i])
     return s, nrays
 
 
@@ -544,11 +549,7 @@ def _integrate_stamped(s, frame, ends, keys, truncated, labels, origin, res, pre
             old = lo[b, c]
             lo[b, c] = min(max((0.0 if np.isnan(old) else old) + hit, lmin), lmax)
         if lo[b, c] >= 0.0:
-            lab = labels[i]
-            if votes[b, c, lab] == 255:
-                for q in range(votes.shape[2]):
-                    votes[b, c, q] //= 2
-            votes[b, c, lab] += 1
+            _vote(votes, b, c, labels[i])
     nrays = 0
     for i in range(n):
         if not cast[i]:
