@@ -403,13 +403,19 @@ class McapRecorder:
 
     def _end_chunk(self) -> None:
         """Close the open chunk and flush the file (fsync if asked); an error degrades the recorder."""
+        self._durably(self._writer.flush, f"writing {self.path}")
+
+    def _durably(self, step: Callable[[], None], what: str) -> None:
+        """Run a write ``step``, flush (and fsync if asked); the open chunk's messages then count as written,
+        or, when the disk refused, as dropped and the recorder degrades naming ``what``."""
         try:
-            self._writer.flush()
+            step()
+            self._file.flush()
             if self._fsync:
                 os.fsync(self._file.fileno())
         except Exception as exc:
             self._chunk_done(False)
-            self._degrade(f"writing {self.path}: {exc}")
+            self._degrade(f"{what}: {exc}")
         else:
             self._chunk_done(True)
 
@@ -425,16 +431,7 @@ class McapRecorder:
     def _finish(self) -> None:
         """Summary and footer (when still recording), then close the file."""
         if self._state == RECORDING:
-            try:
-                self._writer.finish()
-                self._file.flush()
-                if self._fsync:
-                    os.fsync(self._file.fileno())
-            except Exception as exc:
-                self._chunk_done(False)
-                self._degrade(f"finishing {self.path}: {exc}")
-            else:
-                self._chunk_done(True)
+            self._durably(self._writer.finish, f"finishing {self.path}")
         self._chunk_done(False)   # degraded with a chunk open: its messages never reach the disk
         self._discard_file()
 
