@@ -121,10 +121,13 @@ def test_a_stage_node_serves_the_planner_and_refuses_nobody_else_by_itself(netwo
         bus.subscribe(keys.rgbd_frame(), frames.append)
         reply = bus.request(keys.camera_capture(), CaptureRequest(Header(time.time_ns(), "world"), camera_x), WAIT_S)
         assert reply.ok, reply.reason
+        # The camera's rig publishes reply.frames frames, the last stamped reply.frame_stamp_ns; frames are a
+        # drop-oldest stream, so wait for that last one (an earlier one may be superseded).
         deadline = time.monotonic() + WAIT_S
-        while not frames and time.monotonic() < deadline:
+        while not any(f.header.stamp_ns == reply.frame_stamp_ns for f in frames) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert frames and frames[-1].header.stamp_ns == reply.frame_stamp_ns
+        assert reply.frames == 2 and frames[-1].header.stamp_ns == reply.frame_stamp_ns
+        assert {f.header.stamp_ns for f in frames} <= {reply.frame_stamp_ns - 1, reply.frame_stamp_ns}
         rail.commander.close()
     with _session(directory, "viewer") as bus:
         with pytest.raises(TransportTimeout, match="no queryable answered"):
