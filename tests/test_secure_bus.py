@@ -110,7 +110,7 @@ def test_a_viewers_goal_never_reaches_the_controller_and_nothing_moves(network):
 def test_a_stage_node_serves_the_planner_and_refuses_nobody_else_by_itself(network):
     """The camera (a stage identity) serves captures; the planner's request is answered, a viewer's never
     reaches it (the router's access control), so the viewer triggers nothing."""
-    from harvest.bridge.bus import TransportTimeout
+    from harvest.bridge.bus import RemoteError, TransportTimeout
     from harvest.perception.types import CaptureRequest
 
     directory, _ = network
@@ -130,8 +130,14 @@ def test_a_stage_node_serves_the_planner_and_refuses_nobody_else_by_itself(netwo
         assert {f.header.stamp_ns for f in frames} <= {reply.frame_stamp_ns - 1, reply.frame_stamp_ns}
         rail.commander.close()
     with _session(directory, "viewer") as bus:
-        with pytest.raises(TransportTimeout, match="no queryable answered"):
+        seen = []
+        bus.subscribe(keys.rgbd_frame(), seen.append)     # a viewer may subscribe: it would see a frame it caused
+        # The router drops the viewer's query: zenoh either never matches a queryable or ends the get with its
+        # own "Timeout" error reply. Either way the camera never answers, and takes no frame.
+        with pytest.raises((TransportTimeout, RemoteError), match="no queryable answered|Timeout"):
             bus.request(keys.camera_capture(), CaptureRequest(Header(time.time_ns(), "world"), camera_x), 3.0)
+        time.sleep(1.0)
+        assert seen == []
 
 
 def test_any_node_may_stop_the_robot_but_only_the_planner_resets(network):
