@@ -1,32 +1,120 @@
-"""Path smoothing on the planners' checker, batched: random shortcutting and Bac's divide and conquer.
+"""Path smoothing on the planners' checker, batched: random shortcutting, Bac's divide and conquer, and the
+default that chains them with partial shortcuts.
 
-``shortcut`` is the classic random shortcut heuristic (Geraerts & Overmars 2007, the "typical fast
-path smoothing" Chen 2023 §3.2 applies to every planner). ``divide_and_conquer`` is Bac 2015 §2.3.4
-(after Carpin & Pilonetto 2005): connect the ends directly if possible, else split at the middle vertex
-and recurse, with a memory of sub-path results so no connection is checked twice. Both are
-deterministic for a given generator and check every new edge at the final check's resolution, so a
-smoothed path passes the same dense check as the path it came from.
+``shortcut`` is the classic random shortcut heuristic (Geraerts & Overmars 2007, the "typical fast path
+smoothing" Chen 2023 §3.2 applies to every planner). ``divide_and_conquer`` is Bac 2015 §2.3.4 (after
+Carpin & Pilonetto 2005): connect the ends directly if possible, else split at the middle vertex and
+recurse; Bac's "memory matrix" is a :class:`SegmentMemory` of the vertex pairs already checked, reused
+by every pass, and passes repeat until the path stops changing. ``partial_shortcut`` joins two points
+interpolated *along* the path (not only its vertices), which removes the detours near the corners that
+vertex-only shortcuts leave.
+
+``DEFAULT_SMOOTHER = "dc_partial_dc"``: divide and conquer to its fixpoint (Bac's, cheap: a few long
+checks), then partial shortcuts (what reaches Bac 2015 Table 5's JAIC 0.91–0.94 on our problems, where
+vertex-only smoothing stops at the corners RRT paths leave), then divide and conquer again to drop the
+vertices the partial shortcuts made redundant. Measured on ``experiments.problems`` seeds 0–5 (10 fruit
+each, fast checker), median JAIC raw → smoothed: RRT-Connect 0.42 → 0.97 (0.51 by 60 vertex shortcuts),
+TSRRT 0.61 → 0.96, region-guided 0.75 → 0.93, bi-RRT 0.78 → 0.98 (0.95 by divide and conquer alone); about
+3× the time of 60 vertex shortcuts (a median of ~15 ms per path on a loaded 2-core machine). Every smoother is deterministic for a given generator,
+checks every new edge at the final check's resolution or keeps it on the samples of an edge already
+checked (so a smoothed path passes the same dense check as the path it came from), and never returns a
+path longer than its input (joint-space length).
+
+Departure from Bac 2015 §2.3.4: edges are checked every ``resolution`` per joint (rad / m), not at ten
+interpolated configurations per edge, so that long edges are checked as densely as short ones.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from harvest.planning.collision import CollisionChecker, interpolate_segment
+from harvest.planning.counting_checker import batches_natively
+from harvest.planning.path_metrics import path_length
 
-__all__ = ["segment_free_batched", "shortcut", "divide_and_conquer"]
+__all__ = ["SMOOTHERS", "DEFAULT_SMOOTHER", "SegmentMemory", "segment_free_batched", "path_free_batched",
+           "shortcut", "divide_and_conquer", "divide_and_conquer_fixpoint", "partial_shortcut", "smooth_path"]
+
+#: Names :func:`smooth_path` accepts.
+SMOOTHERS = ("shortcut", "divide_and_conquer", "partial_shortcut", "dc_partial_dc")
+#: The smoother every planner uses unless told otherwise (see the module docstring for why).
+DEFAULT_SMOOTHER = "dc_partial_dc"
+
+#: Order of the batched segment check: a segment of more than ``_CHUNK_THRESHOLD`` samples is checked at
+#: every ``_STRIDE``-th sample first, then the rest in chunks of about ``_CHUNK`` samples.
+_CHUNK_THRESHOLD = 64
+_STRIDE = 8
+_CHUNK = 512     # per-call overhead of the fast checker is ~15 configurations' worth: few, large batches
+#: Partial shortcuts as OMPL's PathSimplifier::shortcutPath defaults: the second point within this share of
+#: the path's length of the first, and points this share of the length from a vertex snap to it.
+PARTIAL_RANGE_RATIO = 0.33
+PARTIAL_SNAP_TO_VERTEX = 0.005
+#: The default smoother's partial stage draws its pairs anywhere along the path (range ratio 1): after divide
+#: and conquer the path has a few long edges, and OMPL's 0.33 window left RRT-Connect's median JAIC at
+#: 0.78 instead of 0.96 on the shared problems (seeds 0–5, 60 attempts). It makes all its attempts: stopping
+#: after 5 failures in a row (OMPL's ``maxEmptySteps``) halved the checks on those problems but stalled in
+#: tight spaces where most shortcuts collide (tests' box world), and after 15 it saved nothing.
+DEFAULT_PARTIAL_RANGE_RATIO = 1.0
+#: Safety bound on divide-and-conquer passes (each pass that changes the path removes >= 1 vertex, so the
+#: fixpoint comes within len(path) passes anyway).
+_MAX_PASSES = 1000
 
 
 def segment_free_batched(checker: CollisionChecker, a: np.ndarray, b: np.ndarray, resolution: float) -> bool:
-    """``checker.segment_free`` through ``check_batch`` in chunks, middle chunk first, when the checker
-    batches natively (the fast checker is ~4× cheaper per configuration in a batch)."""
-    if type(checker).check_batch is CollisionChecker.check_batch:
+    """``checker.segment_free`` through ``check_batch`` when the checker batches natively (the fast checker
+    is ~4× cheaper per configuration in a batch): coarse to fine, every ``_STRIDE``-th sample first (an
+    obstacle blocks many consecutive samples, so a blocked segment is usually found there), then the
+    rest in chunks of about ``_CHUNK``, stopping at the first chunk with a collision. The answer is the
+    same as ``segment_free``'s; only the number of configurations checked differs."""
+    if not batches_natively(checker):
         return checker.segment_free(a, b, resolution)
     qs = interpolate_segment(a, b, resolution)
-    if len(qs) > 32:
-        mid = len(qs) // 2
-        order = np.concatenate([qs[mid - 8:mid + 8], qs[:mid - 8], qs[mid + 8:]])
-        return all(checker.check_batch(chunk).all() for chunk in np.array_split(order, max(1, len(order) // 64)))
-    return bool(checker.check_batch(qs).all())
+    if len(qs) <= _CHUNK_THRESHOLD:
+        return bool(checker.check_batch(qs).all())
+    coarse = np.zeros(len(qs), dtype=bool)
+    coarse[::_STRIDE] = True
+    coarse[-1] = True
+    if not checker.check_batch(qs[coarse]).all():
+        return False
+    rest = qs[~coarse]
+    return all(checker.check_batch(chunk).all() for chunk in np.array_split(rest, max(1, len(rest) // _CHUNK)))
+
+
+def path_free_batched(checker: CollisionChecker, path: np.ndarray, resolution: float) -> bool:
+    """:func:`segment_free_batched` over consecutive waypoints of ``path`` (K, n): the dense check of a
+    whole path, as dense as ``checker.path_free`` and batched when the checker batches."""
+    path = np.asarray(path, dtype=float)
+    return all(segment_free_batched(checker, path[i], path[i + 1], resolution) for i in range(len(path) - 1))
+
+
+class SegmentMemory:
+    """Bac 2015 §2.3.4's "memory matrix": whether the straight segment between two configurations is free,
+    keyed by the configurations' values (so it stays valid when a pass renumbers the vertices), for one
+    checker and one resolution. ``hits`` / ``misses`` count the look-ups answered from memory / checked."""
+
+    def __init__(self):
+        self._free: dict[tuple[bytes, bytes], bool] = {}
+        self._owner: tuple[int, float] | None = None
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._free)
+
+    def segment_free(self, checker: CollisionChecker, a: np.ndarray, b: np.ndarray, resolution: float) -> bool:
+        owner = (id(checker), float(resolution))
+        if self._owner is None:
+            self._owner = owner
+        elif owner != self._owner:
+            raise ValueError(f"SegmentMemory: filled for checker {self._owner[0]} at resolution {self._owner[1]}, "
+                             f"asked for checker {owner[0]} at resolution {owner[1]}; use one memory per pair")
+        key = (np.ascontiguousarray(a, float).tobytes(), np.ascontiguousarray(b, float).tobytes())
+        if key in self._free:
+            self.hits += 1
+            return self._free[key]
+        self.misses += 1
+        free = segment_free_batched(checker, a, b, resolution)
+        self._free[key] = self._free[(key[1], key[0])] = free
+        return free
 
 
 def shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generator, resolution: float = 0.01,
@@ -45,20 +133,131 @@ def shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generat
     return path
 
 
-def divide_and_conquer(path: np.ndarray, checker: CollisionChecker, resolution: float = 0.01) -> np.ndarray:
-    """Bac 2015 §2.3.4: the vertex subset kept by recursive direct connection, memoised per (i, j)."""
+def divide_and_conquer(path: np.ndarray, checker: CollisionChecker, resolution: float = 0.01,
+                       memory: SegmentMemory | None = None) -> np.ndarray:
+    """One pass of Bac 2015 §2.3.4: keep the ends if they connect directly, else split at the middle vertex
+    and recurse on both halves. Segments already in ``memory`` are not checked again (within one pass
+    every pair is new; the memory pays off across passes, see :func:`divide_and_conquer_fixpoint`)."""
     path = np.asarray(path, dtype=float)
-    memory: dict[tuple[int, int], list[int]] = {}
+    memory = memory if memory is not None else SegmentMemory()
 
     def solve(i: int, j: int) -> list[int]:
-        if (i, j) in memory:
-            return memory[(i, j)]
-        if j - i <= 1 or segment_free_batched(checker, path[i], path[j], resolution):
-            kept = [i, j]
-        else:
-            m = (i + j) // 2
-            kept = solve(i, m)[:-1] + solve(m, j)
-        memory[(i, j)] = kept
-        return kept
+        if j - i <= 1 or memory.segment_free(checker, path[i], path[j], resolution):
+            return [i, j]
+        m = (i + j) // 2
+        return solve(i, m)[:-1] + solve(m, j)
 
-    return path[solve(0, len(path) - 1)]
+    return path[solve(0, len(path) - 1)] if len(path) > 1 else path.copy()
+
+
+def divide_and_conquer_fixpoint(path: np.ndarray, checker: CollisionChecker, resolution: float = 0.01,
+                                memory: SegmentMemory | None = None) -> np.ndarray:
+    """:func:`divide_and_conquer` repeated, with one memory, until a pass removes no vertex."""
+    memory = memory if memory is not None else SegmentMemory()
+    path = np.asarray(path, dtype=float)
+    for _ in range(_MAX_PASSES):
+        shorter = divide_and_conquer(path, checker, resolution, memory)
+        if len(shorter) == len(path):
+            return shorter
+        path = shorter
+    return path
+
+
+def _steps(a: np.ndarray, b: np.ndarray, resolution: float) -> int:
+    """The number of steps :func:`~harvest.planning.collision.interpolate_segment` samples a → b in."""
+    return max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution - 1e-12)))
+
+
+def _locate(path: np.ndarray, cum: np.ndarray, s: float, snap: float, resolution: float
+            ) -> tuple[int, int, np.ndarray | None]:
+    """The point at arc length ``s``: (last vertex at or before it, first vertex at or after it, the
+    configuration or None when it snaps to a vertex). It snaps to a vertex within ``snap`` of it, else to
+    the nearest of its edge's own check samples at ``resolution`` (a vertex when that is an end)."""
+    k = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(path) - 2)
+    if s - cum[k] <= snap:
+        return k, k, None
+    if cum[k + 1] - s <= snap:
+        return k + 1, k + 1, None
+    a, b = path[k], path[k + 1]
+    steps = _steps(a, b, resolution)
+    m = int(round((s - cum[k]) / (cum[k + 1] - cum[k]) * steps))
+    if m <= 0:
+        return k, k, None
+    if m >= steps:
+        return k + 1, k + 1, None
+    return k, k + 1, a + (m / steps) * (b - a)
+
+
+def partial_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generator,
+                     resolution: float = 0.01, attempts: int = 60, range_ratio: float = PARTIAL_RANGE_RATIO,
+                     snap_to_vertex: float = PARTIAL_SNAP_TO_VERTEX, max_empty: int = 0) -> np.ndarray:
+    """Shortcuts between points interpolated along the path, as OMPL's ``PathSimplifier::shortcutPath``:
+    ``attempts`` times pick a point uniformly by joint-space arc length and a second within
+    ``range_ratio`` of the path's length of it (points within ``snap_to_vertex`` of the length from a
+    vertex snap to it); when a vertex lies between them and the straight segment between them is free,
+    replace the sub-path between them by that segment. ``max_empty`` > 0 stops after that many attempts
+    in a row changed nothing. Never longer than the input (triangle inequality).
+
+    Each point is one of its edge's own check samples at ``resolution``, so the two pieces of a cut edge
+    are resampled at exactly (to rounding) the samples that edge was checked at: they are not checked
+    again (a third of the checks on our problems). Like divide and conquer, this takes the input's edges
+    as free at ``resolution``; the final dense check is what guarantees it."""
+    path = np.array(path, dtype=float)
+    empty = 0
+    cum = None
+    for _ in range(attempts):
+        if len(path) < 3 or 0 < max_empty <= empty:
+            break
+        empty += 1
+        if cum is None:             # arc length along the path, recomputed only when the path changed
+            cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        total = float(cum[-1])
+        if total <= 0:
+            break
+        s1 = rng.uniform(0.0, total)
+        s2 = rng.uniform(max(0.0, s1 - range_ratio * total), min(total, s1 + range_ratio * total))
+        s1, s2 = min(s1, s2), max(s1, s2)
+        _, a, p1 = _locate(path, cum, s1, snap_to_vertex * total, resolution)
+        b, _, p2 = _locate(path, cum, s2, snap_to_vertex * total, resolution)
+        a = a - 1 if p1 is not None else a      # the vertex kept before the cut
+        b = b + 1 if p2 is not None else b      # the vertex kept after it
+        if b - a < 2:                           # no vertex between the points: already straight
+            continue
+        q1 = path[a] if p1 is None else p1
+        q2 = path[b] if p2 is None else p2
+        if not segment_free_batched(checker, q1, q2, resolution):
+            continue
+        empty = 0
+        cum = None
+        inner = [p for p in (p1, p2) if p is not None]
+        path = np.vstack([path[:a + 1], *inner, path[b:]]) if inner else np.vstack([path[:a + 1], path[b:]])
+    return path
+
+
+def smooth_path(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generator,
+                smoother: str = DEFAULT_SMOOTHER, resolution: float = 0.01, attempts: int = 60) -> np.ndarray:
+    """``path`` (K, n) smoothed by the smoother named ``smoother`` (one of :data:`SMOOTHERS`); ``attempts``
+    bounds the random shortcuts ("shortcut", "partial_shortcut" and the partial stage of "dc_partial_dc").
+    Start and goal are kept exactly; the result is never longer than ``path``."""
+    if smoother not in SMOOTHERS:
+        raise ValueError(f"smooth_path.smoother: one of {SMOOTHERS}, got {smoother!r}")
+    if not resolution > 0:
+        raise ValueError(f"smooth_path.resolution: must be > 0, got {resolution}")
+    if attempts < 0:
+        raise ValueError(f"smooth_path.attempts: must be >= 0, got {attempts}")
+    path = np.array(path, dtype=float)
+    if path.ndim != 2 or len(path) < 2:
+        raise ValueError(f"smooth_path.path: (K >= 2, n) waypoints, got shape {path.shape}")
+    if smoother == "shortcut":
+        out = shortcut(path, checker, rng, resolution, attempts)
+    elif smoother == "divide_and_conquer":
+        out = divide_and_conquer_fixpoint(path, checker, resolution)
+    elif smoother == "partial_shortcut":
+        out = partial_shortcut(path, checker, rng, resolution, attempts)
+    else:
+        memory = SegmentMemory()
+        out = divide_and_conquer_fixpoint(path, checker, resolution, memory)
+        out = partial_shortcut(out, checker, rng, resolution, attempts, range_ratio=DEFAULT_PARTIAL_RANGE_RATIO)
+        out = divide_and_conquer_fixpoint(out, checker, resolution, memory)
+    # Float round-off of interpolated points could in principle add an ulp of length; never hand back more.
+    return out if path_length(out) <= path_length(path) + 1e-9 else path

@@ -72,7 +72,16 @@ class PlanResult:
     """A collision-free joint path from start to goal (or why there is none), with timings and metrics.
 
     ``path`` is (K, n) waypoints including start and goal; (0, n) unless status is SUCCESS.
+
+    Schema 1.1 (issue #13) appended, all defaulting to 0 so a 1.0 payload still decodes (proto3 has no
+    presence): ``jaic_raw`` (Bac 2015 Eq. 5 of the planner's path before smoothing), ``solve_time_s``
+    (the planner's search), ``smoothing_time_s``, ``check_time_s`` (the final dense check on the
+    planner's checker), ``collision_checks`` (configurations checked during the whole call: search,
+    smoothing, final check) and ``epsilon`` (Bac 2015 §2.3.3's sampling resolution whose path was kept;
+    0 for planners without one). ``planning_time_s`` stays the whole call's wall time.
     """
+
+    SCHEMA_VERSION = (1, 1)
 
     header: Header
     status: PlanStatus
@@ -83,6 +92,12 @@ class PlanResult:
     path_length: float            # Σ‖Δq‖₂ over the path (joint space)
     jaic: float                   # Bac 2015 Eq. 5, in (0, 1]; 0 when no path
     reason: str
+    jaic_raw: float = 0.0         # JAIC before smoothing; 0 when no path
+    solve_time_s: float = 0.0     # s, the planner's search
+    smoothing_time_s: float = 0.0  # s
+    check_time_s: float = 0.0     # s, the final dense check
+    collision_checks: int = 0     # configurations checked in the whole call
+    epsilon: float = 0.0          # Bac 2015 ε of the kept path; 0 = planner without one
 
     def __post_init__(self):
         check_type(self, "header", Header)
@@ -99,3 +114,9 @@ class PlanResult:
         check_finite_scalar(self, "path_length", minimum=0.0)
         check_finite_scalar(self, "jaic", minimum=0.0)
         check_type(self, "reason", str)
+        for f in ("jaic_raw", "solve_time_s", "smoothing_time_s", "check_time_s", "epsilon"):
+            check_finite_scalar(self, f, minimum=0.0)
+        checks = self.collision_checks
+        if isinstance(checks, bool) or not isinstance(checks, (int, np.integer)) or checks < 0:
+            raise InvalidMessage("PlanResult", "collision_checks", f"must be an int >= 0, got {checks!r}")
+        object.__setattr__(self, "collision_checks", int(checks))

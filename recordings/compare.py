@@ -8,7 +8,7 @@ from harvest.bridge.codec import message_diff
 from harvest.core.header import Header
 
 #: Fields that hold wall-clock measurements, not stage results (a planner's time varies run to run).
-TIMING_FIELDS = frozenset({"planning_time_s"})
+TIMING_FIELDS = frozenset({"planning_time_s", "solve_time_s", "smoothing_time_s", "check_time_s"})
 
 
 def without_times(msg: Any) -> Any:
