@@ -3,7 +3,8 @@ decomposition granularity, 2..12 regions per axis (Chen 2023 §3.3, Fig. 9).
 
 The same problems as `harvest bench planners` (fruit of seeded sweet-pepper rows with their Bac 2015
 goal, straight line blocked) are planned at each granularity with the same seeds; the paper finds the
-time falling from 2 to 6 and rising beyond, flat over 3–6.
+time falling from 2 to 6 and rising beyond, flat over 3–6. Granularity 1 (``--min 1``) is the ablation:
+one region, positions uniform in the whole box, no exploration order.
 """
 from __future__ import annotations
 
@@ -56,7 +57,8 @@ def register(subparsers) -> None:
                               description="Chen 2023 §3.3: region-guided planner at 2..12 regions per axis.")
     p.add_argument("--seed", type=int, default=0, help="seed of the rows and planner (default 0)")
     p.add_argument("--runs", type=int, default=50, help="problems per granularity (default 50, as Chen 2023)")
-    p.add_argument("--min", type=int, default=2, help="smallest granularity (default 2)")
+    p.add_argument("--min", type=int, default=2,
+                   help="smallest granularity (default 2; 1 adds the ablation: one region, no guidance)")
     p.add_argument("--max", type=int, default=12, help="largest granularity (default 12)")
     p.add_argument("--timeout", type=float, default=2.0, help="planning time-out, s (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")

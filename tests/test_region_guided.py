@@ -1,12 +1,15 @@
-"""The region-guided planner (Chen 2023): grid decomposition, exploration order, and planning."""
+"""The region-guided planner (Chen 2023): grid decomposition, exploration orders, obstacle regions from the
+map, Algorithm 2's pose samples, the ablation, and planning."""
 import numpy as np
 import pytest
 
+from harvest.planning.chain import chain_of, fk_batch
 from harvest.planning.collision import FclChecker
 from harvest.planning.fast_collision import FastChecker
 from harvest.planning.path_metrics import tcp_path_length
-from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided
+from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided, region_guided_search
 from harvest.planning.types import PlanStatus
+from harvest.planning.workspace_regions import obstacle_shares, scene_cylinders
 
 from planning_problems import blocked_problem
 
@@ -18,9 +21,15 @@ def test_grid_locates_points_and_knows_neighbours():
     assert r[0] == 0 and r[2] == -1
     assert grid.ijk(int(r[1])) == (3, 0, 2)
     lo, hi = grid.box(int(r[1]))
-    np.testing.assert_allclose(lo, [0.75, 0.0, 0.5]) and np.testing.assert_allclose(hi, [1.0, 0.25, 0.75])
+    np.testing.assert_allclose(lo, [0.75, 0.0, 0.5])
+    np.testing.assert_allclose(hi, [1.0, 0.25, 0.75])
+    los, his = grid.boxes()
+    np.testing.assert_allclose(los[int(r[1])], lo)
+    np.testing.assert_allclose(his[int(r[1])], hi)
     assert sorted(grid.neighbours(0)) == [1, 4, 16]
     assert len(grid.neighbours(int(grid.locate(np.array([[0.4, 0.4, 0.4]]))[0]))) == 6
+    one = WorkspaceGrid(np.zeros(3), np.ones(3), 1)               # the ablation: one region, the box
+    assert one.n == 1 and one.locate(np.array([[0.5, 0.5, 0.5]]))[0] == 0
 
 
 def test_exploration_order_is_shortest_and_goes_round_blocked_and_costly_regions():
@@ -41,9 +50,98 @@ def test_exploration_order_is_shortest_and_goes_round_blocked_and_costly_regions
     assert grid.shortest_order(start, goal, w, everything) == []
 
 
+def test_random_orders_vary_connect_start_to_goal_and_never_enter_an_obstacle_region():
+    grid = WorkspaceGrid(np.zeros(3), np.ones(3), 4)
+    start, goal = 0, grid.n - 1
+    blocked = np.zeros(grid.n, bool)
+    blocked[np.random.default_rng(1).choice(np.arange(1, grid.n - 1), 12, replace=False)] = True
+    rng = np.random.default_rng(2)
+    orders = [grid.random_order(start, goal, blocked, rng) for _ in range(30)]
+    assert len({tuple(o) for o in orders}) > 5                                   # random (Alg. 1 line 6)
+    for o in orders:
+        assert o[0] == start and o[-1] == goal and not blocked[o].any()
+        assert all(b in grid.neighbours(a) for a, b in zip(o, o[1:]))           # a chain of adjacent regions
+
+
 @pytest.fixture(scope="module")
 def problem():
     return blocked_problem()
+
+
+def test_obstacle_shares_agree_with_the_scene_on_the_same_lattice(problem):
+    """The fast per-row lattice count against the reference: ``CollisionScene.contains`` on every point."""
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    stems = scene.cylinders().centre
+    centre = stems[np.argmin(np.linalg.norm(stems - stems.mean(axis=0), axis=1))]
+    grid = WorkspaceGrid(centre - 0.3, centre + 0.3, 3)
+    m = 4
+    share = obstacle_shares(grid, scene_cylinders(fast), m)
+    axes = [grid.lower[d] + (np.arange(3 * m) + 0.5) * grid.cell[d] / m for d in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    ref = scene.contains(pts).reshape(3, m, 3, m, 3, m).mean(axis=(1, 3, 5)).reshape(-1)
+    np.testing.assert_allclose(share, ref)
+    assert ref.max() > 0                                                         # the lattice meets the row
+    # A scene-less checker has no obstacle regions.
+    assert obstacle_shares(grid, None, m).max() == 0
+
+
+def test_guided_vertices_lie_in_their_selected_region_and_reach_their_pose(problem):
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    chain = chain_of(arm)
+    cfg = RegionGuidedConfig()
+    guided, inside, reached = 0, 0, 0
+    for seed in range(3):
+        s = region_guided_search(arm, chain, fast, home, q_goal, np.random.default_rng(seed), cfg)
+        assert s.path is not None
+        g = s.sampled >= 0
+        tcp = fk_batch(chain, s.q[g], fast.world_T_base)[:, :3, 3]             # the vertices' own FK
+        guided += int(g.sum())
+        inside += int(np.sum(s.grid.locate(tcp) == s.sampled[g]))
+        reached += int(np.sum(np.linalg.norm(tcp - s.tcp[g], axis=1) <= cfg.ik_tolerance_m))
+        assert fast.check_batch(s.q).all()                                      # every vertex valid
+    assert guided >= 5
+    assert inside >= 0.9 * guided                                                # issue #13: >= 90 %
+    assert reached == guided                                                     # IK converged to the sample
+
+
+def test_orders_never_enter_an_obstacle_region(problem):
+    """With the paper's strict reading (any obstacle volume makes an obstacle region), regions are blocked,
+    and no exploration order, weighted or random, enters one."""
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    cfg = RegionGuidedConfig(obstacle_share=1e-3, p1=0.5, max_iterations=400)
+    s = region_guided_search(arm, chain_of(arm), fast, home, q_goal, np.random.default_rng(4), cfg)
+    assert s.blocked.sum() >= 3 and not s.stats["obstacle_regions_dropped"]
+    assert s.orders
+    for order in s.orders:
+        assert not s.blocked[order].any()
+    assert not s.blocked[s.sampled[s.sampled >= 0]].any()                       # nor samples in them
+
+
+def test_ablation_samples_the_whole_box_where_the_guided_planner_follows_its_order(problem):
+    """Paired seeds: the guided planner's samples lie in the regions of its orders; the ablation
+    (granularity 1) spreads them over the box, so far fewer fall in those regions (a sign test over the
+    pairs)."""
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    chain = chain_of(arm)
+    cfg = RegionGuidedConfig(max_iterations=200, timeout_s=5.0)
+    wins = 0
+    pairs = 5
+    for seed in range(pairs):
+        g = region_guided_search(arm, chain, fast, home, q_goal, np.random.default_rng(seed), cfg)
+        a = region_guided_search(arm, chain, fast, home, q_goal, np.random.default_rng(seed),
+                                 RegionGuidedConfig(granularity=1, max_iterations=200, timeout_s=5.0))
+        lanes = np.unique(np.concatenate(g.orders)) if g.orders else np.zeros(0, int)
+        share_g = np.mean(np.isin(g.grid.locate(g.tcp[g.sampled >= 0]), lanes))
+        ablation_tcp = a.tcp[a.sampled >= 0]
+        share_a = np.mean(np.isin(g.grid.locate(ablation_tcp), lanes)) if len(ablation_tcp) else 0.0
+        assert share_g == 1.0
+        wins += share_g > share_a
+        assert a.grid.n == 1 and not a.blocked.any()
+    assert wins == pairs                      # one-sided sign test: p = 0.5 ** 5 ≈ 0.03
 
 
 def test_plans_a_collision_free_path_round_the_obstacles(problem):
@@ -54,8 +152,39 @@ def test_plans_a_collision_free_path_round_the_obstacles(problem):
     np.testing.assert_array_equal(res.path[0], home)
     np.testing.assert_array_equal(res.path[-1], q_goal)
     assert FclChecker(arm, scene, rail).path_free(res.path, 0.01)      # the reference agrees
-    assert 0 < res.jaic <= 1.0 and res.path_length > 0
+    assert 0 < res.jaic <= 1.0 and res.path_length > 0 and res.jaic_raw > 0
+    assert res.collision_checks > 0 and res.solve_time_s > 0
     assert tcp_path_length(arm, res.path) > 0
+    ablation = plan_region_guided(arm, fast, home, q_goal, np.random.default_rng(3),
+                                  RegionGuidedConfig(granularity=1, timeout_s=5.0))
+    assert ablation.status is PlanStatus.SUCCESS, ablation.reason
+    assert FclChecker(arm, scene, rail).path_free(ablation.path, 0.01)
+
+
+def test_line_2_roadmap_starts_from_q_start_alone(problem):
+    """``roots="start"``: Alg. 1 line 2's roadmap holds q_start alone; q_goal joins only through a free
+    connection, after vertices sampled by Algorithm 2."""
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    s = region_guided_search(arm, chain_of(arm), fast, home, q_goal, np.random.default_rng(0),
+                             RegionGuidedConfig(roots="start", max_iterations=120))
+    np.testing.assert_array_equal(s.q[0], home)
+    at_goal = np.flatnonzero(np.all(s.q == q_goal, axis=1))
+    assert len(at_goal) <= 1 and (len(at_goal) == 0 or at_goal[0] > 1)
+    assert (s.path is not None) == (len(at_goal) == 1)
+    default = region_guided_search(arm, chain_of(arm), fast, home, q_goal, np.random.default_rng(0),
+                                   RegionGuidedConfig(max_iterations=120))
+    np.testing.assert_array_equal(default.q[1], q_goal)                         # the default's second root
+
+
+def test_plans_with_the_fcl_checker_too(problem):
+    """The reference checker has a scene but no fast arrays: obstacle regions come from its scene."""
+    arm, scene, rail, home, q_goal = problem
+    fcl = FclChecker(arm, scene, rail)
+    s = region_guided_search(arm, chain_of(arm), fcl, home, q_goal, np.random.default_rng(1),
+                             RegionGuidedConfig(max_iterations=300, timeout_s=10.0))
+    assert s.path is not None
+    assert fcl.path_free(s.path, 0.01)
 
 
 def test_same_seed_same_path(problem):
@@ -72,7 +201,18 @@ def test_invalid_start_and_bad_config_are_reported(problem):
     fast = FastChecker(arm, scene, rail)
     res = plan_region_guided(arm, fast, q_goal * 0 + arm.upper + 1.0, q_goal, np.random.default_rng(0))
     assert res.status is PlanStatus.INVALID_START and len(res.path) == 0
+    assert RegionGuidedConfig(granularity=1).granularity == 1                  # the ablation is allowed
     with pytest.raises(ValueError, match="granularity"):
-        RegionGuidedConfig(granularity=1)
+        RegionGuidedConfig(granularity=0)
+    with pytest.raises(ValueError, match="granularity"):
+        RegionGuidedConfig(granularity=13)
     with pytest.raises(ValueError, match="p1"):
         RegionGuidedConfig(p1=1.5)
+    with pytest.raises(ValueError, match="orientation"):
+        RegionGuidedConfig(orientation="euler")
+    with pytest.raises(ValueError, match="roots"):
+        RegionGuidedConfig(roots="goal")
+    with pytest.raises(ValueError, match="alpha_min"):
+        RegionGuidedConfig(alpha_min=3.0, alpha_max=2.0)
+    with pytest.raises(ValueError, match="smoother"):
+        RegionGuidedConfig(smoother="spline")
