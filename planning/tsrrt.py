@@ -25,7 +25,7 @@ from harvest.planning.ik import position_ik_towards
 from harvest.planning.kinematics import fk_tcp_position
 from harvest.planning.ompl_setup import state_of
 from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with
-from harvest.planning.smoothing import segment_free_batched
+from harvest.planning.smoothing import DEFAULT_SMOOTHER, SMOOTHERS, segment_free_batched
 from harvest.planning.types import PlanResult
 
 __all__ = ["TsrrtConfig", "TaskSpaceRRT", "plan_tsrrt"]
@@ -40,7 +40,8 @@ class TsrrtConfig:
     goal_radius_m: TCP distance to the goal at which the edge to the goal configuration is tried.
     max_joint_step: largest joint-space move of one lift. ik_iterations, ik_tolerance_m,
     null_space_gain: the lift's IK (see :func:`harvest.planning.ik.position_ik_towards`). The rest as for the
-    other planners: 2 s time-out (Chen 2023 §3.2), edge check step, shortcut smoothing, dense final check.
+    other planners: 2 s time-out (Chen 2023 §3.2), edge check step, the smoother (``smoother``, one of
+    :data:`~harvest.planning.smoothing.SMOOTHERS`), dense final check.
     """
 
     range_m: float = 0.1
@@ -56,8 +57,11 @@ class TsrrtConfig:
     final_check_resolution: float = 0.01
     simplify: bool = True
     shortcut_attempts: int = 60
+    smoother: str = DEFAULT_SMOOTHER
 
     def __post_init__(self):
+        if self.smoother not in SMOOTHERS:
+            raise ValueError(f"TsrrtConfig.smoother: one of {SMOOTHERS}, got {self.smoother!r}")
         if not 0.0 <= self.goal_bias <= 1.0:
             raise ValueError(f"TsrrtConfig.goal_bias: a probability in [0, 1], got {self.goal_bias}")
         for f in ("range_m", "goal_radius_m", "max_joint_step", "timeout_s", "motion_resolution",
@@ -135,6 +139,7 @@ def plan_tsrrt(arm: ArmModel, checker: CollisionChecker, start: np.ndarray, goal
     """A collision-free joint path from ``start`` to ``goal`` by TSRRT (same checker, smoother and dense
     final check as the other planners)."""
     c = config
-    run = RunSettings("TSRRT", c.timeout_s, c.motion_resolution, c.final_check_resolution, c.simplify,
-                      c.shortcut_attempts)
+    run = RunSettings(name="TSRRT", timeout_s=c.timeout_s, motion_resolution=c.motion_resolution,
+                      final_check_resolution=c.final_check_resolution, simplify=c.simplify,
+                      shortcut_attempts=c.shortcut_attempts, smoother=c.smoother)
     return plan_with(lambda si: TaskSpaceRRT(si, arm, checker, rng, c), arm, checker, start, goal, rng, run, stamp_ns)
