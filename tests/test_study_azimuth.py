@@ -49,3 +49,103 @@ def test_study_too_crowded_row_is_a_clear_error(tmp_path, capsys):
     path.write_text("row: {fruit_z_range_m: [0.90, 0.91], fruit_per_stem: 12.0}\n")
     assert main(["study", "azimuth", "--fruit", "40", "--config", str(path)]) == 1
     assert "too crowded" in capsys.readouterr().err
+
+
+def _plan_study(capsys, *extra):
+    assert main(["study", "azimuth", "--json", "--fruit", "5", "--seed", "3", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_plan_json_keys_and_measures(capsys):
+    """--plan adds Suc_Path, Suc_Mot and Table 5's columns per method, consistent with Eqs 3–4; goals unchanged."""
+    r = _plan_study(capsys, "--plan")
+    base = _plan_study(capsys)
+    assert "suc_path" not in base["constrained"] and "full_only" not in base
+    for method in ("constrained", "full"):
+        m, b = r[method], base[method]
+        for key in ("suc_goal", "by_side", "phi_dev_mean_deg", "by_position", "failures"):
+            assert m[key] == b[key], key                 # planning draws nothing from the goal streams
+        p = m["planning"]
+        assert 0.0 <= m["suc_path"] <= 1.0 and m["suc_mot"] <= m["suc_goal"]
+        assert abs(m["suc_mot"] - m["suc_goal"] * m["suc_path"]) < 1e-9
+        assert p["fruit_evaluated"] == round(m["suc_goal"] * r["fruit"])
+        assert p["paths"] == round(m["suc_path"] * p["fruit_evaluated"])
+        assert p["paths"] + sum(p["failures"].values()) == p["fruit_evaluated"]
+        assert set(p["by_epsilon"]) == {"0.07", "0.05", "0.03"}
+        if p["paths"]:
+            assert abs(sum(p["by_epsilon"].values()) - 1.0) < 1e-9
+            assert 0.0 < p["jaic_raw"]["mean"] <= p["jaic_smoothed"]["mean"] + 1e-9 <= 1.0 + 1e-9
+            assert p["time_s"]["mean"] > 0.0 and p["time_s"]["sd"] >= 0.0
+            assert p["collision_checks_mean"] > 0
+        assert 0 <= p["target_kept"] <= p["fruit_evaluated"]
+    assert r["constrained"]["planning"]["paths"] + r["full"]["planning"]["paths"] > 0
+    assert 0 <= r["full_only"]["paths"] <= r["full_only"]["goals"]
+
+
+def test_plan_same_seed_same_result():
+    from harvest.experiments.study_azimuth import run_study
+
+    def measures(r):
+        return [(r[m]["suc_path"], r[m]["planning"]["by_epsilon"], r[m]["planning"]["jaic_smoothed"],
+                 r[m]["planning"]["collision_checks_mean"]) for m in ("constrained", "full")]
+
+    first = run_study(4, 3, "narrow", "big", plan=True)
+    assert measures(first) == measures(run_study(4, 3, "narrow", "big", plan=True))
+
+
+def test_plan_seeds_are_distinct_and_valid():
+    from harvest.experiments.study_azimuth import plan_seed
+
+    seeds = {plan_seed(s, m, i) for s in (0, 1) for m in (0, 1) for i in range(50)}
+    assert len(seeds) == 200 and min(seeds) >= 1 and max(seeds) < 2**31
+    assert plan_seed(7, 1, 3) == plan_seed(7, 1, 3)
+
+
+def test_plan_counts_a_path_only_if_fcl_passes(monkeypatch):
+    """FCL on the true row is every smoothed path's dense check: when it finds everything in collision, each
+    attempt runs the whole ε cascade and fails, and Suc_Path is 0."""
+    from harvest.experiments.study_azimuth import run_study
+    from harvest.planning.collision import FclChecker
+
+    monkeypatch.setattr(FclChecker, "is_free", lambda self, q: False)
+    r = run_study(3, 3, "narrow", "big", plan=True)
+    for method in ("constrained", "full"):
+        p = r[method]["planning"]
+        assert r[method]["suc_path"] == 0.0 and r[method]["suc_mot"] == 0.0
+        assert p["paths"] == 0 and sum(p["by_epsilon"].values()) == 0.0
+        assert p["failures"] == {"invalid_path": p["fruit_evaluated"]} and p["target_kept"] == 0
+
+
+def test_plan_text_prints_table3_with_the_paper(capsys):
+    assert main(["study", "azimuth", "--plan", "--fruit", "3", "--seed", "2"]) == 0
+    out = capsys.readouterr()
+    rows: dict[str, list[str]] = {}
+    for line in out.out.splitlines():
+        if line.startswith("  Suc_"):
+            rows.setdefault(line.split()[0], line.split())     # Table 3's, printed before Table 5's Suc_Path
+    # ours, then the paper's value, for each method (Table 3: 63/66, 100/96, 63/64 %)
+    assert rows["Suc_Goal"][3:5] == ["63", "%"] and rows["Suc_Goal"][7:9] == ["66", "%"]
+    assert rows["Suc_Path"][3:5] == ["100", "%"] and rows["Suc_Path"][7:9] == ["96", "%"]
+    assert rows["Suc_Mot"][3:5] == ["63", "%"] and rows["Suc_Mot"][7:9] == ["64", "%"]
+    assert "Table 5" in out.out and "mean JAIC after smoothing" in out.out and "0.91" in out.out
+    assert "path plans" in out.err
+
+
+def test_plan_config_file_reaches_the_planner(tmp_path, capsys):
+    """A what-if 'plan' table sets the cascade (one ε here); a bad value is refused naming its field."""
+    path = tmp_path / "one_eps.yaml"
+    path.write_text("plan: {resolutions: [0.07]}\n")
+    r = _plan_study(capsys, "--plan", "--config", str(path))
+    assert set(r["constrained"]["planning"]["by_epsilon"]) == {"0.07"}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plan: {resolutions: [0.0]}\n")
+    assert main(["study", "azimuth", "--plan", "--fruit", "2", "--config", str(bad)]) == 1
+    assert "resolutions" in capsys.readouterr().err
+
+
+def test_plan_flag_is_explained(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        main(["study", "azimuth", "--help"])
+    assert "--plan" in capsys.readouterr().out
