@@ -37,6 +37,7 @@ from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
 from harvest.perception.segmentation import Segmenter
 from harvest.perception.types import RgbdFrame
 from harvest.planning.arm_model import ArmModel
+from harvest.planning.bi_rrt import BiRrtConfig, plan_bi_rrt
 from harvest.planning.collision import DENSE_CHECK_RESOLUTION, FclChecker
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.fast_collision import FastChecker
@@ -53,6 +54,9 @@ FCL_CHECK_RESOLUTION = DENSE_CHECK_RESOLUTION
 #: The arm counts as at home within this (rad or m, every joint): the controllers' goal tolerance.
 HOME_TOLERANCE = 1e-3
 
+#: The planners a pipeline can be configured with (``PipelineConfig.planner`` / ``fallback_planner``).
+PLANNERS = ("region_guided", "rrt_connect", "bi_rrt")
+
 
 @dataclass(frozen=True, slots=True)
 class PipelineConfig:
@@ -64,14 +68,21 @@ class PipelineConfig:
     mapping: MapBuilderConfig = field(default_factory=MapBuilderConfig)
     scene: CollisionSceneConfig = field(default_factory=lambda: CollisionSceneConfig(inflation=0.01))
     goal_search: GoalSearchConfig = field(default_factory=GoalSearchConfig)   # Bac 2015 §2.3.2, §4, §5.1
-    planner: str = "region_guided"          # "region_guided" (Chen 2023, the default) or "rrt_connect"
-    fallback_planner: str = "rrt_connect"   # tried when the planner times out; "" = none
+    planner: str = "region_guided"          # one of PLANNERS: region_guided (Chen 2023, the default), rrt_connect,
+    fallback_planner: str = "rrt_connect"   # bi_rrt (Bac 2015); the fallback is tried on a time-out; "" = none
     region_guided: RegionGuidedConfig = field(default_factory=RegionGuidedConfig)
     rrt_connect: PlannerConfig = field(default_factory=PlannerConfig)
+    bi_rrt: BiRrtConfig = field(default_factory=BiRrtConfig)
     timing: TimeParameterisationConfig = field(default_factory=TimeParameterisationConfig)
     timing_spacings: tuple[float, ...] = SPLINE_SPACINGS   # spline corner rounding tried, widest first (rad)
     platform: PlatformConfig = field(default_factory=PlatformConfig)
     controller_timeout_s: float = 30.0        # wall-clock allowance beyond a trajectory's duration
+
+    def __post_init__(self):
+        if self.planner not in PLANNERS:
+            raise ValueError(f"PipelineConfig.planner: one of {PLANNERS}, got {self.planner!r}")
+        if self.fallback_planner not in PLANNERS + ("",):
+            raise ValueError(f"PipelineConfig.fallback_planner: one of {PLANNERS} or '', got {self.fallback_planner!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,7 +186,10 @@ def _plan_with(arm: ArmModel, config: "PipelineConfig", planner: str, checker, s
     if planner == "rrt_connect":
         return plan_rrt_connect(arm, checker, start, goal, int(rng.integers(1, 2**31)), config.rrt_connect,
                                 stamp_ns=time.time_ns())
-    raise ValueError(f"PipelineConfig.planner: 'region_guided' or 'rrt_connect', got {planner!r}")
+    if planner == "bi_rrt":
+        return plan_bi_rrt(arm, checker, start, goal, int(rng.integers(1, 2**31)), config.bi_rrt,
+                           stamp_ns=time.time_ns())
+    raise ValueError(f"PipelineConfig.planner: one of {PLANNERS}, got {planner!r}")
 
 
 def plan_motion(arm: ArmModel, config: "PipelineConfig", checker, start: np.ndarray, goal: np.ndarray,
