@@ -37,6 +37,13 @@ Departures from the paper, each for a reason:
   ``roots="start"``), keeping each free step. Chen names no local planner for RM.update; the two trees
   meet in the workspace on different arm shapes, and RM.update's straight edges alone rarely join them
   (20 % success without it, ``bridge_step=0``).
+* Unguided samples (``uniform_fraction`` = 0.1 of them): a uniform random configuration and an RRT
+  extension of at most ``uniform_step`` towards it from the nearest vertex of one tree, then the greedy
+  connect. Where the workspace guidance leads into a dead end (an arm shape no pose sample of the lead
+  region reaches), these keep the search going as RRT-Connect's would. Measured on perturbed rows
+  (``bench planners``' instances, tuning seeds 11 and 12, 81 plannings): success 91.7 → 94.4 % on seed 11,
+  equal to RRT-Connect's there (the one instance both fail is the same), 100 % either way on seed 12; p95
+  0.55 → 0.42 s and 0.065 → 0.054 s; 0.25 did worse (p95 2 s).
 * IK is numerical (damped least squares from seeds), not analytic: the 9-DOF arm has a continuum of
   solutions per pose, so "all solutions" means the distinct ones the seeds converge to (``distinct``).
   The random seeds are valid FREEVOL configurations whose tool point lies in the sampled region (uniform
@@ -137,6 +144,9 @@ class RegionGuidedConfig:
     roots: "start_goal" (the roadmap grows from q_start and q_goal) or "start" (Alg. 1 line 2); see the
         module docstring for why the default departs.
     bridge_step: step (rad) of the greedy connect towards the other tree after each vertex; 0 = none.
+    uniform_fraction, uniform_step: share of samples drawn uniformly in the configuration space instead of
+        by Algorithm 2 (an RRT extension of at most ``uniform_step`` from the nearest vertex of one tree,
+        then the greedy connect), 0 = none; see the module docstring for why.
     motion_resolution: joint-space step of edge checks (rad or m); equal to the final dense check, so a
         roadmap path never fails it.
     max_iterations: the budget, in Algorithm 2 samples: spent, the planner gives up (TIMEOUT, and the
@@ -179,6 +189,8 @@ class RegionGuidedConfig:
     batch: int = 8
     roots: str = "start_goal"
     bridge_step: float = 0.3
+    uniform_fraction: float = 0.1
+    uniform_step: float = 1.0
     motion_resolution: float = 0.01
     max_iterations: int = 3000
     timeout_s: float = 10.0
@@ -188,6 +200,10 @@ class RegionGuidedConfig:
     shortcut_attempts: int = 60
 
     def __post_init__(self):
+        if not 0.0 <= self.uniform_fraction <= 1.0:
+            raise ValueError(f"RegionGuidedConfig.uniform_fraction: a share in [0, 1], got {self.uniform_fraction}")
+        if not self.uniform_step > 0:
+            raise ValueError(f"RegionGuidedConfig.uniform_step: must be > 0 rad, got {self.uniform_step}")
         if not 1 <= self.granularity <= 12:
             raise ValueError(f"RegionGuidedConfig.granularity: 1 (the ablation) or Chen 2023 §3.3's 2..12, "
                              f"got {self.granularity}")
@@ -424,7 +440,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
     orders: list[list[int]] = []
     counters = {"samples": 0, "ik_converged": 0, "no_solution": 0, "too_near": 0, "too_far": 0,
                 "distinct_solutions": 0, "edges_tried": 0,
-                "all_collide": 0}
+                "all_collide": 0, "uniform": 0}
 
     def weights() -> np.ndarray:
         # UpdateWeights (Alg. 1 line 8): FREEVOL alone before exploring (§2.1), then low coverage and
@@ -540,6 +556,30 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
     def two_trees() -> bool:
         return c.roots == "start_goal" and v_goal >= 0 and not done()
 
+    def uniform_extend() -> None:
+        """One unguided sample: a uniform random configuration, the nearest vertex (joint space) of one
+        root's tree, a step of at most ``uniform_step`` towards it (RRT's extend), then the greedy connect."""
+        nonlocal v_goal
+        root = v_goal if two_trees() and rng.random() < 0.5 else v_start
+        q_rand = rng.uniform(arm.lower, arm.upper)
+        members = np.flatnonzero(rm.component[:rm.size] == rm.component[root])
+        near = int(members[np.argmin(np.linalg.norm(rm.q[members] - q_rand, axis=1))])
+        d = q_rand - rm.q[near]
+        dist = float(np.linalg.norm(d))
+        if dist < c.alpha_min:
+            return
+        q = rm.q[near] + d * min(1.0, c.uniform_step / dist)
+        if not checker.is_free(q) or not _edge_free(checker, rm.q[near], q, c.motion_resolution):
+            return
+        p = fk_batch(chain, q[None], world_T_base)[0, :3, 3]
+        v = rm.add(q, p, int(grid.locate(p)[0]), -3)
+        rm.connect(near, v, float(np.linalg.norm(q - rm.q[near])))
+        if v_goal < 0:
+            v_goal = try_goal(v)
+        if c.bridge_step > 0 and not done():
+            g = bridge(v)
+            v_goal = g if g >= 0 else v_goal
+
     # The straight line first: in an unobstructed scene there is nothing to guide.
     if _edge_free(checker, q_start, q_goal, c.motion_resolution):
         v_goal = rm.add(q_goal, p_goal, r_goal, -1)
@@ -579,6 +619,13 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
             if time.perf_counter() - t0 >= c.timeout_s:
                 capped = True
                 break
+            if c.uniform_fraction > 0 and rng.random() < c.uniform_fraction:
+                iterations += 1
+                i += 1
+                counters["samples"] += 1
+                counters["uniform"] += 1
+                uniform_extend()
+                continue
             # Alg. 2 lines 1–5: positions uniform in the chosen regions, and orientations.
             chosen, roots = sample_regions(order, k)
             np.add.at(sel, chosen, 1)

@@ -1,7 +1,8 @@
 """The harvest job never crashes on one fruit: a stage failure is reported for that fruit, the arm is made
 safe and the job goes on; when the arm cannot be made safe, the job stops with the reason, the arm held.
 
-In-process, the simulated controllers on a clock 8× faster than the wall (tests only).
+The job test runs the controllers in a child process on the wall clock, as the demo does; the others run them
+in-process on a clock 4× faster than the wall (tests only).
 """
 import numpy as np
 import pytest
@@ -34,8 +35,9 @@ def test_a_stage_that_fails_for_one_fruit_is_reported_and_the_job_goes_on(tmp_pa
         return real_plan(*args)
 
     monkeypatch.setattr(pipeline, "plan_checked", flaky_plan)
-    report = run_demo(DemoConfig(seed=2, fruit=2, record=str(tmp_path / "f.mcap"), controllers="thread"),
-                      clock=ScaledClock(4.0))
+    # The controllers in a child process on the wall clock, as `harvest demo` runs them: in-process on a 4×
+    # clock, a loaded machine starved their servo thread and the arm's next goal was refused (seen in the suite).
+    report = run_demo(DemoConfig(seed=2, fruit=2, record=str(tmp_path / "f.mcap"), controllers="process"))
     first, second = report.fruit
     assert not first.executed and first.reason == "failed: RuntimeError: planner crashed on purpose"
     assert second.executed, second.reason
