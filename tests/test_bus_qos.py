@@ -125,8 +125,13 @@ def test_a_slow_stream_subscriber_sees_only_the_newest_samples_and_counts_the_re
     assert seen[0] == 1 and seen[-1] == 201             # the newest always arrives
     assert len(seen) <= depth + 1                        # the held one, then at most the queue's depth
     assert seen == sorted(seen)
-    assert server.drop_count("superseded") == 201 - len(seen)
-    assert server.received(key) == server.delivered(key) + server.drop_count("superseded")
+    # Every sample that reached the bus was delivered or counted superseded. Zenoh's own drop-oldest at the
+    # publisher may shed some of the 201 before they arrive on a loaded machine (seen on a fresh clone: 84
+    # arrived); those the subscriber's bus never sees, so the count is over what was received.
+    received = server.received(key)
+    assert received > depth + 1                          # more arrived than the queue holds: some superseded
+    assert server.drop_count("superseded") == received - len(seen)
+    assert received == server.delivered(key) + server.drop_count("superseded")
 
 
 def test_every_topic_has_a_size_cap_on_both_ends(buses):
