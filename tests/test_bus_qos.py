@@ -116,22 +116,37 @@ def test_a_slow_stream_subscriber_sees_only_the_newest_samples_and_counts_the_re
     assert first.wait(10)
     for stamp in range(2, 202):                # 200 more while the callback is held
         client.publish(key, _state(3, stamp))
+    # Zenoh's own congestion control on a stream publisher drops what the link cannot take (seen on loaded
+    # fresh clones: 84 of the 201 arrived once, and once the last five did not). So wait until arrivals stop,
+    # then send the newest on an idle link: that one must reach the held subscriber, after the queue's newest.
+    settle(server, key)
+    before = server.received(key)
+    client.publish(key, _state(3, 202))
     deadline = time.monotonic() + 10
-    while server.received(key) < 201 and time.monotonic() < deadline:
+    while server.received(key) == before and time.monotonic() < deadline:
         time.sleep(0.02)
     release.set()
     time.sleep(0.5)
     depth = qos.STREAM.latest_depth
-    assert seen[0] == 1 and seen[-1] == 201             # the newest always arrives
+    assert seen[0] == 1 and seen[-1] == 202             # the newest always arrives
     assert len(seen) <= depth + 1                        # the held one, then at most the queue's depth
     assert seen == sorted(seen)
-    # Every sample that reached the bus was delivered or counted superseded. Zenoh's own drop-oldest at the
-    # publisher may shed some of the 201 before they arrive on a loaded machine (seen on a fresh clone: 84
-    # arrived); those the subscriber's bus never sees, so the count is over what was received.
+    # Every sample that reached the bus was delivered or counted superseded.
     received = server.received(key)
     assert received > depth + 1                          # more arrived than the queue holds: some superseded
     assert server.drop_count("superseded") == received - len(seen)
     assert received == server.delivered(key) + server.drop_count("superseded")
+
+
+def settle(bus, key, quiet_s: float = 0.3, limit_s: float = 10.0) -> None:
+    """Wait until ``bus`` has received nothing new on ``key`` for ``quiet_s`` (at most ``limit_s``)."""
+    deadline = time.monotonic() + limit_s
+    last, since = bus.received(key), time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - since < quiet_s:
+        time.sleep(0.02)
+        now = bus.received(key)
+        if now != last:
+            last, since = now, time.monotonic()
 
 
 def test_every_topic_has_a_size_cap_on_both_ends(buses):
