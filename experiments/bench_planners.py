@@ -277,19 +277,13 @@ def _summarise(records: dict[str, list[dict]], clusters: np.ndarray, config: Ben
             "smoothing_time_s": _stats(r["smooth_s"] for r in found),
             "check_time_s": _stats(r["check_s"] for r in found),
             "fcl_check_s": _stats(r["fcl_s"] for r in found),
-            "tcp_path_m": _stats(r["tcp"] for r in com),
-            "jaic": _stats(r["jaic"] for r in com),
-            "jaic_raw": _stats(r["jaic_raw"] for r in com),
-            "jaic_smoothed": _stats(r["jaic"] for r in com),
-            "checks": _stats(r["checks"] for r in com),
+            **_quality(com),
             "fcl_checks": _stats(r["fcl_checks"] for r in com),
-            "own_successes": {"tcp_path_m": _stats(r["tcp"] for r in own),
-                              "jaic_raw": _stats(r["jaic_raw"] for r in own),
-                              "jaic_smoothed": _stats(r["jaic"] for r in own),
-                              "checks": _stats(r["checks"] for r in own)},
+            "own_successes": _quality(own),
             "failures": dict(Counter(r["status"] for r in rs if r["status"] != "success")),
             "fcl_rejected": sum(r["fcl_rejected"] for r in rs),
         }
+        entry["jaic"] = entry["jaic_smoothed"]          # the pre-#13 key: JAIC after smoothing
         if config.map_source != "truth":
             entry["paths_hitting_truth"] = sum(r["truth_rejected"] for r in rs)
         eps = Counter(f"{r['epsilon']:g}" for r in own if r["epsilon"] > 0)
@@ -352,6 +346,12 @@ def _ablation(guided: list[dict], ablated: list[dict], clusters: np.ndarray, con
           if p is not None]
     out["significant_at_0.05"] = bool(ps) and min(ps) < 0.05
     return out
+
+
+def _quality(rows: list[dict]) -> dict:
+    """Path quality over ``rows`` (plannings): tool path, JAIC before and after smoothing, collision checks."""
+    return {"tcp_path_m": _stats(r["tcp"] for r in rows), "jaic_raw": _stats(r["jaic_raw"] for r in rows),
+            "jaic_smoothed": _stats(r["jaic"] for r in rows), "checks": _stats(r["checks"] for r in rows)}
 
 
 def _targets(scene: dict, t: Targets) -> dict:
