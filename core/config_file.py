@@ -85,8 +85,10 @@ def _convert(hint: Any, value: Any, key: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         errors = []
         for option in typing.get_args(hint):
-            if option is type(None) and value is None:
-                return None
+            if option is type(None):
+                if value is None:
+                    return None
+                continue    # a value that is not None is never NoneType: keep the other options' errors
             try:
                 return _convert(option, value, key)
             except ConfigError as exc:

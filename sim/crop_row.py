@@ -8,7 +8,10 @@ but are not hard primitives. World frame: x along the rail, y from the aisle int
 
 The random stream is drawn in a fixed order: stems, wires, fruit (the hard obstacles, unchanged by the
 appearance fields added later), then fruit colours, then leaves; so adding leaves never moves a fruit.
-Clutter (``CropRowConfig.clutter``, off by default: ``sim/clutter.py``) is drawn last of all.
+Clutter (``CropRowConfig.clutter``, off by default: ``sim/clutter.py``) is drawn after that. The randomised
+sensor domain of issue 14 (partly ripe fruit, leaves occluding fruit, a background: all off by default) is
+drawn last, from child generators seeded by one draw of the row's generator made only when one of them is
+on; so with them off the row is the row of before, bit for bit, and with them on nothing above moves.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ from harvest.core.header import Header, check_array, check_finite_scalar
 from harvest.mapping.fruit_geometry import SIDE_AZIMUTH_DEG, azimuth_direction, side_of_azimuth
 from harvest.mapping.types import CylinderChain, FruitPrimitive, FruitSide, ObstacleMap
 from harvest.perception.types import Label
+from harvest.sim.background import BackgroundConfig, RowBackground, generate_structures
 from harvest.sim.clutter import (
     ClutterConfig,
     RowClutter,
@@ -107,6 +111,15 @@ class CropRowConfig:
     stem_depth_offset_max_m: float = 0.0    # >0: each stem shifted U(±this) across the row (not in one line)
     # ---- issue 11: obstacles primitive fitting rejects (stubs, a stray wire, a box); None = none, the row above
     clutter: ClutterConfig | None = None
+    # ---- issue 14: the randomised sensor domain; the defaults (off) keep the row above unchanged ----
+    partly_ripe_fraction: float = 0.0       # share of red/yellow fruit rendered partly ripe (green → ripe)
+    # ASSUMPTION: a turning fruit's ripe share (its level along a random direction) and the width of the
+    # blend between its green and ripe parts, both as fractions of the fruit's extent along that direction.
+    partly_ripe_level_range: tuple[float, float] = (0.2, 0.8)
+    partly_ripe_band: float = 0.3
+    occluding_leaves_per_fruit: float = 0.0  # mean extra leaves per fruit hung between it and the aisle
+    occluding_leaf_cover_range: tuple[float, float] = (0.1, 0.7)  # share of the fruit (seen from the aisle) hidden
+    background: BackgroundConfig | None = None   # second row, floor, pipes, posts (sim/background.py)
 
     def __post_init__(self):
         for name in ("plant_spacing_m", "spacing_scale", "stem_radius_m", "fruit_per_stem"):
@@ -120,6 +133,33 @@ class CropRowConfig:
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"CropRowConfig.{name}: need low <= high, got ({lo}, {hi})")
+        if not 0.0 <= self.partly_ripe_fraction <= 1.0:
+            raise ValueError(f"CropRowConfig.partly_ripe_fraction: must be in [0, 1], got {self.partly_ripe_fraction}")
+        for name in ("partly_ripe_level_range", "occluding_leaf_cover_range"):
+            lo, hi = getattr(self, name)
+            if not 0.0 <= lo <= hi <= 1.0:
+                raise ValueError(f"CropRowConfig.{name}: need 0 <= low <= high <= 1, got ({lo}, {hi})")
+        if not self.partly_ripe_band > 0:
+            raise ValueError(f"CropRowConfig.partly_ripe_band: must be > 0, got {self.partly_ripe_band}")
+        if not self.occluding_leaves_per_fruit >= 0:
+            raise ValueError(f"CropRowConfig.occluding_leaves_per_fruit: must be >= 0, "
+                             f"got {self.occluding_leaves_per_fruit}")
+        if self.background is not None and not isinstance(self.background, BackgroundConfig):
+            raise ValueError(f"CropRowConfig.background: must be a BackgroundConfig or None, "
+                             f"got {type(self.background).__name__}")
+
+    @property
+    def randomised_domain_on(self) -> bool:
+        """Whether any issue-14 row knob is on (then the row draws its child generators)."""
+        return self.partly_ripe_fraction > 0 or self.occluding_leaves_per_fruit > 0 or self.background is not None
+
+    @classmethod
+    def randomised(cls, base: "CropRowConfig | None" = None, **overrides) -> "CropRowConfig":
+        """``base`` (default: sweet pepper) in issue 14's randomised sensor domain: 30 % of the red/yellow
+        fruit partly ripe, half a leaf per fruit in front of it on average, and a background (second row,
+        floor, pipes, posts). See ``sim/sensor_domain.py`` for the camera side."""
+        return replace(base if base is not None else cls(), partly_ripe_fraction=0.3, occluding_leaves_per_fruit=0.5,
+                       background=BackgroundConfig(), **overrides)
 
     @classmethod
     def sweet_pepper(cls, **overrides) -> "CropRowConfig":
@@ -166,6 +206,23 @@ PRESETS = {"sweet_pepper": CropRowConfig.sweet_pepper, "sweet_pepper_wide": Crop
 
 
 @dataclass(frozen=True, slots=True)
+class PartialRipeness:
+    """A turning fruit (issue 14): ripe colour on one side, its green colour on the other.
+
+    Per surface point p the ripe weight is smoothstep((t − (1 − level) + band/2) / band) with
+    t = ((p − centre) / semi-axes · direction + 1) / 2 ∈ [0, 1]: about ``level`` of the fruit along
+    ``direction`` is ripe, the rest green, with a blend ``band`` wide between them."""
+
+    level: float
+    direction: np.ndarray   # (3,) float64 unit, world
+    band: float
+
+    def __post_init__(self):
+        check_array(self, "direction", np.float64, (3,))
+        check_finite_scalar(self, "band", positive=True)
+
+
+@dataclass(frozen=True, slots=True)
 class CropRow:
     """Ground truth of one generated row: hard-obstacle primitives and the stem each fruit hangs on."""
 
@@ -177,6 +234,12 @@ class CropRow:
     leaves: tuple[LeafPrimitive, ...] = ()             # soft obstacles: never in the ObstacleMap
     fruit_colours: tuple[FruitColour, ...] = ()        # per fruit, in the order of ``fruit``
     clutter: RowClutter = field(default_factory=RowClutter)   # hard, but never in the ObstacleMap (issue 11)
+    # Issue 14: per fruit (order of ``fruit``) a PartialRipeness or None; empty when none is partly ripe.
+    fruit_ripeness: tuple[PartialRipeness | None, ...] = ()
+    # Issue 14: what lies behind the row; not an obstacle of the row (out of reach), so neither in the
+    # ObstacleMap nor in ``hard_distance``.
+    background: RowBackground = field(default_factory=RowBackground)
+    n_occluding_leaves: int = 0   # issue 14: the last this many of ``leaves`` hang in front of fruit
 
     def as_obstacle_map(self, stamp_ns: int = 0) -> ObstacleMap:
         """The ground truth as an ObstacleMap (no octree), e.g. to plan on a perfect map.
@@ -189,7 +252,8 @@ class CropRow:
     def hard_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) signed distance (m) from points (N, 3) to the nearest true hard surface: stems, wires, fruit
         (their collision cylinders, the hull of the rendered ellipsoids) and clutter; <= 0 inside. For map
-        precision: an occupied cell is right when its centre lies within a tolerance of hard truth."""
+        precision: an occupied cell is right when its centre lies within a tolerance of hard truth. The
+        background (``background``, 1–2 m behind the row, out of the arm's reach) is ignored."""
         pts = np.asarray(points, float).reshape(-1, 3)
         d = np.minimum(chain_distance(pts, (*self.stems, *self.wires)), fruit_distance(pts, self.fruit))
         return np.minimum(d, clutter_distance(pts, self.clutter))
@@ -278,8 +342,114 @@ def generate_crop_row(config: CropRowConfig, rng: np.random.Generator) -> CropRo
     # Last of all, so that clutter never moves anything above.
     clutter = RowClutter() if cfg.clutter is None else generate_clutter(
         cfg.clutter, rng, tuple(stems), wires, tuple(fruit), cfg.stem_radius_m, cfg.wire_radius_m, len(stems))
-    return CropRow(cfg, tuple(stems), wires, tuple(fruit), (float(xs.min()), float(xs.max())), leaves, colours,
-                   clutter)
+    x_range = (float(xs.min()), float(xs.max()))
+    ripeness: tuple[PartialRipeness | None, ...] = ()
+    background = RowBackground()
+    n_occluding = 0
+    if cfg.randomised_domain_on:
+        # Issue 14: after everything above and only when on; one stream per knob, so that turning one on
+        # or off never changes what another draws.
+        ripe_rng, leaf_rng, bg_rng = (np.random.default_rng(s) for s in
+                                      np.random.SeedSequence(int(rng.integers(2**63))).spawn(3))
+        if cfg.partly_ripe_fraction > 0:
+            ripeness = _ripeness(ripe_rng, cfg, colours)
+        if cfg.occluding_leaves_per_fruit > 0:
+            extra = _occluding_leaves(leaf_rng, cfg, fruit, len(leaves))
+            leaves, n_occluding = leaves + extra, len(extra)
+        if cfg.background is not None:
+            background = _background(bg_rng, cfg, x_range)
+    return CropRow(cfg, tuple(stems), wires, tuple(fruit), x_range, leaves, colours, clutter, ripeness, background,
+                   n_occluding)
+
+
+def _ripeness(rng: np.random.Generator, cfg: CropRowConfig,
+              colours: tuple[FruitColour, ...]) -> tuple[PartialRipeness | None, ...]:
+    """Which red/yellow fruit are partly ripe, with their ripe share and direction (drawn for every fruit,
+    so each fruit's draw does not depend on the others' colours)."""
+    n = len(colours)
+    pick = rng.random(n) < cfg.partly_ripe_fraction
+    level = rng.uniform(*cfg.partly_ripe_level_range, size=n)
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    return tuple(PartialRipeness(float(level[i]), direction[i].copy(), float(cfg.partly_ripe_band))
+                 if pick[i] and colours[i] in (FruitColour.RED, FruitColour.YELLOW) else None for i in range(n))
+
+
+#: Points of the unit disc on which the hidden share of a fruit (seen along +y) is measured.
+_DISC = (lambda g: g[np.sum(g ** 2, axis=1) <= 1.0])(
+    np.stack(np.meshgrid(np.linspace(-1, 1, 15), np.linspace(-1, 1, 15)), axis=-1).reshape(-1, 2))
+
+
+def _occluding_leaves(rng: np.random.Generator, cfg: CropRowConfig, fruit: list[FruitPrimitive],
+                      first_instance: int) -> tuple[LeafPrimitive, ...]:
+    """Issue 14: leaves hung between fruit and aisle, hiding ``occluding_leaf_cover_range`` of the fruit.
+
+    Per fruit ⌊λ⌋ leaves plus one with probability frac(λ) (λ = ``occluding_leaves_per_fruit``). A blade
+    roughly faces the aisle (−y), its centre offset sideways/up from the fruit's, just in front of it;
+    offsets are drawn until the hidden share of the fruit (orthographic along +y, on a grid of the fruit's
+    outline) lies in the range and no blade point is inside a fruit (``_leaf_clear``; the cucumber's
+    leaf-free band is not applied: these are the leaves of neighbouring nodes that still hang there).
+    A fruit whose leaf cannot be placed in 30 attempts goes without. Attached to the fruit's stem."""
+    centres = np.array([f.centre for f in fruit], float).reshape(-1, 3)
+    scales = np.array([(f.radius, f.radius, 0.5 * f.height) for f in fruit], float).reshape(-1, 3) \
+        + cfg.leaf_fruit_clearance_m
+    clear_cfg = replace(cfg, leaf_free_band_m=0.0)
+    whole, frac = divmod(cfg.occluding_leaves_per_fruit, 1.0)
+    lo, hi = cfg.occluding_leaf_cover_range
+    leaves: list[LeafPrimitive] = []
+    for f in fruit:
+        disc = f.centre[[0, 2]] + _DISC * np.array([f.radius, 0.5 * f.height])
+        for _ in range(int(whole) + int(rng.random() < frac)):
+            for _attempt in range(30):
+                length = float(rng.uniform(*cfg.leaf_length_range_m))
+                width = length * float(rng.uniform(*cfg.leaf_aspect_range))
+                tilt = rng.normal(0.0, 0.3, 2)                     # blade normal within ~±17° of −y
+                normal = np.array([tilt[0], -1.0, tilt[1]])
+                normal /= np.linalg.norm(normal)
+                phi = float(rng.uniform(0.0, 2 * np.pi))          # blade direction in the image plane
+                major = np.array([np.cos(phi), 0.0, np.sin(phi)])
+                major -= major.dot(normal) * normal
+                major /= np.linalg.norm(major)
+                side = np.cross(normal, major)
+                reach = np.array([f.radius, 0.5 * f.height]) + 0.5 * length
+                offset = rng.uniform(-1.0, 1.0, 2) * reach
+                y_extent = np.hypot(0.5 * length * major[1], 0.5 * width * side[1])
+                y = f.centre[1] - f.radius - cfg.leaf_fruit_clearance_m - y_extent - float(rng.uniform(0.005, 0.03))
+                centre = np.array([f.centre[0] + offset[0], y, f.centre[2] + offset[1]])
+                # Hidden share: fruit outline points whose +y line meets the blade.
+                m = np.array([[major[0], side[0]], [major[2], side[2]]])
+                if abs(np.linalg.det(m)) < 1e-6:
+                    continue
+                ab = np.linalg.solve(m, (disc - centre[[0, 2]]).T)
+                cover = float(np.mean((ab[0] / (0.5 * length)) ** 2 + (ab[1] / (0.5 * width)) ** 2 <= 1.0))
+                if not lo <= cover <= hi:
+                    continue
+                leaf = LeafPrimitive(first_instance + len(leaves), centre, normal, major, length, width,
+                                     f.stem_instance)
+                if _leaf_clear(leaf, centres, scales, clear_cfg):
+                    leaves.append(leaf)
+                    break
+    return tuple(leaves)
+
+
+def _background(rng: np.random.Generator, cfg: CropRowConfig, x_range: tuple[float, float]) -> RowBackground:
+    """Issue 14: the second row (generated like this row, dense over the view), then floor, pipes, posts."""
+    bg = cfg.background
+    stems, fruit, colours, leaves = (), (), (), ()
+    if bg.second_row:
+        y = cfg.row_y_m + float(rng.uniform(*bg.second_row_offset_range_m))
+        x0 = x_range[0] - bg.view_margin_m
+        span = x_range[1] - x_range[0] + 2 * bg.view_margin_m
+        pitch = cfg.plant_spacing_m * cfg.spacing_scale
+        n_plants = int(np.ceil(span / pitch)) + 1
+        n_fruit = max(1, int(n_plants * max(1, int(cfg.stems_per_plant)) * cfg.fruit_per_stem))
+        second = generate_crop_row(replace(
+            cfg, row_y_m=y, row_start_x_m=x0 + float(rng.uniform(0.0, pitch)), n_fruit=n_fruit,
+            fruit_colour_weights=bg.second_row_colour_weights, clutter=None, partly_ripe_fraction=0.0,
+            occluding_leaves_per_fruit=0.0, background=None), rng)
+        stems, fruit, colours, leaves = second.stems, second.fruit, second.fruit_colours, second.leaves
+    floor, pipes, posts = generate_structures(bg, rng, cfg.row_y_m, x_range)
+    return RowBackground(stems, fruit, colours, leaves, floor, pipes, posts)
 
 
 def _leaves(rng: np.random.Generator, cfg: CropRowConfig, stems: list[CylinderChain],

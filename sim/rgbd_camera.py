@@ -7,6 +7,12 @@ grazing incidence (the same paper: noise explodes towards 90°) and on the far s
 
 Surfaces carry a procedural 3-D texture (value noise fixed to the surface, so both cameras of a stereo
 pair see the same pattern) and per-frame lighting variation (gain, colour balance, light direction).
+
+Issue 14's randomised sensor domain adds, each off by default (``RgbdCameraConfig.randomised()`` turns them
+on): a per-frame sensor-noise level, Blinn-Phong specular highlights scaled per class (``GLOSSINESS``),
+cast shadows (one ray per pixel towards the light), partly ripe fruit colours and a background with depth
+returns (``sim/background.py``; truth in ``RgbdRender.true_background``). With the defaults a render is the
+render of before, bit for bit: a new random draw happens only when its knob is on.
 """
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ from harvest.mapping.collision_scene import cylinder_pose_along
 from harvest.mapping.types import CylinderChain, FruitPrimitive
 from harvest.perception.open3d_loader import o3d
 from harvest.perception.types import CameraModel, Label, RgbdFrame
+from harvest.sim.background import FloorPlane, Pipe, Post
 from harvest.sim.clutter import BoxObstacle
 from harvest.sim.crop_row import CropRow, FruitColour, LeafPrimitive
 
@@ -34,6 +41,25 @@ CLASS_COLOUR = {
 FRUIT_COLOUR = {FruitColour.RED: (200, 30, 25), FruitColour.YELLOW: (230, 180, 20),
                 FruitColour.GREEN: (40, 105, 55)}
 BACKGROUND_RGB = (20, 20, 25)   # dark greenhouse beyond the row: no depth return
+
+#: Shading = AMBIENT + DIFFUSE · |cos(light, normal)|; a point in a cast shadow keeps only AMBIENT (sky light).
+AMBIENT = 0.45
+DIFFUSE = 0.55
+#: ASSUMPTION: relative specular reflectance per class, for the Blinn-Phong highlights of issue 14. Sweet
+#: peppers and tomatoes have waxy, very glossy skins; the support wire is metal; leaves have a thin waxy
+#: cuticle; stems are matt and hairy; everything else (boxes, background structures) is mostly matt.
+GLOSSINESS = {Label.FRUIT: 1.0, Label.WIRE: 0.8, Label.LEAF: 0.25, Label.STEM: 0.15, Label.OTHER: 0.1}
+#: Background structures: metal pipes shine like the wire, galvanised posts a little, foil or concrete barely.
+GLOSSINESS_PIPE = 0.8
+GLOSSINESS_POST = 0.3
+GLOSSINESS_FLOOR = 0.1
+#: Colour of a highlight before gain and balance: near-white (the light source's colour, not the surface's).
+SPECULAR_RGB = (255.0, 252.0, 245.0)
+#: ASSUMPTION: a mirror reflection of the sun or a lamp is far brighter than any diffuse surface, so at full
+#: strength a highlight is twice full scale and clips white in every channel, as on real images of peppers.
+SPECULAR_PEAK = 2.0
+#: Shadow rays start this far off the surface along its normal, so they do not hit their own triangle.
+SHADOW_RAY_OFFSET_M = 0.001
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,6 +81,43 @@ class RgbdCameraConfig:
     light_balance_sigma: float = 0.04                     # per-frame per-channel gain spread
     texture_amplitude: float = 0.35                       # ± relative brightness of the surface texture
     depth_noise: bool = True
+    # ---- issue 14, randomised sensor domain; the defaults keep the frames of before bit for bit ----
+    colour_noise_sigma_max: float = 0.0    # > colour_noise_sigma: per-frame σ ~ U(colour_noise_sigma, this)
+    light_direction_sigma: float = 0.35    # spread of the light direction round the camera's back axis
+    light_above_horizon: bool = False      # the drawn light direction's z made >= 0 (sun, lamps: from above)
+    specular_strength_max: float = 0.0     # > 0: per-frame highlight strength ~ U(0, this)
+    specular_shininess: float = 40.0       # Blinn-Phong exponent (ASSUMPTION: a waxy fruit skin)
+    cast_shadows: bool = False             # points the light cannot reach keep only the ambient term
+
+    def __post_init__(self):
+        _check_domain_fields(self)
+
+    @classmethod
+    def randomised(cls, **overrides) -> "RgbdCameraConfig":
+        """Issue 14's randomised sensor domain: exposure 0.3–1.7×, white balance σ 0.15 per channel, sensor
+        noise σ 2–12 per frame, light from anywhere in front of the row above the horizon (direction σ 0.8),
+        specular highlights up to 0.8 and cast shadows. Geometry and intrinsics stay the defaults."""
+        return cls(**{**RANDOMISED_CAMERA, **overrides})
+
+
+#: The camera fields ``randomised()`` sets, shared by the RGB-D and the stereo config (issue 14 ranges).
+RANDOMISED_CAMERA = {"light_gain_range": (0.3, 1.7), "light_balance_sigma": 0.15, "colour_noise_sigma": 2.0,
+                     "colour_noise_sigma_max": 12.0, "light_direction_sigma": 0.8, "light_above_horizon": True,
+                     "specular_strength_max": 0.8, "cast_shadows": True}
+
+
+def _check_domain_fields(config) -> None:
+    """ValueError naming the field for bad lighting/noise settings (RgbdCameraConfig, StereoCameraConfig)."""
+    name = type(config).__name__
+    lo, hi = config.light_gain_range
+    if not 0 < lo <= hi:
+        raise ValueError(f"{name}.light_gain_range: need 0 < low <= high, got ({lo}, {hi})")
+    for f in ("light_balance_sigma", "colour_noise_sigma", "colour_noise_sigma_max", "light_direction_sigma",
+              "specular_strength_max", "texture_amplitude"):
+        if not getattr(config, f) >= 0:
+            raise ValueError(f"{name}.{f}: must be >= 0, got {getattr(config, f)}")
+    if not config.specular_shininess > 0:
+        raise ValueError(f"{name}.specular_shininess: must be > 0, got {config.specular_shininess}")
 
 
 def platform_camera_pose(rail_position: float, y: float = -0.25, z: float = 0.9) -> np.ndarray:
@@ -151,12 +214,37 @@ def surface_texture(points: np.ndarray, cell_m: float = 0.004) -> np.ndarray:
     return out
 
 
+def _pipe_mesh(pipe: Pipe):
+    return _cylinder_between(pipe.start, pipe.end, pipe.radius, 16)
+
+
+def _post_mesh(post: Post):
+    mesh = o3d.geometry.TriangleMesh.create_box(post.width, post.width, post.height)
+    return mesh.translate((post.centre_xy[0] - 0.5 * post.width, post.centre_xy[1] - 0.5 * post.width, post.z0))
+
+
+def _floor_mesh(floor: FloorPlane):
+    """The floor rectangle as a grid of 16 × 16 cells (two triangles each)."""
+    xs = np.linspace(*floor.x_range, 17)
+    ys = np.linspace(*floor.y_range, 17)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    verts = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, floor.z)], axis=1)
+    i, j = np.meshgrid(np.arange(16), np.arange(16), indexing="ij")
+    a = (i * 17 + j).ravel()
+    tris = np.concatenate([np.stack([a, a + 17, a + 18], 1), np.stack([a, a + 18, a + 1], 1)]).astype(np.int32)
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(tris))
+
+
 class RgbdScene:
-    """A crop row prepared for ray casting; geometry id → (label, instance, colour) for rendering and truth."""
+    """A crop row prepared for ray casting; geometry id → (label, instance, colour) for rendering and truth.
+
+    Also per geometry: ``geometry_gloss`` (specular reflectance, ``GLOSSINESS``), ``geometry_background``
+    (True for the background of ``row.background``: truth label OTHER, instance −1) and, for partly ripe
+    fruit, what ``shade`` needs to colour them per surface point (``partial_*``)."""
 
     def __init__(self, row: CropRow):
         self.scene = o3d.t.geometry.RaycastingScene()
-        labels, instances, colours = [], [], []
+        labels, instances, colours, gloss = [], [], [], []
         for chain in (*row.stems, *row.wires):
             self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_chain_mesh(chain)))
             labels.append(int(chain.label))
@@ -173,7 +261,10 @@ class RgbdScene:
             labels.append(int(Label.LEAF))
             instances.append(leaf.instance)
             colours.append(CLASS_COLOUR[Label.LEAF])
-        n_row = len(labels)
+        # Issue 14's occluding leaves (the last of row.leaves) are tinted from a stream of their own, like
+        # clutter, so that the rest of the row keeps its tints.
+        n_occluding = int(row.n_occluding_leaves)
+        n_row = len(labels) - n_occluding
         # Clutter (issue 11) with its true labels: stubs look like stems, a stray wire like a wire.
         for chain in (*row.clutter.stubs, *row.clutter.wires):
             self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_chain_mesh(chain)))
@@ -185,6 +276,24 @@ class RgbdScene:
             labels.append(int(box.label))
             instances.append(box.instance)
             colours.append(box.rgb)
+        gloss = [GLOSSINESS[Label(v)] for v in labels]
+        n_fg = len(labels)
+        # Issue 14: the background, after everything else (so no id above moves), all OTHER without instance.
+        bg = row.background
+        meshes = [(_chain_mesh(c), CLASS_COLOUR[Label.STEM], GLOSSINESS[Label.STEM]) for c in bg.stems]
+        meshes += [(_fruit_mesh(f), FRUIT_COLOUR[c], GLOSSINESS[Label.FRUIT]) for f, c in zip(bg.fruit, bg.fruit_colours)]
+        meshes += [(_leaf_mesh(leaf), CLASS_COLOUR[Label.LEAF], GLOSSINESS[Label.LEAF]) for leaf in bg.leaves]
+        if bg.floor is not None:
+            meshes.append((_floor_mesh(bg.floor), bg.floor.rgb, GLOSSINESS_FLOOR))
+        meshes += [(_pipe_mesh(p), p.rgb, GLOSSINESS_PIPE) for p in bg.pipes]
+        meshes += [(_post_mesh(p), p.rgb, GLOSSINESS_POST) for p in bg.posts]
+        for mesh, rgb, g in meshes:
+            self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+            labels.append(int(Label.OTHER))
+            instances.append(-1)
+            colours.append(rgb)
+            gloss.append(g)
+        n_bg = len(labels) - n_fg
         self.geometry_label = np.array(labels + [int(Label.OTHER)], np.uint8)   # last entry: no hit
         self.geometry_instance = np.array(instances + [-1], np.int32)
         rng = np.random.default_rng(n_row)
@@ -192,12 +301,41 @@ class RgbdScene:
         # tints are drawn as without clutter (same seed, same count); clutter tints from a stream of their own.
         n = n_row + 1
         tint = rng.normal(0.0, 10.0, size=(n, 1)) + rng.normal(0.0, 4.0, size=(n, 3))
-        n_clutter = len(labels) - n_row
+        n_clutter = n_fg - n_row - n_occluding
         extra = np.random.default_rng((n_row, n_clutter))
         clutter_tint = extra.normal(0.0, 10.0, size=(n_clutter, 1)) + extra.normal(0.0, 4.0, size=(n_clutter, 3))
-        self.geometry_tint = np.concatenate([tint[:-1], clutter_tint, tint[-1:]])
+        parts = [tint[:-1]]
+        if n_occluding:
+            occ = np.random.default_rng((n_row, n_clutter, n_occluding, 1))
+            parts.append(occ.normal(0.0, 10.0, size=(n_occluding, 1)) + occ.normal(0.0, 4.0, size=(n_occluding, 3)))
+        parts.append(clutter_tint)
+        if n_bg:   # a stream of its own again, so the row's and the clutter's tints stay as without background
+            more = np.random.default_rng((n_row, n_clutter, n_bg))
+            parts.append(more.normal(0.0, 10.0, size=(n_bg, 1)) + more.normal(0.0, 4.0, size=(n_bg, 3)))
+        self.geometry_tint = np.concatenate([*parts, tint[-1:]])
         self.geometry_colour = np.array(colours + [BACKGROUND_RGB], float) + self.geometry_tint
         self.geometry_colour[-1] = BACKGROUND_RGB
+        self.geometry_gloss = np.array(gloss + [0.0])
+        self.geometry_background = np.zeros(len(labels) + 1, bool)
+        self.geometry_background[n_fg:len(labels)] = True
+        self._partly_ripe(row, n_stems_wires=len(row.stems) + len(row.wires))
+
+    def _partly_ripe(self, row: CropRow, n_stems_wires: int) -> None:
+        """Per-geometry tables of the partly ripe fruit (issue 14): ``partial_index`` maps a geometry id to a
+        row of the ``partial_*`` arrays (−1: a plain colour). Green and ripe colours carry the fruit's tint."""
+        self.partial_index = np.full(len(self.geometry_label), -1, np.int64)
+        rows = [(i, r) for i, r in enumerate(row.fruit_ripeness) if r is not None and i < len(row.fruit)]
+        geom = np.array([n_stems_wires + i for i, _ in rows], np.int64)
+        self.partial_index[geom] = np.arange(len(rows))
+        f = [row.fruit[i] for i, _ in rows]
+        self.partial_centre = np.array([x.centre for x in f], float).reshape(-1, 3)
+        self.partial_scale = np.array([(x.radius, x.radius, 0.5 * x.height) for x in f], float).reshape(-1, 3)
+        self.partial_direction = np.array([r.direction for _, r in rows], float).reshape(-1, 3)
+        self.partial_level = np.array([r.level for _, r in rows], float)
+        self.partial_band = np.array([r.band for _, r in rows], float)
+        tint = self.geometry_tint[geom].reshape(-1, 3)
+        self.partial_green = np.array(FRUIT_COLOUR[FruitColour.GREEN], float) + tint
+        self.partial_ripe = self.geometry_colour[geom].reshape(-1, 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,14 +345,25 @@ class Lighting:
     gain: float
     balance: np.ndarray     # (3,) RGB multipliers
     direction: np.ndarray   # (3,) unit vector towards the light
+    specular: float = 0.0              # issue 14: highlight strength this frame (0: none)
+    noise_sigma: float | None = None   # issue 14: sensor noise σ this frame (None: the config's)
 
     @staticmethod
     def draw(config: RgbdCameraConfig, world_T_camera: np.ndarray, rng: np.random.Generator) -> "Lighting":
+        """Draws gain, balance and direction as always, then (only when their knobs are on) the highlight
+        strength and the noise σ; works with an RgbdCameraConfig or a StereoCameraConfig."""
         gain = float(rng.uniform(*config.light_gain_range))
         balance = 1.0 + rng.normal(0.0, config.light_balance_sigma, 3)
-        # Mostly from behind the camera, up to ~35° off its axis.
-        back = -world_T_camera[:3, 2] + rng.normal(0.0, 0.35, 3)
-        return Lighting(gain, balance, back / np.linalg.norm(back))
+        # Mostly from behind the camera, up to ~35° off its axis (the default σ 0.35).
+        back = -world_T_camera[:3, 2] + rng.normal(0.0, config.light_direction_sigma, 3)
+        direction = back / np.linalg.norm(back)
+        if config.light_above_horizon and direction[2] < 0:
+            direction = direction * np.array([1.0, 1.0, -1.0])
+        specular = float(rng.uniform(0.0, config.specular_strength_max)) if config.specular_strength_max > 0 else 0.0
+        noise = None
+        if config.colour_noise_sigma_max > config.colour_noise_sigma:
+            noise = float(rng.uniform(config.colour_noise_sigma, config.colour_noise_sigma_max))
+        return Lighting(gain, balance, direction, specular, noise)
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,6 +376,7 @@ class ViewHits:
     cos_inc: np.ndarray      # |cos| of the incidence angle
     normals: np.ndarray      # (H, W, 3) world
     points: np.ndarray       # (H, W, 3) world hit points (undefined where not valid)
+    origin: np.ndarray | None = None   # (3,) world camera centre (for view-dependent shading)
 
 
 def cast_view(scene: RgbdScene, intrinsic: np.ndarray, world_T_camera: np.ndarray, width: int,
@@ -248,21 +398,77 @@ def cast_view(scene: RgbdScene, intrinsic: np.ndarray, world_T_camera: np.ndarra
     unit = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
     cos_inc = np.abs(np.sum(unit * normals, axis=-1))
     points = origin + dirs * np.where(valid, t_hit, 0.0)[..., None]
-    return ViewHits(ids, valid, depth, cos_inc, normals, points)
+    return ViewHits(ids, valid, depth, cos_inc, normals, points, np.asarray(world_T_camera, float)[:3, 3].copy())
+
+
+def partly_ripe_colours(scene: RgbdScene, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mask over ``ids``, colours (K, 3) of the masked points): partly ripe fruit coloured per surface point,
+    from the green colour to the ripe one along the fruit's direction (``crop_row.PartialRipeness``)."""
+    k = scene.partial_index[ids]
+    mask = k >= 0
+    if not mask.any():
+        return mask, np.zeros((0, 3))
+    k = k[mask]
+    s = np.sum((points[mask] - scene.partial_centre[k]) / scene.partial_scale[k] * scene.partial_direction[k], axis=-1)
+    t = 0.5 * (np.clip(s, -1.0, 1.0) + 1.0)
+    band = scene.partial_band[k]
+    u = np.clip((t - (1.0 - scene.partial_level[k]) + 0.5 * band) / band, 0.0, 1.0)
+    ripe = (u * u * (3.0 - 2.0 * u))[:, None]
+    return mask, scene.partial_green[k] + ripe * (scene.partial_ripe[k] - scene.partial_green[k])
+
+
+def _toward_viewer(hits: ViewHits) -> tuple[np.ndarray, np.ndarray]:
+    """(unit directions to the camera, normals flipped to the camera's side), (N, 3) over valid pixels."""
+    pts = hits.points[hits.valid]
+    n = hits.normals[hits.valid]
+    view = hits.origin - pts if hits.origin is not None else -n
+    view = view / np.maximum(np.linalg.norm(view, axis=-1, keepdims=True), 1e-12)
+    n = n * np.where(np.sum(n * view, axis=-1) < 0, -1.0, 1.0)[:, None]
+    return view, n
+
+
+def lit_mask(scene: RgbdScene, points: np.ndarray, normals: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(N,) bool: True where a ray from the point (lifted off its surface along ``normals``, which face
+    the viewer) towards the light ``direction`` escapes the scene; False in a cast or attached shadow."""
+    origin = points + SHADOW_RAY_OFFSET_M * normals
+    rays = np.concatenate([origin, np.broadcast_to(direction, origin.shape)], axis=1).astype(np.float32)
+    t = scene.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    return ~np.isfinite(t)
 
 
 def shade(scene: RgbdScene, hits: ViewHits, light: Lighting, config: RgbdCameraConfig,
           rng: np.random.Generator) -> np.ndarray:
-    """Colour image (H, W, 3) uint8: base colour × texture × Lambert + ambient, per-frame lighting, noise."""
+    """Colour image (H, W, 3) uint8: base colour × texture × Lambert + ambient, per-frame lighting, noise;
+    with issue 14's knobs also partly ripe fruit colours, cast shadows and specular highlights."""
     h, w = hits.valid.shape
     base = scene.geometry_colour[hits.ids]
+    if scene.partial_centre.size and hits.valid.any():
+        mask, col = partly_ripe_colours(scene, hits.ids[hits.valid], hits.points[hits.valid])
+        sub = base[hits.valid]
+        sub[mask] = col
+        base[hits.valid] = sub
     tex = np.ones((h, w))
     if config.texture_amplitude > 0 and hits.valid.any():
         tex[hits.valid] = 1.0 + config.texture_amplitude * (2.0 * surface_texture(hits.points[hits.valid]) - 1.0)
     lambert = np.abs(np.sum(hits.normals * light.direction[None, None], axis=-1))
-    shading = np.where(hits.valid, (0.45 + 0.55 * lambert) * tex * light.gain, 1.0)[..., None]
+    extra = config.cast_shadows or light.specular > 0
+    if extra and hits.valid.any():
+        view, normal = _toward_viewer(hits)
+        lit = np.ones(len(view), bool)
+        if config.cast_shadows:
+            lit = lit_mask(scene, hits.points[hits.valid], normal, light.direction)
+            lambert[hits.valid] = np.where(lit, lambert[hits.valid], 0.0)
+    shading = np.where(hits.valid, (AMBIENT + DIFFUSE * lambert) * tex * light.gain, 1.0)[..., None]
     colour = base * shading * np.where(hits.valid[..., None], light.balance[None, None], 1.0)
-    colour = colour + rng.normal(0.0, config.colour_noise_sigma, (h, w, 3))
+    if light.specular > 0 and hits.valid.any():
+        half = view + light.direction[None]
+        half /= np.maximum(np.linalg.norm(half, axis=-1, keepdims=True), 1e-12)
+        facing = np.sum(normal * light.direction[None], axis=-1) > 0      # no highlight on the far side
+        spec = np.maximum(np.sum(normal * half, axis=-1), 0.0) ** config.specular_shininess
+        spec = light.specular * scene.geometry_gloss[hits.ids[hits.valid]] * spec * (facing & lit)
+        colour[hits.valid] += spec[:, None] * (SPECULAR_PEAK * np.array(SPECULAR_RGB) * light.gain * light.balance)[None]
+    sigma = config.colour_noise_sigma if light.noise_sigma is None else light.noise_sigma
+    colour = colour + rng.normal(0.0, sigma, (h, w, 3))
     return np.clip(colour, 0, 255).astype(np.uint8)
 
 
@@ -274,6 +480,7 @@ class RgbdRender:
     true_labels: np.ndarray      # (H, W) uint8 Label
     true_instances: np.ndarray   # (H, W) int32, -1 = none
     true_depth: np.ndarray       # (H, W) float32 noise-free depth, 0 = no hit
+    true_background: np.ndarray  # (H, W) bool: the pixel's surface is background (issue 14), else False
 
 
 class SimRgbdCamera:
@@ -310,4 +517,5 @@ class SimRgbdCamera:
         colour = shade(scene, hits, light, c, rng)
         frame = RgbdFrame(Header(stamp_ns, self.frame_id), cam, colour, depth)
         return RgbdRender(frame, scene.geometry_label[hits.ids].astype(np.uint8),
-                          scene.geometry_instance[hits.ids].astype(np.int32), depth_true.astype(np.float32))
+                          scene.geometry_instance[hits.ids].astype(np.int32), depth_true.astype(np.float32),
+                          scene.geometry_background[hits.ids])

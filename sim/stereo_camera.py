@@ -13,7 +13,7 @@ import numpy as np
 
 from harvest.core.header import Header
 from harvest.perception.types import CameraModel, StereoFrame
-from harvest.sim.rgbd_camera import Lighting, RgbdScene, cast_view, shade
+from harvest.sim.rgbd_camera import RANDOMISED_CAMERA, Lighting, RgbdScene, _check_domain_fields, cast_view, shade
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,6 +27,24 @@ class StereoCameraConfig:
     light_gain_range: tuple[float, float] = (0.75, 1.2)
     light_balance_sigma: float = 0.04
     texture_amplitude: float = 0.35
+    # ---- issue 14, randomised sensor domain (as RgbdCameraConfig); the defaults keep the frames of before ----
+    colour_noise_sigma_max: float = 0.0    # > colour_noise_sigma: per-frame σ ~ U(colour_noise_sigma, this)
+    light_direction_sigma: float = 0.35    # spread of the light direction round the camera's back axis
+    light_above_horizon: bool = False      # the drawn light direction's z made >= 0
+    specular_strength_max: float = 0.0     # > 0: per-frame highlight strength ~ U(0, this)
+    specular_shininess: float = 40.0       # Blinn-Phong exponent
+    cast_shadows: bool = False             # one shadow ray per pixel and view; both views share the light
+
+    def __post_init__(self):
+        _check_domain_fields(self)
+
+    @classmethod
+    def randomised(cls, **overrides) -> "StereoCameraConfig":
+        """Issue 14's randomised sensor domain (the ranges of ``RgbdCameraConfig.randomised``: exposure
+        0.3–1.7×, white balance σ 0.15, noise σ 2–12 per frame, light direction σ 0.8 from above, highlights
+        up to 0.8, cast shadows); rig geometry and intrinsics stay the defaults. One σ, one highlight
+        strength and one light per frame for both views; the noise itself is independent per camera."""
+        return cls(**{**RANDOMISED_CAMERA, **overrides})
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +55,7 @@ class StereoRender:
     true_labels: np.ndarray      # (H, W) uint8 Label, left image
     true_instances: np.ndarray   # (H, W) int32
     true_depth: np.ndarray       # (H, W) float32 m, 0 = no hit
+    true_background: np.ndarray  # (H, W) bool, left image: the pixel's surface is background (issue 14)
 
 
 class SimStereoCamera:
@@ -66,6 +85,7 @@ class SimStereoCamera:
             images.append(shade(scene, hits, light, c, rng))
             if truth is None:
                 truth = (scene.geometry_label[hits.ids].astype(np.uint8),
-                         scene.geometry_instance[hits.ids].astype(np.int32), hits.depth.astype(np.float32))
+                         scene.geometry_instance[hits.ids].astype(np.int32), hits.depth.astype(np.float32),
+                         scene.geometry_background[hits.ids])
         frame = StereoFrame(Header(stamp_ns, self.frame_id), left_cam, right_cam, images[0], images[1])
         return StereoRender(frame, *truth)
