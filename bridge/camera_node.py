@@ -1,10 +1,12 @@
-"""Cameras on Zenoh: a simulated camera node (streaming, or triggered by capture requests), and the client
-side that waits for the first streamed frame taken after the platform came to rest."""
+"""Cameras on Zenoh: what platform camera nodes share (rail position, capture service), a simulated camera
+node (streaming, or triggered by capture requests), and the client side that waits for the first streamed
+frame taken after the platform came to rest. The RealSense node is :mod:`harvest.bridge.realsense_node`."""
 from __future__ import annotations
 
 import logging
 import threading
 import time
+from typing import Sequence
 
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus, TransportTimeout
@@ -20,35 +22,32 @@ log = logging.getLogger(__name__)
 POSITION_TOLERANCE_M = 0.01
 
 
-class SimCameraNode:
-    """A simulated platform camera on Zenoh, streaming or triggered.
+class CaptureRefused(RuntimeError):
+    """A camera cannot take the frames of an accepted request (no frame came, the recording ended); the
+    text is the CaptureReply's reason."""
 
-    Streaming (``trigger=False``): publishes ``world.capture`` frames at ``rate_hz`` from the rail position
-    it hears on the rail state. Triggered: serves ``camera/capture``; each CaptureRequest gets the scan
-    rig's frames (``world.capture_all``: one per camera height), published on the frame key, rendered at the requested camera x once the measured rail position agrees
-    within ``POSITION_TOLERANCE_M`` (as the demo's in-process camera renders where the commander stands
-    the platform), and a CaptureReply naming its stamp. Triggered frames are the scan's frames only, so a
-    perception node downstream fuses no frame taken on the move.
+
+class RailCamera:
+    """What every platform camera node shares: the rail position it hears (``keys.rail(robot).state``) and,
+    when triggered, the ``camera/capture`` service that checks the camera stands where the commander
+    expects before a subclass takes the frames (:meth:`_take`) that are published on the frame key.
+
+    Subclasses set their own attributes before calling ``__init__`` (the service may answer at once).
+    ``rail_position_m`` fixes the rail position instead (a camera on a bench, no rail node): nothing is heard.
     """
 
-    def __init__(self, bus: Bus, world, camera_offset_x_m: float, robot: str = keys.DEFAULT_ROBOT,
-                 rate_hz: float = 4.0, trigger: bool = False, state_timeout_s: float = 5.0):
+    def __init__(self, bus: Bus, camera_offset_x_m: float, robot: str, trigger: bool, state_timeout_s: float,
+                 rail_position_m: float | None = None):
         self.bus = bus
-        self.world = world
         self.offset = camera_offset_x_m
         self.key = keys.rgbd_frame(robot)
-        self.rate_hz = rate_hz
         self.state_timeout_s = state_timeout_s
-        self._rail: float | None = None
+        self._rail: float | None = None if rail_position_m is None else float(rail_position_m)
         self._rail_seen = threading.Condition()
-        self._capture_lock = threading.Lock()     # one frame at a time: the world's noise draws stay in order
-        self._stop = threading.Event()
-        self._sub = bus.subscribe(keys.rail(robot).state, self._on_rail)
+        self._capture_lock = threading.Lock()     # one capture at a time (the sim: its noise draws stay in order)
+        self._sub = bus.subscribe(keys.rail(robot).state, self._on_rail) if rail_position_m is None else None
         self._service = bus.serve(keys.camera_capture(robot), self._on_capture, on_bad_request=self._refuse) \
             if trigger else None
-        self._thread = None if trigger else threading.Thread(target=self._loop, name="sim-camera", daemon=True)
-        if self._thread is not None:
-            self._thread.start()
 
     def _on_rail(self, state: JointState) -> None:
         with self._rail_seen:
@@ -57,6 +56,10 @@ class SimCameraNode:
 
     def _refuse(self, problem: str) -> CaptureReply:
         return CaptureReply(Header(time.time_ns(), "world"), False, 0, 0.0, f"bad request: {problem}")
+
+    def _take(self, request: CaptureRequest) -> Sequence[RgbdFrame]:
+        """The frames of one accepted capture request (at least one), not yet published."""
+        raise NotImplementedError
 
     def _on_capture(self, request: CaptureRequest) -> CaptureReply:
         with self._rail_seen:
@@ -71,12 +74,46 @@ class SimCameraNode:
                                 f"camera at x={here:.3f} m, asked for x={request.camera_x:.3f} m "
                                 f"(tolerance {POSITION_TOLERANCE_M} m)")
         with self._capture_lock:
-            stamp = max(time.time_ns(), request.header.stamp_ns)
-            frames = self.world.capture_all(request.camera_x, stamp)   # one per camera of the scan rig
+            try:
+                frames = self._take(request)
+            except CaptureRefused as exc:
+                return CaptureReply(Header(time.time_ns(), "world"), False, 0, here, str(exc))
             for frame in frames:
                 self.bus.publish(self.key, frame)
         return CaptureReply(Header(time.time_ns(), "world"), True, frames[-1].header.stamp_ns, request.camera_x, "",
                             len(frames))
+
+    def close(self) -> None:
+        if self._service is not None:
+            self._service.close()
+        if self._sub is not None:
+            self._sub.close()
+
+
+class SimCameraNode(RailCamera):
+    """A simulated platform camera on Zenoh, streaming or triggered.
+
+    Streaming (``trigger=False``): publishes ``world.capture`` frames at ``rate_hz`` from the rail position
+    it hears on the rail state. Triggered: serves ``camera/capture``; each CaptureRequest gets the scan
+    rig's frames (``world.capture_all``: one per camera height), published on the frame key, rendered at the requested camera x once the measured rail position agrees
+    within ``POSITION_TOLERANCE_M`` (as the demo's in-process camera renders where the commander stands
+    the platform), and a CaptureReply naming its stamp. Triggered frames are the scan's frames only, so a
+    perception node downstream fuses no frame taken on the move.
+    """
+
+    def __init__(self, bus: Bus, world, camera_offset_x_m: float, robot: str = keys.DEFAULT_ROBOT,
+                 rate_hz: float = 4.0, trigger: bool = False, state_timeout_s: float = 5.0):
+        self.world = world
+        self.rate_hz = rate_hz
+        self._stop = threading.Event()
+        super().__init__(bus, camera_offset_x_m, robot, trigger, state_timeout_s)
+        self._thread = None if trigger else threading.Thread(target=self._loop, name="sim-camera", daemon=True)
+        if self._thread is not None:
+            self._thread.start()
+
+    def _take(self, request: CaptureRequest) -> Sequence[RgbdFrame]:
+        stamp = max(time.time_ns(), request.header.stamp_ns)
+        return self.world.capture_all(request.camera_x, stamp)   # one per camera of the scan rig
 
     def _loop(self) -> None:
         while not self._stop.wait(1.0 / self.rate_hz):
@@ -92,9 +129,7 @@ class SimCameraNode:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
-        if self._service is not None:
-            self._service.close()
-        self._sub.close()
+        super().close()
 
 
 class ZenohCamera:
