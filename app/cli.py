@@ -25,14 +25,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
                  if getattr(args, name) is not None}
     if args.no_record:
         overrides["recording"] = False
+    if args.segmenter is not None:
+        overrides["pipeline"] = dataclasses.replace(config.pipeline, segmenter=args.segmenter)
     config = dataclasses.replace(config, **overrides)
     if config.fruit < 1:
         print("harvest demo: --fruit must be >= 1", file=sys.stderr)
         return 2
     say = (lambda line: None) if args.json else (lambda line: print(line, flush=True))
     if not args.json:
-        print(f"harvest demo: seed {config.seed}, {config.fruit} fruit, controllers in a {config.controllers}",
-              flush=True)
+        print(f"harvest demo: seed {config.seed}, {config.fruit} fruit, {config.pipeline.segmenter} segmenter, "
+              f"controllers in a {config.controllers}", flush=True)
     report = run_demo(config, progress=say)
     summary = report.summary
     if args.json:
@@ -178,6 +180,7 @@ BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harves
                                   "harvest.experiments.bench_bridge", "harvest.experiments.bench_mapping",
                                   "harvest.experiments.bench_recording")
 STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity")
+TRAIN_MODULES: tuple[str, ...] = ("harvest.experiments.train_segmenter",)
 
 
 def _register(modules: tuple[str, ...], subparsers) -> None:
@@ -206,6 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fruit", type=int, help="number of fruit in the row to harvest (default 3)")
     p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/demo-<time>-seed<S>.mcap)")
     p.add_argument("--no-record", action="store_true", help="record nothing (what recording costs: harvest bench recording)")
+    p.add_argument("--segmenter", choices=("colour", "learned"),
+                   help="perception's segmenter: learned (the shipped network, the default) or colour (HSV rules "
+                        "and shape fits)")
     p.add_argument("--controllers", choices=("thread", "process"),
                    help="run the simulated controllers in a child process (`harvest controllers`, the "
                         "default, as on a robot) or in a thread of this process (own Zenoh session)")
@@ -272,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     if STUDY_MODULES:
         study = sub.add_parser("study", help="reproduce the papers' studies on generated rows")
         _register(STUDY_MODULES, study.add_subparsers(dest="study", required=True))
+    train = sub.add_parser("train", help="train the learned models (the segmenter) on randomised renders")
+    _register(TRAIN_MODULES, train.add_subparsers(dest="model", required=True))
     return parser
 
 
@@ -315,13 +323,14 @@ def main(argv: list[str] | None = None) -> int:
     from harvest.control.time_parameterisation import TrajectoryError
     from harvest.core.config_file import ConfigError
     from harvest.core.header import InvalidMessage
+    from harvest.perception.learned_segmenter import ModelError
     from harvest.recordings.reader import ReplayError
     from harvest.recordings.replay import ReplayRefused
 
     try:
         return int(args.func(args) or 0)
     except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, ReplayRefused, TransportError,
-            PipelineError, TrajectoryError) as exc:
+            PipelineError, TrajectoryError, ModelError) as exc:
         # Expected failures get one clear line; anything else is a bug and keeps its traceback.
         print(f"harvest {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

@@ -32,9 +32,9 @@ from harvest.mapping.map_edits import remove_fruit
 from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
 from harvest.mapping.octomap_fusion import MappingError
 from harvest.mapping.types import FruitPrimitive, ObstacleMap
-from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
 from harvest.perception.segmentation import Segmenter
+from harvest.perception.segmenters import DEFAULT_SEGMENTER, SEGMENTERS, make_segmenter
 from harvest.perception.types import RgbdFrame
 from harvest.planning.arm_model import ArmModel
 from harvest.planning.bi_rrt import BiRrtConfig, plan_bi_rrt
@@ -65,6 +65,7 @@ class PipelineConfig:
     scan_margin_m: float = 0.25               # scan this far beyond the row's ends
     camera_offset_x_m: float = 0.5            # camera ahead of the arm base along the rail
     cloud: RgbdCloudConfig = field(default_factory=RgbdCloudConfig)
+    segmenter: str = DEFAULT_SEGMENTER        # one of SEGMENTERS: learned (the network) or colour (HSV rules)
     mapping: MapBuilderConfig = field(default_factory=MapBuilderConfig)
     scene: CollisionSceneConfig = field(default_factory=lambda: CollisionSceneConfig(inflation=0.01))
     goal_search: GoalSearchConfig = field(default_factory=GoalSearchConfig)   # Bac 2015 §2.3.2, §4, §5.1
@@ -79,6 +80,8 @@ class PipelineConfig:
     controller_timeout_s: float = 30.0        # wall-clock allowance beyond a trajectory's duration
 
     def __post_init__(self):
+        if self.segmenter not in SEGMENTERS:
+            raise ValueError(f"PipelineConfig.segmenter: one of {SEGMENTERS}, got {self.segmenter!r}")
         if self.planner not in PLANNERS:
             raise ValueError(f"PipelineConfig.planner: one of {PLANNERS}, got {self.planner!r}")
         if self.fallback_planner not in PLANNERS + ("",):
@@ -267,7 +270,7 @@ class HarvestPipeline:
         self.seed = int(seed)   # each fruit's goal and plan draw from their own streams of it (stage_rng)
         self.config = config
         self.arm = arm if arm is not None else build_crops_arm()
-        self.segmenter = segmenter if segmenter is not None else ColourSegmenter()
+        self.segmenter = segmenter if segmenter is not None else make_segmenter(config.segmenter)
         self.commander = Commander(bus, config.robot, "planner")
         self.arm_client = ControllerClient(bus, "arm", self.commander)
         self.rail_client = ControllerClient(bus, "rail", self.commander)

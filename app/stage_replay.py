@@ -44,8 +44,8 @@ from harvest.mapping.map_edits import remove_fruit
 from harvest.mapping.obstacle_map_builder import ObstacleMapBuilder
 from harvest.mapping.octomap_fusion import MappingError
 from harvest.mapping.types import ObstacleMap
-from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.rgbd_cloud import rgbd_to_cloud
+from harvest.perception.segmenters import make_segmenter
 from harvest.planning.crops_arm import build_crops_arm
 from harvest.planning.goal_configuration import home_configuration
 from harvest.planning.types import GoalStatus, PlanStatus
@@ -101,7 +101,11 @@ def session_pipeline_config(meta: dict[str, dict[str, str]]) -> tuple[PipelineCo
     if not text:
         return PipelineConfig(), "defaults (the session has no harvest.config record)"
     try:
-        return build_config(PipelineConfig, json.loads(text)), "the session's harvest.config record"
+        recorded = json.loads(text)
+        if isinstance(recorded, dict):
+            # Sessions recorded before the segmenter could be chosen were segmented by the colour rules.
+            recorded.setdefault("segmenter", "colour")
+        return build_config(PipelineConfig, recorded), "the session's harvest.config record"
     except (ValueError, ConfigError) as exc:
         raise ConfigError(f"the session's recorded pipeline configuration does not load: {exc}") from None
 
@@ -129,7 +133,7 @@ class SessionReplay:
         self.report = {s: StageReplay() for s in stages}
         self.arm = build_crops_arm()
         self.home = home_configuration(self.arm)
-        self.segmenter = ColourSegmenter()
+        self.segmenter = make_segmenter(config.segmenter)
         self.builder = ObstacleMapBuilder(config.mapping)
         self._frames: list = []
         self._pending_clouds: list = []

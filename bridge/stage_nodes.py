@@ -20,9 +20,9 @@ import time
 from harvest.bridge import keys
 from harvest.bridge.bus import Bus
 from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
-from harvest.perception.colour_segmenter import ColourSegmenter
 from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
 from harvest.perception.segmentation import Segmenter
+from harvest.perception.segmenters import make_segmenter
 from harvest.perception.types import LabelledCloud, RgbdFrame
 
 log = logging.getLogger(__name__)
@@ -35,7 +35,7 @@ class PerceptionNode:
                  segmenter: Segmenter | None = None):
         self.bus = bus
         self.cloud_config = cloud
-        self.segmenter = segmenter if segmenter is not None else ColourSegmenter()
+        self.segmenter = segmenter if segmenter is not None else make_segmenter()
         self.out_key = keys.labelled_cloud(robot)
         self.frames = 0
         self.refused = 0

@@ -3,7 +3,7 @@
 The row is the demo's (``demo_world(seed, fruit)``) with clutter added; the platform camera takes a frame every ``scan step``
 along it, chosen from the camera's horizontal field of view so that each fruit is seen in about ``--views``
 frames: step = footprint / views, footprint = 2 · d · tan(FOV/2) at the row's distance d from the camera.
-Each frame goes RGB-D → cloud (``PipelineConfig().cloud``) → ColourSegmenter → ``ObstacleMapBuilder``.
+Each frame goes RGB-D → cloud (``PipelineConfig().cloud``) → the ``--segmenter`` → ``ObstacleMapBuilder``.
 
 Definitions:
 - ``fusion_frame_ms``: wall time of ``ObstacleMapBuilder.insert`` of one segmented cloud (OctoMap update of
@@ -99,19 +99,20 @@ def _full_frame(frame):
     return RgbdFrame(frame.header, frame.camera, frame.colour, depth)
 
 
-def run_bench(seed: int = 101, views: int = 5, n_fruit: int = 6, progress=lambda line: None) -> dict:
+def run_bench(seed: int = 101, views: int = 5, n_fruit: int = 6, progress=lambda line: None,
+              segmenter: str = "learned") -> dict:
     """Scan, fuse and score one seeded demo row (see the module docstring)."""
     import cv2
 
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return _bench(seed, views, n_fruit, progress)
+        return _bench(seed, views, n_fruit, progress, segmenter)
     finally:
         cv2.setNumThreads(threads)
 
 
-def _bench(seed: int, views: int, n_fruit: int, progress) -> dict:
+def _bench(seed: int, views: int, n_fruit: int, progress, segmenter_name: str) -> dict:
     from dataclasses import replace
 
     from harvest.app.demo import demo_world
@@ -120,8 +121,8 @@ def _bench(seed: int, views: int, n_fruit: int, progress) -> dict:
     from harvest.experiments.perceived_maps import unexplained_obstacles_blocked
     from harvest.mapping.collision_scene import CollisionScene
     from harvest.mapping.obstacle_map_builder import MapBuilderConfig, ObstacleMapBuilder
-    from harvest.perception.colour_segmenter import ColourSegmenter
     from harvest.perception.rgbd_cloud import RgbdCloudConfig, rgbd_to_cloud
+    from harvest.perception.segmenters import make_segmenter
     from harvest.sim.clutter import ClutterConfig
     from harvest.sim.world import SimWorld
 
@@ -135,7 +136,7 @@ def _bench(seed: int, views: int, n_fruit: int, progress) -> dict:
     xs = np.arange(row.x_range[0] - half, row.x_range[1] + half + 1e-9, step)
     cloud_config: RgbdCloudConfig = PipelineConfig().cloud
     config = MapBuilderConfig()
-    builder, segmenter = ObstacleMapBuilder(config), ColourSegmenter()
+    builder, segmenter = ObstacleMapBuilder(config), make_segmenter(segmenter_name)
     # Compile (or load) the numba kernels outside the timing.
     ObstacleMapBuilder(config).insert(segmenter.segment(rgbd_to_cloud(world.capture(float(xs[0]), 0), cloud_config)))
     world.renders.clear()
@@ -209,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
     if args.fruit < 1:
         print("harvest bench mapping: --fruit must be >= 1", file=sys.stderr)
         return 2
-    result = run_bench(args.seed, args.views, args.fruit, lambda line: print(line, file=sys.stderr))
+    result = run_bench(args.seed, args.views, args.fruit, lambda line: print(line, file=sys.stderr), args.segmenter)
     if args.json:
         print(json.dumps(result))
         return 0
@@ -230,5 +231,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=101, help="seed of the demo row and the camera noise (default 101)")
     p.add_argument("--views", type=int, default=5, help="frames each fruit is seen in, about (default 5)")
     p.add_argument("--fruit", type=int, default=6, help="fruit in the row (default 6)")
+    p.add_argument("--segmenter", choices=("colour", "learned"), default="learned",
+                   help="segmenter of every frame: learned (the shipped network, default) or colour (HSV rules)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of text")
     p.set_defaults(func=run)

@@ -19,6 +19,13 @@ Definitions (all pooled over frames):
   the points' median.
 - ``frame_ms``: sensor frame → labelled cloud (back-projection or rectification + SGBM + cloud, then
   segmentation), wall time with one thread.
+- ``fruit_recall_by_colour``: recall over the counting fruit of each ripeness colour (red, yellow, green:
+  green fruit share the leaves' hue, so shape must tell them apart).
+- ``background_hard_fraction``: of the points on background surfaces (the next row, the floor, pipes,
+  posts: ``--domain randomised``), the share labelled FRUIT, STEM or WIRE (null without a background).
+
+``--domain randomised`` renders issue 14's greenhouse (``sim.sensor_domain``); ``--config FILE`` changes
+any row or camera field on top of it; ``--segmenter`` picks the segmenter of both paths.
 """
 from __future__ import annotations
 
@@ -32,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 CLASSES = ("fruit", "stem", "wire", "leaf")
+SEGMENTER_CHOICES = ("colour", "learned")   # perception.segmenters.SEGMENTERS, without importing the stage here
 PAD_PX = 160
 
 
@@ -49,6 +57,10 @@ class _Tally:
         self.centre_err: list[float] = []
         self.stem_err: list[float] = []
         self.ms: list[float] = []
+        self.counting_by_colour: dict[str, int] = {}
+        self.tp_by_colour: dict[str, int] = {}
+        self.background = 0        # points on background surfaces (the next row, floor, pipes, posts)
+        self.background_hard = 0   # ... of them labelled FRUIT, STEM or WIRE
 
 
 def _fruit_full_pixels(row, cam) -> dict[int, int]:
@@ -72,7 +84,8 @@ def _fruit_full_pixels(row, cam) -> dict[int, int]:
     return {f.instance: int(counts[i]) for i, f in enumerate(row.fruit)}
 
 
-def _score(tally: _Tally, row, cloud, pixel_index, true_labels, true_instances, full, origin) -> None:
+def _score(tally: _Tally, row, cloud, pixel_index, true_labels, true_instances, full, origin,
+           true_background) -> None:
     from harvest.mapping.primitive_fitting import PrimitiveFitConfig, fit_fruit, fit_stem
     from harvest.perception.types import Label
 
@@ -83,10 +96,18 @@ def _score(tally: _Tally, row, cloud, pixel_index, true_labels, true_instances, 
         a, b = pl == c, tl == c
         tally.inter[c] += int(np.count_nonzero(a & b))
         tally.union[c] += int(np.count_nonzero(a | b))
+    back = true_background.reshape(-1)[pixel_index]
+    tally.background += int(np.count_nonzero(back))
+    tally.background_hard += int(np.count_nonzero(back & ((pl == Label.FRUIT) | (pl == Label.STEM)
+                                                          | (pl == Label.WIRE))))
 
     visible = np.bincount(true_instances[true_labels == Label.FRUIT].ravel(), minlength=len(row.fruit))
     counting = {f.instance for f in row.fruit if full[f.instance] > 0 and visible[f.instance] >= 0.5 * full[f.instance]}
     tally.counting += len(counting)
+    colour_of = {f.instance: (row.fruit_colours[i].value if i < len(row.fruit_colours) else "red")
+                 for i, f in enumerate(row.fruit)}
+    for truth in counting:
+        tally.counting_by_colour[colour_of[truth]] = tally.counting_by_colour.get(colour_of[truth], 0) + 1
     pts = cloud.points.astype(np.float64)
     fit_cfg = PrimitiveFitConfig()
     matched: set[int] = set()
@@ -107,6 +128,7 @@ def _score(tally: _Tally, row, cloud, pixel_index, true_labels, true_instances, 
             continue
         matched.add(truth)
         tally.tp += 1
+        tally.tp_by_colour[colour_of[truth]] = tally.tp_by_colour.get(colour_of[truth], 0) + 1
         fitted = fit_fruit(pts[sel], 0, origin, [], fit_cfg)
         if fitted is not None:
             tally.centre_err.append(float(np.linalg.norm(fitted.centre - fruit_by_id[truth].centre)))
@@ -144,43 +166,80 @@ def _summary(t: _Tally) -> dict:
             "fruit_centre_error_m": stats(t.centre_err),
             "stem_axis_error_m": stats(t.stem_err),
             "frame_ms": stats(t.ms),
-            "fruit_counted": t.counting}
+            "fruit_counted": t.counting,
+            "fruit_recall_by_colour": {c: t.tp_by_colour.get(c, 0) / n for c, n in sorted(t.counting_by_colour.items())},
+            "background_points": t.background,
+            "background_hard_fraction": float(t.background_hard / t.background) if t.background else None}
 
 
-def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_fruit: int = 8) -> dict:
+def camera_pose(row, rng: np.random.Generator, z_range_m: tuple[float, float] = (0.8, 1.0)) -> np.ndarray:
+    """The platform camera at a random place along the row, 0.15–0.3 m into the aisle."""
+    from harvest.sim.rgbd_camera import platform_camera_pose
+
+    x = float(rng.uniform(*row.x_range))
+    return platform_camera_pose(x, y=float(rng.uniform(-0.3, -0.15)), z=float(rng.uniform(*z_range_m)))
+
+
+def render_clouds(scene, pose: np.ndarray, stamp_ns: int, rng: np.random.Generator, setup,
+                  sensors: tuple[str, ...] = ("rgbd", "stereo")) -> dict:
+    """Per sensor: (unsegmented cloud, truth Label per point) of one rendered view (RGB-D before stereo,
+    so the noise draws are the bench's)."""
+    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.stereo_cloud import StereoCloud
+    from harvest.sim.rgbd_camera import SimRgbdCamera
+    from harvest.sim.stereo_camera import SimStereoCamera
+
+    out = {}
+    if "rgbd" in sensors:
+        r = SimRgbdCamera(setup.rgbd_camera).render(scene, pose, stamp_ns, rng)
+        sc = rgbd_to_sensor_cloud(r.frame)
+        out["rgbd"] = (sc.cloud, r.true_labels.reshape(-1)[sc.pixel_index])
+    if "stereo" in sensors:
+        s = SimStereoCamera(setup.stereo_camera).render(scene, pose, stamp_ns, rng)
+        sc = StereoCloud()(s.frame)
+        out["stereo"] = (sc.cloud, s.true_labels.reshape(-1)[sc.pixel_index])
+    return out
+
+
+def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_fruit: int = 8,
+              segmenter: str | None = None, domain: str = "default", config_file: str | None = None,
+              progress=None) -> dict:
     import cv2
 
-    from harvest.sim.crop_row import PRESETS
+    from harvest.experiments.perception_setup import perception_setup
+    from harvest.perception.segmenters import DEFAULT_SEGMENTER
 
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    setup = perception_setup(preset, domain, config_file, n_fruit=n_fruit)
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)          # one core, as the speed targets say; restored for whoever runs next
     try:
-        return _bench(seed, frames, preset, n_fruit)
+        out = _bench(seed, frames, setup, segmenter or DEFAULT_SEGMENTER, progress)
     finally:
         cv2.setNumThreads(threads)
+    out["config"] = {"seed": seed, "frames": frames, "preset": preset, "fruit_per_row": n_fruit,
+                     "segmenter": segmenter or DEFAULT_SEGMENTER, "domain": domain,
+                     **({"config_file": str(config_file)} if config_file else {})}
+    return out
 
 
-def _bench(seed: int, frames: int, preset: str, n_fruit: int) -> dict:
-    from harvest.perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig
+def _bench(seed: int, frames: int, setup, segmenter_name: str, progress) -> dict:
     from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.segmenters import make_segmenter
     from harvest.perception.stereo_cloud import StereoCloud
-    from harvest.sim.crop_row import PRESETS, generate_crop_row
-    from harvest.sim.rgbd_camera import RgbdScene, SimRgbdCamera, platform_camera_pose
+    from harvest.sim.crop_row import generate_crop_row
+    from harvest.sim.rgbd_camera import RgbdScene, SimRgbdCamera
     from harvest.sim.stereo_camera import SimStereoCamera
 
-    segmenter = ColourSegmenter()
-    stereo_segmenter = ColourSegmenter(ColourSegmenterConfig.for_stereo())
+    segmenter = make_segmenter(segmenter_name)
+    stereo_segmenter = make_segmenter(segmenter_name, stereo=True)
     stereo = StereoCloud()
-    rgbd_cam, stereo_cam = SimRgbdCamera(), SimStereoCamera()
+    rgbd_cam, stereo_cam = SimRgbdCamera(setup.rgbd_camera), SimStereoCamera(setup.stereo_camera)
     tallies = {"rgbd": _Tally(), "stereo": _Tally()}
     for f in range(frames):
         rng = np.random.default_rng([seed, f])
-        row = generate_crop_row(PRESETS[preset](n_fruit=n_fruit), rng)
+        row = generate_crop_row(setup.row, rng)
         scene = RgbdScene(row)
-        x = float(rng.uniform(*row.x_range))
-        pose = platform_camera_pose(x, y=float(rng.uniform(-0.3, -0.15)), z=float(rng.uniform(0.8, 1.0)))
+        pose = camera_pose(row, rng)
         r = rgbd_cam.render(scene, pose, f, rng)
         s = stereo_cam.render(scene, pose, f, rng)
         full = _fruit_full_pixels(row, r.frame.camera)
@@ -190,17 +249,17 @@ def _bench(seed: int, frames: int, preset: str, n_fruit: int) -> dict:
         labelled = segmenter.segment(sc.cloud)
         tallies["rgbd"].ms.append(1e3 * (time.perf_counter() - t0))
         _score(tallies["rgbd"], row, labelled, sc.pixel_index, r.true_labels, r.true_instances, full,
-               pose[:3, 3])
+               pose[:3, 3], r.true_background)
 
         t0 = time.perf_counter()
         sc = stereo(s.frame)
         labelled = stereo_segmenter.segment(sc.cloud)
         tallies["stereo"].ms.append(1e3 * (time.perf_counter() - t0))
         _score(tallies["stereo"], row, labelled, sc.pixel_index, s.true_labels, s.true_instances, full,
-               pose[:3, 3])
-    out = {k: _summary(t) for k, t in tallies.items()}
-    out["config"] = {"seed": seed, "frames": frames, "preset": preset, "fruit_per_row": n_fruit}
-    return out
+               pose[:3, 3], s.true_background)
+        if progress:
+            progress(f + 1, frames)
+    return {k: _summary(t) for k, t in tallies.items()}
 
 
 def _fmt(v, scale=1.0, digits=3):
@@ -208,21 +267,35 @@ def _fmt(v, scale=1.0, digits=3):
 
 
 def run(args: argparse.Namespace) -> int:
+    from harvest.core.config_file import ConfigError
+    from harvest.perception.learned_segmenter import ModelError
+
     # One core, as the speed targets say. Only this command: set before Open3D (imported lazily in
     # run_bench) starts its OpenMP pool; OpenCV is limited by cv2.setNumThreads(1) in run_bench.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.frames < 1:
         print("harvest bench perception: --frames must be >= 1", file=sys.stderr)
         return 2
+    quiet = args.json or not sys.stderr.isatty()
+    start = time.perf_counter()
+
+    def progress(done, total):
+        if not quiet:
+            left = (time.perf_counter() - start) / done * (total - done)
+            print(f"\rframe {done}/{total}, {left:.0f} s left", end="" if done < total else "\n",
+                  file=sys.stderr, flush=True)
     try:
-        result = run_bench(args.seed, args.frames, args.preset, args.fruit)
-    except ValueError as exc:
+        result = run_bench(args.seed, args.frames, args.preset, args.fruit, args.segmenter, args.domain,
+                           args.config, progress)
+    except (ValueError, ConfigError, ModelError) as exc:
         print(f"harvest bench perception: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"perception bench: preset {args.preset}, seed {args.seed}, {args.frames} frames")
+    cfg = result["config"]
+    print(f"perception bench: preset {args.preset}, {cfg['domain']} sensor domain, {cfg['segmenter']} segmenter, "
+          f"seed {args.seed}, {args.frames} frames" + (f", what-ifs from {args.config}" if args.config else ""))
     print(f"{'':28s}{'rgbd':>10s}{'stereo':>10s}")
     rows = [(f"IoU {c}", lambda r, c=c: _fmt(r['iou'][c])) for c in CLASSES]
     rows += [("fruit recall", lambda r: _fmt(r["fruit_recall"])),
@@ -232,7 +305,8 @@ def run(args: argparse.Namespace) -> int:
              ("stem axis err median mm", lambda r: _fmt(r["stem_axis_error_m"]["median"], 1e3, 1)),
              ("stem axis err p95 mm", lambda r: _fmt(r["stem_axis_error_m"]["p95"], 1e3, 1)),
              ("frame ms median", lambda r: _fmt(r["frame_ms"]["median"], 1, 1)),
-             ("frame ms p95", lambda r: _fmt(r["frame_ms"]["p95"], 1, 1))]
+             ("frame ms p95", lambda r: _fmt(r["frame_ms"]["p95"], 1, 1)),
+             ("background as hard/fruit", lambda r: _fmt(r["background_hard_fraction"]))]
     for name, get in rows:
         print(f"{name:28s}{get(result['rgbd']):>10s}{get(result['stereo']):>10s}")
     return 0
@@ -247,5 +321,15 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="sweet_pepper",
                    help="crop-row preset: sweet_pepper, sweet_pepper_wide, tomato, cucumber")
     p.add_argument("--fruit", type=int, default=8, help="fruit per generated row (default 8)")
+    p.add_argument("--segmenter", choices=SEGMENTER_CHOICES,
+                   help="segmenter of both sensor paths: colour (HSV rules and shape fits) or learned (the "
+                        "shipped network, then the same shape fits); default learned")
+    p.add_argument("--domain", choices=("default", "randomised"), default="default",
+                   help="sensor domain: the simulator's default light, or the randomised greenhouse (exposure, "
+                        "white balance, noise, highlights, shadows, partly ripe fruit, occluding leaves, a "
+                        "background with depth returns); default: default")
+    p.add_argument("--config", metavar="FILE",
+                   help="YAML or TOML what-ifs for the row and cameras (sections row, rgbd_camera, "
+                        "stereo_camera), on top of the preset and domain")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

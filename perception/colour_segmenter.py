@@ -55,13 +55,21 @@ class ColourSegmenterConfig:
     fruit_radius_range_m: tuple[float, float] = (0.015, 0.065)
     fruit_sphere_tolerance_m: float = 0.007
     fruit_absorb_margin_m: float = 0.012   # cluster points inside sphere radius + this join the fruit
+    absorb_leaf_in_fruit: bool = True      # leaf-coloured points inside a found ball join it (green fruit cut by
+    #                                        an occluder); off when a classifier has already told them apart
     green_fruit_min_inliers: int = 150
     green_fruit_min_curvature: float = 0.06  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
     green_fruit_min_plane_rms_m: float = 0.003  # ... and in metres (a flat blade: the depth noise, ~2 mm)
     green_fruit_min_plane_to_sphere: float = 2.2  # plane-fit RMS / sphere-fit RMS: ≈1 for a flat blade
     elongated_radius_range_m: tuple[float, float] = (0.01, 0.035)   # cucumber-like fruit (assumed sizes)
     elongated_min_aspect: float = 2.5       # PCA extent ratio along / across the vertical axis
+    flat_min_extent_m: float = 0.02         # with a classifier: FRUIT clusters this wide and flatter than ...
+    flat_max_rms_m: float = 0.0025          # ... this (the RGB-D depth noise at 1 m is ~1.7 mm) are leaves
+    rod_merge_xy_m: float = 0.02            # pieces of one elongated fruit: horizontal centres this close ...
+    rod_merge_gap_m: float = 0.12           # ... and this far apart in height at most (an occluding leaf's width)
     green_fruit_max_residual_m: float = 0.004   # RMS off the sphere: a ball fits well, crossed blades not
+    green_fruit_hint_min: float = 0.05     # with a classifier's hint: share of a leaf cluster's points it must
+    #                                        think could be fruit before the cluster is searched (ASSUMPTION)
     fruit_merge_fraction: float = 0.6      # pieces whose sphere centres are within this × radius merge
     fruit_fragment_points: int = 300       # a fruit instance smaller than this is a fragment (edge, occluder) ...
     fruit_fragment_reach_m: float = 0.03   # ... and joins a larger fruit whose ball it is this close to
@@ -76,6 +84,7 @@ class ColourSegmenterConfig:
     stem_depth_slack_m: float = 0.05       # stem-coloured points this far off the axis along the view ray
     #                                        (depth error, e.g. stereo at a thin stem) still count as stem
     wire_to_stem_max_m: float = 0.03
+    max_range_m: float = 1.5    # workspace gate: see ``beyond_range``
     seed: int = 0
 
     @classmethod
@@ -132,9 +141,21 @@ class ColourSegmenter:
         return hsv[:, 0], hsv[:, 1], hsv[:, 2]
 
     def segment(self, cloud: LabelledCloud) -> LabelledCloud:
+        labels = self.classify(cloud.colours)
+        labels[beyond_range(cloud, self.config.max_range_m)] = Label.OTHER
+        return self.group(cloud, labels, green_fruit_search=True, elongated_whole=False)
+
+    def group(self, cloud: LabelledCloud, labels: np.ndarray, green_fruit_search: bool,
+              elongated_whole: bool, fruit_hint: np.ndarray | None = None) -> LabelledCloud:
+        """Steps 2–4 on per-point class labels (N uint8): stem axes, wires, fruit instances. With
+        ``green_fruit_search`` LEAF clusters are searched for round or elongated fruit (green fruit share
+        the leaves' colour; a ball or a thick vertical rod is not a blade); with ``elongated_whole`` a FRUIT
+        cluster shaped as a vertical cylinder is one fruit (a cucumber) rather than a chain of balls.
+        ``fruit_hint`` (N bool, a classifier's "could be fruit"): LEAF clusters with fewer than
+        ``green_fruit_hint_min`` of their points hinted are not searched (leaves, most of them: time)."""
         c = self.config
         rng = np.random.default_rng(c.seed)
-        labels = self.classify(cloud.colours)
+        labels = labels.copy()
         instances = np.full(len(cloud), -1, np.int32)
         pts = cloud.points.astype(np.float64)
         origin = cloud.sensor_origin
@@ -175,7 +196,8 @@ class ColourSegmenter:
         # --- fruit: spheres in warm clusters (always fruit) and in blue-green clusters (fruit if round)
         spheres: list[SphereFit] = []
         pieces: list[np.ndarray] = []   # point indices per fruit piece
-        for label, certain in ((Label.FRUIT, True), (Label.LEAF, False)):
+        passes = ((Label.FRUIT, True), (Label.LEAF, False)) if green_fruit_search else ((Label.FRUIT, True),)
+        for label, certain in passes:
             idx = np.flatnonzero(labels == label)
             if not len(idx):
                 continue
@@ -184,7 +206,17 @@ class ColourSegmenter:
                 labels[idx[ids < 0]] = Label.OTHER   # specks too small to be fruit
             for k in range(int(ids.max()) + 1 if len(ids) else 0):
                 members = idx[ids == k]
-                found = list(self._fruit_in_cluster(pts[members], origin, rng, certain))
+                if not certain and fruit_hint is not None and fruit_hint[members].mean() < c.green_fruit_hint_min:
+                    continue
+                if certain and elongated_whole and _flat_blade(pts[members], c):
+                    labels[members] = Label.LEAF    # a classifier's FRUIT that is a flat blade: a leaf
+                    continue
+                whole = _vertical_cylinder(pts[members], np.ones(len(members), bool), origin, c) \
+                    if elongated_whole and certain else None
+                if whole is not None:     # an elongated fruit (cucumber): one instance, not a chain of balls
+                    found = [(SphereFit(pts[members].mean(axis=0), 0.0, whole), whole)]
+                else:
+                    found = list(self._fruit_in_cluster(pts[members], origin, rng, certain))
                 if certain:
                     # Warm points are fruit whatever the fits say: unclaimed ones join the nearest sphere.
                     if not found:
@@ -201,7 +233,7 @@ class ColourSegmenter:
                     pieces.append(members[sel])
                     labels[members[sel]] = Label.FRUIT
         # Pieces of a green fruit cut off by an occluder: leaf-coloured points inside a found ball join it.
-        leaf_idx = np.flatnonzero(labels == Label.LEAF)
+        leaf_idx = np.flatnonzero(labels == Label.LEAF) if c.absorb_leaf_in_fruit else np.zeros(0, np.int64)
         balls = [k for k, sph in enumerate(spheres) if sph.radius > 0]
         if balls and len(leaf_idx):
             # One KD-tree query for every ball; a leaf point joins the first ball that holds it.
@@ -219,6 +251,8 @@ class ColourSegmenter:
         fruit_id = _merge_pieces(spheres, c.fruit_merge_fraction)
         fruit_id = _absorb_fragments(pts, pieces, spheres, fruit_id, c.fruit_fragment_points,
                                      c.fruit_fragment_reach_m)
+        if elongated_whole:
+            fruit_id = _merge_rod_pieces(pts, pieces, fruit_id, c)
         for piece, fid in zip(pieces, fruit_id):
             instances[piece] = fid
         return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin,
@@ -258,6 +292,20 @@ class ColourSegmenter:
             yield sph, sel
 
 
+def beyond_range(cloud: LabelledCloud, max_range_m: float) -> np.ndarray:
+    """Mask of the points farther than ``max_range_m`` from the sensor: the next row, the floor, the frame.
+
+    ASSUMPTION (issue 14): nothing the arm must see lies beyond 1.5 m of the camera. The platform camera
+    stands 0.8–0.95 m from the stem line and the crop is about ±0.15 m deep, so the row's farthest
+    returns, at the image corners, are at about 1.3 m; the next row stands 1.2 m or more behind it.
+    Such points are OTHER (mapping still fuses them as occupied space), never fruit, stem or wire.
+    """
+    if len(cloud) == 0:
+        return np.zeros(0, bool)
+    rel = cloud.points.astype(np.float64) - cloud.sensor_origin
+    return np.einsum("ij,ij->i", rel, rel) > max_range_m ** 2
+
+
 def _near_axis_laterally(points: np.ndarray, fit, origin: np.ndarray, lateral_tol: float,
                          depth_tol: float) -> np.ndarray:
     """Points within ``lateral_tol`` of the axis across the view and ``depth_tol`` along it."""
@@ -282,8 +330,9 @@ def _vertical_cylinder(points: np.ndarray, free: np.ndarray, origin: np.ndarray,
     if len(q) < c.green_fruit_min_inliers:
         return None
     centroid = q.mean(axis=0)
-    _, sv, vt = np.linalg.svd(q - centroid, full_matrices=False)
-    if abs(vt[0, 2]) < 0.9 or sv[0] < c.elongated_min_aspect * sv[1]:
+    evals, evecs = np.linalg.eigh(np.cov((q - centroid).T, bias=True))    # ascending: principal axis last
+    spread = np.sqrt(np.maximum(evals, 0.0))
+    if abs(evecs[2, 2]) < 0.9 or spread[2] < c.elongated_min_aspect * spread[1]:
         return None
     # Cross-section at mid-length only: an elongated fruit tapers towards its ends.
     z_lo, z_hi = np.percentile(q[:, 2], [2, 98])
@@ -296,7 +345,9 @@ def _vertical_cylinder(points: np.ndarray, free: np.ndarray, origin: np.ndarray,
     if not lo <= radius <= hi:
         return None
     residual = float(np.sqrt(np.mean((np.linalg.norm(xy - centre, axis=1) - radius) ** 2)))
-    plane_rms = np.sqrt(np.mean(((xy - xy.mean(axis=0)) @ np.linalg.svd(xy - xy.mean(axis=0))[2][1]) ** 2))
+    # RMS distance from the best line through the cross-section: its covariance's smaller eigenvalue
+    # (a full SVD of the N×2 points would build an N×N matrix).
+    plane_rms = float(np.sqrt(max(np.linalg.eigvalsh(np.cov(xy.T, bias=True))[0], 0.0)))
     behind = (centre - centroid[:2]) @ (centroid[:2] - origin[:2]) > 0
     if not behind or residual > c.green_fruit_max_residual_m or plane_rms < c.green_fruit_min_plane_to_sphere * residual:
         return None
@@ -353,6 +404,50 @@ def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[S
             ids[ids == ids[k]] = ids[big[j]]
     order = {v: i for i, v in enumerate(dict.fromkeys(ids.tolist()))}
     return [order[v] for v in ids.tolist()]
+
+
+def _flat_blade(points: np.ndarray, c: ColourSegmenterConfig) -> bool:
+    """A cluster wide enough to show a fruit's curvature (second principal extent ≥ ``flat_min_extent_m``)
+    that lies within the depth noise of a plane (RMS < ``flat_max_rms_m``): a leaf, not a fruit. A fruit's
+    visible cap 3 cm across on a 3.5 cm radius bulges about 3 mm; a blade not at all."""
+    if len(points) < 3:
+        return False
+    evals = np.linalg.eigvalsh(np.cov((points - points.mean(axis=0)).T, bias=True))
+    extent = np.sqrt(12.0 * max(evals[1], 0.0))        # a uniform strip's width from its spread
+    return bool(extent >= c.flat_min_extent_m and np.sqrt(max(evals[0], 0.0)) < c.flat_max_rms_m)
+
+
+def _merge_rod_pieces(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[int],
+                      c: ColourSegmenterConfig) -> list[int]:
+    """Fruit instances that are pieces of one elongated fruit cut by an occluding leaf (a cucumber seen
+    in two or three parts) become one: both thin (horizontal half-width within the elongated radius
+    range), on one vertical axis (horizontal centres within ``rod_merge_xy_m``), less than
+    ``rod_merge_gap_m`` apart in height, and together elongated (height ≥ ``elongated_min_aspect`` ×
+    width). Two round fruit hanging one above the other are too wide to pass."""
+    ids = np.asarray(fruit_id, np.int64)
+    if len(ids) < 2:
+        return fruit_id
+    n = int(ids.max()) + 1
+    members = [np.concatenate([pieces[k] for k in np.flatnonzero(ids == f)]) for f in range(n)]
+    xy = np.array([pts[m, :2].mean(axis=0) for m in members])
+    half = np.array([np.percentile(np.linalg.norm(pts[m, :2] - xy[f], axis=1), 90) for f, m in enumerate(members)])
+    z = np.array([(pts[m, 2].min(), pts[m, 2].max()) for m in members])
+    thin = half <= c.elongated_radius_range_m[1]
+    same = np.zeros((n, n), bool)
+    for a in range(n):
+        for b in range(a + 1, n):
+            if not (thin[a] and thin[b]) or np.linalg.norm(xy[a] - xy[b]) > c.rod_merge_xy_m:
+                continue
+            gap = max(z[a, 0], z[b, 0]) - min(z[a, 1], z[b, 1])
+            height = max(z[a, 1], z[b, 1]) - min(z[a, 0], z[b, 0])
+            if gap <= c.rod_merge_gap_m and height >= c.elongated_min_aspect * 2.0 * max(half[a], half[b]):
+                same[a, b] = same[b, a] = True
+    if not same.any():
+        return fruit_id
+    _, group = connected_components(csr_matrix(same), directed=False)
+    merged = group[ids]
+    order = {v: i for i, v in enumerate(dict.fromkeys(merged.tolist()))}
+    return [order[v] for v in merged.tolist()]
 
 
 def _elongation(points: np.ndarray) -> float:

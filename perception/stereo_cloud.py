@@ -23,8 +23,11 @@ log = logging.getLogger(__name__)
 class StereoCloudConfig:
     """SGBM parameters (OpenCV units: pixels; disparities) and the metric range kept."""
 
-    min_disparity: int = 16        # z ≤ fx·b/16 ≈ 1.7 m at fx 460 px, b 60 mm: the row, not beyond
-    num_disparities: int = 48      # multiple of 16; z ≥ fx·b/64 ≈ 0.43 m. Cost grows linearly with it
+    # Disparities 0–63: z ≥ fx·b/64 ≈ 0.43 m at fx 460 px, b 60 mm, and everything beyond, so that the
+    # background (the next row, the floor, 1.5–4 m) matches at its own disparity; with a search window
+    # that starts at 16 px (z ≤ 1.7 m, as before issue 14) SGBM forced it onto the crop's depth.
+    min_disparity: int = 0
+    num_disparities: int = 64      # multiple of 16. Cost grows linearly with it
     block_size: int = 5
     uniqueness_ratio: int = 10
     speckle_window_size: int = 100  # px: disparity blobs smaller than this are removed
