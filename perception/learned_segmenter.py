@@ -65,8 +65,9 @@ class LearnedSegmenterConfig:
     threads: int = 1                     # onnxruntime intra-op threads: one core, as the frame targets say
     smoothing: float = 0.5               # weight of the fine voxel's mean score against the point's own
     fruit_hint_score: float = 0.1        # a leaf point this likely fruit hints a green fruit worth a shape search
-    min_fruit_points: int = 100          # a FRUIT cluster smaller than this is a speck (ASSUMPTION: a fruit
-    #                                      half visible at 1 m covers ≥ 250 px in either sensor)
+    min_fruit_points: int = 150          # a FRUIT cluster smaller than this is a speck. ASSUMPTION: the smallest
+    #                                      fruit (a 5 cm tomato) half visible at 1.05 m (a back fruit) covers
+    #                                      π·2.5²/2 cm² over (1.05 m / 460 px)² ≈ 190 px, one point each
 
     @classmethod
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
