@@ -131,3 +131,12 @@ def test_train_segmenter_writes_a_loadable_model_and_the_same_seed_gives_the_sam
     assert len(seg.segment(cloud)) == len(cloud)
     assert main(["train", "segmenter", "--frames", "0"]) == 2
     assert "--frames must be >= 1" in capsys.readouterr().err
+
+
+def test_sessions_recorded_before_the_choice_replay_with_the_colour_rules():
+    from harvest.app.stage_replay import CONFIG_METADATA_NAME, session_pipeline_config
+
+    old = {CONFIG_METADATA_NAME: {"pipeline": json.dumps({"robot": "r1"})}}
+    assert session_pipeline_config(old)[0].segmenter == "colour"
+    new = {CONFIG_METADATA_NAME: {"pipeline": json.dumps({"robot": "r1", "segmenter": "learned"})}}
+    assert session_pipeline_config(new)[0].segmenter == "learned"
