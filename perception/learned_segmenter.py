@@ -86,6 +86,7 @@ class LearnedSegmenter:
         self.classes = np.asarray(self.card["classes"], np.uint8)
         self._session = _session(path, config.threads)
         self._input = self._session.get_inputs()[0].name
+        self._scores = [self._session.get_outputs()[-1].name]    # the class scores only: the label is argmax
         self._grouping = ColourSegmenter(config.grouping)
 
     def classify(self, cloud: LabelledCloud) -> np.ndarray:
@@ -104,7 +105,7 @@ class LearnedSegmenter:
             return labels, hint
         pts = cloud.points[near]
         x, voxel = point_features_and_voxels(pts, cloud.colours[near], cloud.sensor_origin, self.features, c.stereo)
-        scores = np.asarray(self._session.run(None, {self._input: x})[-1], np.float64)
+        scores = np.asarray(self._session.run(self._scores, {self._input: x})[0], np.float64)
         if c.smoothing > 0:
             counts = np.bincount(voxel).astype(np.float64)
             mean = np.stack([np.bincount(voxel, weights=scores[:, j]) for j in range(scores.shape[1])], 1)
