@@ -6,6 +6,9 @@ A file names only what it changes, on top of the preset and domain, e.g.::
     row:           {leaves_per_stem: 8, background: {post_spacing_range_m: [2.0, 2.5]}}
     rgbd_camera:   {light_gain_range: [0.3, 0.5], colour_noise_sigma_max: 12.0}
     stereo_camera: {baseline_m: 0.1}
+
+A nested table (``background:``, ``clutter:``) is built from that table's own defaults and replaces the
+preset's whole nested config (the randomised domain's background is ``BackgroundConfig()`` anyway).
 """
 from __future__ import annotations
 
