@@ -192,6 +192,7 @@ def _register(modules: tuple[str, ...], subparsers) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from harvest.bridge.zenoh_config import add_zenoh_arguments
+    from harvest.perception.segmenters import SEGMENTERS
 
     parser = argparse.ArgumentParser(
         prog="harvest",
@@ -209,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fruit", type=int, help="number of fruit in the row to harvest (default 3)")
     p.add_argument("--record", metavar="PATH", help="MCAP file to write (default sessions/demo-<time>-seed<S>.mcap)")
     p.add_argument("--no-record", action="store_true", help="record nothing (what recording costs: harvest bench recording)")
-    p.add_argument("--segmenter", choices=("colour", "learned"),
+    p.add_argument("--segmenter", choices=SEGMENTERS,
                    help="perception's segmenter: learned (the shipped network, the default) or colour (HSV rules "
                         "and shape fits)")
     p.add_argument("--controllers", choices=("thread", "process"),

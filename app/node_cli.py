@@ -179,6 +179,7 @@ def cmd_node(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     from harvest.bridge.zenoh_config import add_zenoh_arguments
+    from harvest.perception.segmenters import DEFAULT_SEGMENTER, SEGMENTERS
 
     p = subparsers.add_parser(
         "node", help="one stage as its own process: camera, perception, mapping, planner, arm, rail",
@@ -203,7 +204,7 @@ def register(subparsers) -> None:
                    help="realsense: a fixed rail position (m) for the camera pose, when no rail node runs "
                         "(default: follow the rail state)")
     g = p.add_argument_group("perception")
-    g.add_argument("--segmenter", choices=("colour", "learned"), default="learned",
+    g.add_argument("--segmenter", choices=SEGMENTERS, default=DEFAULT_SEGMENTER,
                    help="learned: the shipped network, then shape fits (default); colour: HSV rules and shape fits")
     g = p.add_argument_group("camera and planner")
     g.add_argument("--seed", type=int, help="camera: seed of the simulated row (default 0); planner: seed of the "

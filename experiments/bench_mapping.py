@@ -100,14 +100,16 @@ def _full_frame(frame):
 
 
 def run_bench(seed: int = 101, views: int = 5, n_fruit: int = 6, progress=lambda line: None,
-              segmenter: str = "learned") -> dict:
+              segmenter: str | None = None) -> dict:
     """Scan, fuse and score one seeded demo row (see the module docstring)."""
     import cv2
+
+    from harvest.perception.segmenters import DEFAULT_SEGMENTER
 
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return _bench(seed, views, n_fruit, progress, segmenter)
+        return _bench(seed, views, n_fruit, progress, segmenter or DEFAULT_SEGMENTER)
     finally:
         cv2.setNumThreads(threads)
 
@@ -220,6 +222,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    from harvest.perception.segmenters import DEFAULT_SEGMENTER, SEGMENTERS
+
     p = subparsers.add_parser(
         "mapping", help="OctoMap fusion speed and map accuracy on a scanned demo row",
         description="Scan a seeded demo row along the rail (each fruit in about --views frames), fuse every "
@@ -231,7 +235,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=101, help="seed of the demo row and the camera noise (default 101)")
     p.add_argument("--views", type=int, default=5, help="frames each fruit is seen in, about (default 5)")
     p.add_argument("--fruit", type=int, default=6, help="fruit in the row (default 6)")
-    p.add_argument("--segmenter", choices=("colour", "learned"), default="learned",
+    p.add_argument("--segmenter", choices=SEGMENTERS, default=DEFAULT_SEGMENTER,
                    help="segmenter of every frame: learned (the shipped network, default) or colour (HSV rules)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of text")
     p.set_defaults(func=run)

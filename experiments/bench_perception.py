@@ -39,7 +39,6 @@ from dataclasses import dataclass
 import numpy as np
 
 CLASSES = ("fruit", "stem", "wire", "leaf")
-SEGMENTER_CHOICES = ("colour", "learned")   # perception.segmenters.SEGMENTERS, without importing the stage here
 PAD_PX = 160
 
 
@@ -313,6 +312,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    from harvest.perception.segmenters import SEGMENTERS
+
     p = subparsers.add_parser("perception", help="RGB-D and stereo perception against ground truth",
                               description="Segmentation IoU, fruit recall/precision, fruit-centre and stem-axis "
                                           "errors and frame time of both sensor paths on fresh seeded rows.")
@@ -321,7 +322,7 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="sweet_pepper",
                    help="crop-row preset: sweet_pepper, sweet_pepper_wide, tomato, cucumber")
     p.add_argument("--fruit", type=int, default=8, help="fruit per generated row (default 8)")
-    p.add_argument("--segmenter", choices=SEGMENTER_CHOICES,
+    p.add_argument("--segmenter", choices=SEGMENTERS,
                    help="segmenter of both sensor paths: colour (HSV rules and shape fits) or learned (the "
                         "shipped network, then the same shape fits); default learned")
     p.add_argument("--domain", choices=("default", "randomised"), default="default",
