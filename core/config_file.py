@@ -39,6 +39,15 @@ def save_config_file(config: Any, path: str | Path) -> None:
 
 def load_config_file(cls: type[T], path: str | Path) -> T:
     """Read ``path`` (.yaml/.yml/.toml) into ``cls`` with defaults for everything it does not set."""
+    data = read_config_data(path)
+    try:
+        return build_config(cls, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def read_config_data(path: str | Path) -> Any:
+    """The parsed contents of ``path`` (.yaml/.yml/.toml), not yet checked against a config class."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such config file")
@@ -52,10 +61,7 @@ def load_config_file(cls: type[T], path: str | Path) -> T:
             raise ConfigError(f"{path}: unknown config format '{path.suffix}' (use .yaml, .yml or .toml)")
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: not valid {path.suffix[1:].upper()}: {exc}") from None
-    try:
-        return build_config(cls, data)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    return data
 
 
 def build_config(cls: type[T], data: Any, where: str = "") -> T:

@@ -56,18 +56,13 @@ def perception_setup(preset: str, domain: str = "default", config_file: str | Pa
 
 def apply_overrides(setup: PerceptionSetup, config_file: str | Path) -> PerceptionSetup:
     """``setup`` with the fields the file sets (and only those) replaced."""
-    import yaml
+    from harvest.core.config_file import ConfigError, build_config, read_config_data
 
-    from harvest.core.config_file import load_config_file
-
-    built = load_config_file(PerceptionSetup, config_file)     # validates every key and type
-    path = Path(config_file)
-    if path.suffix == ".toml":
-        import tomllib
-
-        data = tomllib.loads(path.read_text())
-    else:
-        data = yaml.safe_load(path.read_text()) or {}
+    data = read_config_data(config_file)
+    try:
+        built = build_config(PerceptionSetup, data)     # validates every key and type
+    except ConfigError as exc:
+        raise ConfigError(f"{config_file}: {exc}") from None
     changes = {}
     for section in (f.name for f in dataclasses.fields(PerceptionSetup)):
         given = data.get(section) or {}
