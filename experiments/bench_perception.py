@@ -179,24 +179,39 @@ def camera_pose(row, rng: np.random.Generator, z_range_m: tuple[float, float] = 
     return platform_camera_pose(x, y=float(rng.uniform(-0.3, -0.15)), z=float(rng.uniform(*z_range_m)))
 
 
-def render_clouds(scene, pose: np.ndarray, stamp_ns: int, rng: np.random.Generator, setup,
-                  sensors: tuple[str, ...] = ("rgbd", "stereo")) -> dict:
-    """Per sensor: (unsegmented cloud, truth Label per point) of one rendered view (RGB-D before stereo,
-    so the noise draws are the bench's)."""
-    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
-    from harvest.perception.stereo_cloud import StereoCloud
-    from harvest.sim.rgbd_camera import SimRgbdCamera
+@dataclass(frozen=True)
+class RenderedFrame:
+    """One bench or training frame: a fresh row, the platform camera's pose, and both sensors' renders."""
+
+    row: object
+    pose: np.ndarray
+    rgbd: object      # sim.rgbd_camera.RgbdRender
+    stereo: object    # sim.stereo_camera.StereoRender
+
+
+def render_frame(row_config, setup, rng: np.random.Generator, stamp_ns: int) -> RenderedFrame:
+    """Generate a row, place the camera and render RGB-D, then stereo, in that order of random draws."""
+    from harvest.sim.crop_row import generate_crop_row
+    from harvest.sim.rgbd_camera import RgbdScene, SimRgbdCamera
     from harvest.sim.stereo_camera import SimStereoCamera
 
+    row = generate_crop_row(row_config, rng)
+    scene = RgbdScene(row)
+    pose = camera_pose(row, rng)
+    rgbd = SimRgbdCamera(setup.rgbd_camera).render(scene, pose, stamp_ns, rng)
+    stereo = SimStereoCamera(setup.stereo_camera).render(scene, pose, stamp_ns, rng)
+    return RenderedFrame(row, pose, rgbd, stereo)
+
+
+def sensor_clouds(frame: RenderedFrame) -> dict:
+    """Per sensor: (unsegmented cloud, truth Label per point) of a rendered frame."""
+    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.stereo_cloud import StereoCloud
+
     out = {}
-    if "rgbd" in sensors:
-        r = SimRgbdCamera(setup.rgbd_camera).render(scene, pose, stamp_ns, rng)
-        sc = rgbd_to_sensor_cloud(r.frame)
-        out["rgbd"] = (sc.cloud, r.true_labels.reshape(-1)[sc.pixel_index])
-    if "stereo" in sensors:
-        s = SimStereoCamera(setup.stereo_camera).render(scene, pose, stamp_ns, rng)
-        sc = StereoCloud()(s.frame)
-        out["stereo"] = (sc.cloud, s.true_labels.reshape(-1)[sc.pixel_index])
+    for name, render, build in (("rgbd", frame.rgbd, rgbd_to_sensor_cloud), ("stereo", frame.stereo, StereoCloud())):
+        sc = build(render.frame)
+        out[name] = (sc.cloud, render.true_labels.reshape(-1)[sc.pixel_index])
     return out
 
 
@@ -225,22 +240,14 @@ def _bench(seed: int, frames: int, setup, segmenter_name: str, progress) -> dict
     from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
     from harvest.perception.segmenters import make_segmenter
     from harvest.perception.stereo_cloud import StereoCloud
-    from harvest.sim.crop_row import generate_crop_row
-    from harvest.sim.rgbd_camera import RgbdScene, SimRgbdCamera
-    from harvest.sim.stereo_camera import SimStereoCamera
 
     segmenter = make_segmenter(segmenter_name)
     stereo_segmenter = make_segmenter(segmenter_name, stereo=True)
     stereo = StereoCloud()
-    rgbd_cam, stereo_cam = SimRgbdCamera(setup.rgbd_camera), SimStereoCamera(setup.stereo_camera)
     tallies = {"rgbd": _Tally(), "stereo": _Tally()}
     for f in range(frames):
-        rng = np.random.default_rng([seed, f])
-        row = generate_crop_row(setup.row, rng)
-        scene = RgbdScene(row)
-        pose = camera_pose(row, rng)
-        r = rgbd_cam.render(scene, pose, f, rng)
-        s = stereo_cam.render(scene, pose, f, rng)
+        rendered = render_frame(setup.row, setup, np.random.default_rng([seed, f]), f)
+        row, pose, r, s = rendered.row, rendered.pose, rendered.rgbd, rendered.stereo
         full = _fruit_full_pixels(row, r.frame.camera)
 
         t0 = time.perf_counter()
@@ -267,6 +274,7 @@ def _fmt(v, scale=1.0, digits=3):
 
 def run(args: argparse.Namespace) -> int:
     from harvest.core.config_file import ConfigError
+    from harvest.experiments.progress import eta_progress
     from harvest.perception.learned_segmenter import ModelError
 
     # One core, as the speed targets say. Only this command: set before Open3D (imported lazily in
@@ -275,17 +283,9 @@ def run(args: argparse.Namespace) -> int:
     if args.frames < 1:
         print("harvest bench perception: --frames must be >= 1", file=sys.stderr)
         return 2
-    quiet = args.json or not sys.stderr.isatty()
-    start = time.perf_counter()
-
-    def progress(done, total):
-        if not quiet:
-            left = (time.perf_counter() - start) / done * (total - done)
-            print(f"\rframe {done}/{total}, {left:.0f} s left", end="" if done < total else "\n",
-                  file=sys.stderr, flush=True)
     try:
         result = run_bench(args.seed, args.frames, args.preset, args.fruit, args.segmenter, args.domain,
-                           args.config, progress)
+                           args.config, eta_progress("frame", args.json))
     except (ValueError, ConfigError, ModelError) as exc:
         print(f"harvest bench perception: {exc}", file=sys.stderr)
         return 2

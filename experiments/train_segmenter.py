@@ -51,14 +51,12 @@ class TrainConfig:
 
 def _frames(cfg: TrainConfig, progress=None):
     """Yield (features (M, F), labels (M,)) per cloud of every training frame."""
-    from harvest.experiments.bench_perception import camera_pose, render_clouds
+    from harvest.experiments.bench_perception import render_frame, sensor_clouds
     from harvest.experiments.perception_setup import perception_setup
     from harvest.perception.colour_segmenter import ColourSegmenterConfig, beyond_range
     from harvest.perception.point_features import PointFeatureConfig, point_features
     from harvest.perception.types import Label
     from harvest.sim.clutter import ClutterConfig
-    from harvest.sim.crop_row import generate_crop_row
-    from harvest.sim.rgbd_camera import RgbdScene
 
     total = len(TRAIN_PRESETS) * cfg.frames_per_preset
     done = 0
@@ -67,10 +65,10 @@ def _frames(cfg: TrainConfig, progress=None):
         for k in range(cfg.frames_per_preset):
             rng = np.random.default_rng([cfg.seed, p, k])
             # Every other frame with issue 11's clutter, so that boxes and stray wires are seen as OTHER.
-            row = generate_crop_row(replace(setup.row, clutter=ClutterConfig()) if k % 2 else setup.row, rng)
-            scene = RgbdScene(row)
-            pose = camera_pose(row, rng)
-            for sensor, (cloud, truth) in render_clouds(scene, pose, k, rng, setup, cfg.sensors).items():
+            row_config = replace(setup.row, clutter=ClutterConfig()) if k % 2 else setup.row
+            clouds = sensor_clouds(render_frame(row_config, setup, rng, k))
+            for sensor in cfg.sensors:
+                cloud, truth = clouds[sensor]
                 near = ~beyond_range(cloud, ColourSegmenterConfig().max_range_m)
                 if sensor == "stereo":
                     # Background pixels that stereo matched to the crop's depth (the halo block matching
@@ -147,6 +145,7 @@ def train(cfg: TrainConfig, out: Path, progress=None) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from harvest.experiments.progress import eta_progress
     from harvest.perception.learned_segmenter import DEFAULT_MODEL
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -157,23 +156,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"harvest train segmenter: --{name.split('_')[0]} must be >= 1", file=sys.stderr)
             return 2
     out = Path(args.out) if args.out else DEFAULT_MODEL
-    quiet = args.json or not sys.stderr.isatty()
-    start = time.perf_counter()
-
-    def progress(done, total):
-        if quiet:
-            return
-        left = (time.perf_counter() - start) / done * (total - done)
-        print(f"\rrendering {done}/{total} frames, {left:.0f} s left (then fitting)", end="", file=sys.stderr,
-              flush=True)
     try:
-        card = train(cfg, out, progress)
+        card = train(cfg, out, eta_progress("rendering frame", args.json, " (then fitting)"))
     except ImportError as exc:
         print(f"harvest train segmenter: {exc.name} is not installed: pip install 'harvest-stack[train]'",
               file=sys.stderr)
         return 2
-    if not quiet:
-        print(file=sys.stderr)
     if args.json:
         print(json.dumps(card))
     else:

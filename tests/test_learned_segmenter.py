@@ -24,15 +24,11 @@ from harvest.perception.types import Label, LabelledCloud
 
 
 def _render(preset="sweet_pepper", seed=777, domain="randomised"):
-    from harvest.experiments.bench_perception import camera_pose, render_clouds
+    from harvest.experiments.bench_perception import render_frame, sensor_clouds
     from harvest.experiments.perception_setup import perception_setup
-    from harvest.sim.crop_row import generate_crop_row
-    from harvest.sim.rgbd_camera import RgbdScene
 
     setup = perception_setup(preset, domain, n_fruit=6)
-    rng = np.random.default_rng([seed, 0])
-    row = generate_crop_row(setup.row, rng)
-    return render_clouds(RgbdScene(row), camera_pose(row, rng), 1, rng, setup)
+    return sensor_clouds(render_frame(setup.row, setup, np.random.default_rng([seed, 0]), 1))
 
 
 def test_the_shipped_model_is_small_versioned_and_matches_the_features_this_code_computes():
