@@ -57,6 +57,9 @@ class ColourSegmenterConfig:
     fruit_absorb_margin_m: float = 0.012   # cluster points inside sphere radius + this join the fruit
     absorb_leaf_in_fruit: bool = True      # leaf-coloured points inside a found ball join it (green fruit cut by
     #                                        an occluder); off when a classifier has already told them apart
+    green_fruit_search: bool = True        # LEAF clusters are searched for balls and rods (green fruit)
+    fruit_shape_checks: bool = False       # FRUIT clusters from a classifier: a rod is one fruit (a cucumber), rod
+    #                                        pieces cut by a leaf join, a flat blade is a leaf
     green_fruit_min_inliers: int = 150
     green_fruit_min_curvature: float = 0.06  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
     green_fruit_min_plane_rms_m: float = 0.003  # ... and in metres (a flat blade: the depth noise, ~2 mm)
@@ -143,14 +146,12 @@ class ColourSegmenter:
     def segment(self, cloud: LabelledCloud) -> LabelledCloud:
         labels = self.classify(cloud.colours)
         labels[beyond_range(cloud, self.config.max_range_m)] = Label.OTHER
-        return self.group(cloud, labels, green_fruit_search=True, elongated_whole=False)
+        return self.group(cloud, labels)
 
-    def group(self, cloud: LabelledCloud, labels: np.ndarray, green_fruit_search: bool,
-              elongated_whole: bool, fruit_hint: np.ndarray | None = None) -> LabelledCloud:
-        """Steps 2–4 on per-point class labels (N uint8): stem axes, wires, fruit instances. With
-        ``green_fruit_search`` LEAF clusters are searched for round or elongated fruit (green fruit share
-        the leaves' colour; a ball or a thick vertical rod is not a blade); with ``elongated_whole`` a FRUIT
-        cluster shaped as a vertical cylinder is one fruit (a cucumber) rather than a chain of balls.
+    def group(self, cloud: LabelledCloud, labels: np.ndarray, fruit_hint: np.ndarray | None = None) -> LabelledCloud:
+        """Steps 2–4 on per-point class labels (N uint8): stem axes, wires, fruit instances; what else is done
+        to fruit clusters is the config's (``green_fruit_search``: green fruit share the leaves' colour, but
+        a ball or a thick vertical rod is not a blade; ``fruit_shape_checks``; ``absorb_leaf_in_fruit``).
         ``fruit_hint`` (N bool, a classifier's "could be fruit"): LEAF clusters with fewer than
         ``green_fruit_hint_min`` of their points hinted are not searched (leaves, most of them: time)."""
         c = self.config
@@ -196,7 +197,7 @@ class ColourSegmenter:
         # --- fruit: spheres in warm clusters (always fruit) and in blue-green clusters (fruit if round)
         spheres: list[SphereFit] = []
         pieces: list[np.ndarray] = []   # point indices per fruit piece
-        passes = ((Label.FRUIT, True), (Label.LEAF, False)) if green_fruit_search else ((Label.FRUIT, True),)
+        passes = ((Label.FRUIT, True), (Label.LEAF, False)) if c.green_fruit_search else ((Label.FRUIT, True),)
         for label, certain in passes:
             idx = np.flatnonzero(labels == label)
             if not len(idx):
@@ -208,11 +209,11 @@ class ColourSegmenter:
                 members = idx[ids == k]
                 if not certain and fruit_hint is not None and fruit_hint[members].mean() < c.green_fruit_hint_min:
                     continue
-                if certain and elongated_whole and _flat_blade(pts[members], c):
+                if certain and c.fruit_shape_checks and _flat_blade(pts[members], c):
                     labels[members] = Label.LEAF    # a classifier's FRUIT that is a flat blade: a leaf
                     continue
                 whole = _vertical_cylinder(pts[members], np.ones(len(members), bool), origin, c) \
-                    if elongated_whole and certain else None
+                    if c.fruit_shape_checks and certain else None
                 if whole is not None:     # an elongated fruit (cucumber): one instance, not a chain of balls
                     found = [(SphereFit(pts[members].mean(axis=0), 0.0, whole), whole)]
                 else:
@@ -251,7 +252,7 @@ class ColourSegmenter:
         fruit_id = _merge_pieces(spheres, c.fruit_merge_fraction)
         fruit_id = _absorb_fragments(pts, pieces, spheres, fruit_id, c.fruit_fragment_points,
                                      c.fruit_fragment_reach_m)
-        if elongated_whole:
+        if c.fruit_shape_checks:
             fruit_id = _merge_rod_pieces(pts, pieces, fruit_id, c)
         for piece, fid in zip(pieces, fruit_id):
             instances[piece] = fid

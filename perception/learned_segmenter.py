@@ -40,8 +40,8 @@ MODEL_FORMAT_MAJOR = 1
 
 
 #: The colour segmenter's geometric steps as the learned one uses them: the network has already told leaves
-#: from fruit, so leaf points inside a fruit's ball stay leaves.
-LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False}
+#: from fruit, so leaf points inside a fruit's ball stay leaves; its FRUIT clusters get the shape checks.
+LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks": True}
 LEARNED_GROUPING = ColourSegmenterConfig(**LEARNED_GROUPING_CHANGES)
 
 
@@ -59,8 +59,6 @@ class LearnedSegmenterConfig:
 
     model_path: str = ""                 # "" = the shipped model
     stereo: bool = False                 # the clouds come from the stereo path (a feature column says so)
-    green_fruit_search: bool = True      # search hinted LEAF clusters for a ball or a rod (see the module doc);
-    #                                      off for stereo, whose noisy leaves pass for balls more often than not
     grouping: ColourSegmenterConfig = field(default_factory=lambda: LEARNED_GROUPING)
     threads: int = 1                     # onnxruntime intra-op threads: one core, as the frame targets say
     smoothing: float = 0.5               # weight of the fine voxel's mean score against the point's own
@@ -71,8 +69,9 @@ class LearnedSegmenterConfig:
 
     @classmethod
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
-        return cls(grouping=replace(ColourSegmenterConfig.for_stereo(), **LEARNED_GROUPING_CHANGES), stereo=True,
-                   green_fruit_search=False, **overrides)
+        # No green-fruit search on stereo: its noisy leaves pass for balls more often than not.
+        return cls(grouping=replace(ColourSegmenterConfig.for_stereo(), **LEARNED_GROUPING_CHANGES,
+                                    green_fruit_search=False), stereo=True, **overrides)
 
 
 class LearnedSegmenter:
@@ -125,8 +124,7 @@ class LearnedSegmenter:
 
     def segment(self, cloud: LabelledCloud) -> LabelledCloud:
         labels, hint = self._classify(cloud)
-        return self._grouping.group(cloud, labels, green_fruit_search=self.config.green_fruit_search,
-                                    elongated_whole=True, fruit_hint=hint)
+        return self._grouping.group(cloud, labels, fruit_hint=hint)
 
 
 def load_card(model_path: Path) -> dict:
