@@ -63,7 +63,10 @@ def _motion_times(seed: int, fruit: int) -> dict:
             "after": round(float(np.median(after)), 3) if after else None, "fruit": len(before)}
 
 
-def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, progress=lambda s: None) -> dict:
+def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, progress=lambda s: None,
+              steps=None) -> dict:
+    """Every measurement of the module docstring; ``progress(line)`` names each phase, ``steps(done, total)``
+    counts the goals, e-stops and commander kills done."""
     from harvest.app.demo import controllers_in_process
     from harvest.bridge import keys
     from harvest.bridge.bus import Bus
@@ -127,6 +130,13 @@ def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, p
                     return
                 time.sleep(0.005)
 
+        counted = [0]
+
+        def step() -> None:
+            counted[0] += 1
+            if steps is not None:
+                steps(counted[0], goals + 2 * stops)
+
         progress(f"goal acceptance, {goals} goals")
         for i in range(goals):
             here = arm.wait_for_state(5).position
@@ -137,6 +147,7 @@ def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, p
             if reply.status is ControllerStatus.ACCEPTED:
                 arm.cancel(goal.goal_id)
                 arm.wait(goal, 30.0)
+            step()
         home_arm()
 
         progress(f"e-stop to standstill, {stops} stops")
@@ -152,6 +163,7 @@ def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, p
             while "arm" not in health or health["arm"].estop:
                 time.sleep(0.02)
             home_arm()
+            step()
 
         progress(f"commander killed mid-goal, {stops} times")
         commander.close()
@@ -171,6 +183,7 @@ def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, p
             home_arm()
             commander.close()
             lease_free()
+            step()
         overruns = sum(h.overruns for h in health.values())
         cycles = sum(h.cycles for h in health.values())
     bound = stop_bound(timed(home, away), arm_model.acceleration_limit)
@@ -186,8 +199,11 @@ def run_bench(goals: int = 50, stops: int = 5, seed: int = 0, fruit: int = 10, p
 
 
 def run(args) -> int:
-    say = (lambda s: None) if args.json else (lambda s: print(f"bench control: {s}", file=sys.stderr, flush=True))
-    out = run_bench(args.goals, args.stops, args.seed, args.fruit, say)
+    from harvest.experiments.progress import eta_progress, narrate
+
+    say = narrate("bench control: ", args.json)
+    out = run_bench(args.goals, args.stops, args.seed, args.fruit, say,
+                    eta_progress("goals, e-stops and commander kills", args.json))
     if args.json:
         print(json.dumps(out))
         return 0

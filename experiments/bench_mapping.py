@@ -100,8 +100,9 @@ def _full_frame(frame):
 
 
 def run_bench(seed: int = 101, views: int = 5, n_fruit: int = 6, progress=lambda line: None,
-              segmenter: str | None = None) -> dict:
-    """Scan, fuse and score one seeded demo row (see the module docstring)."""
+              segmenter: str | None = None, frames_done=None) -> dict:
+    """Scan, fuse and score one seeded demo row (see the module docstring); ``progress(line)`` narrates, and
+    ``frames_done(done, total)``, when given, counts the fused frames instead of a line per frame."""
     import cv2
 
     from harvest.perception.segmenters import DEFAULT_SEGMENTER
@@ -109,12 +110,12 @@ def run_bench(seed: int = 101, views: int = 5, n_fruit: int = 6, progress=lambda
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return _bench(seed, views, n_fruit, progress, segmenter or DEFAULT_SEGMENTER)
+        return _bench(seed, views, n_fruit, progress, segmenter or DEFAULT_SEGMENTER, frames_done)
     finally:
         cv2.setNumThreads(threads)
 
 
-def _bench(seed: int, views: int, n_fruit: int, progress, segmenter_name: str) -> dict:
+def _bench(seed: int, views: int, n_fruit: int, progress, segmenter_name: str, frames_done=None) -> dict:
     from dataclasses import replace
 
     from harvest.app.demo import demo_world
@@ -151,7 +152,10 @@ def _bench(seed: int, views: int, n_fruit: int, progress, segmenter_name: str) -
         builder.insert(cloud)
         ms.append(1e3 * (time.perf_counter() - t0))
         points.append(len(cloud))
-        progress(f"frame {i + 1}/{len(frames)} at x = {x:+.3f} m: {len(cloud)} points fused in {ms[-1]:.1f} ms")
+        if frames_done is not None:
+            frames_done(i + 1, len(frames))
+        else:
+            progress(f"frame {i + 1}/{len(frames)} at x = {x:+.3f} m: {len(cloud)} points fused in {ms[-1]:.1f} ms")
     t0 = time.perf_counter()
     omap = builder.build(0)
     build_ms = 1e3 * (time.perf_counter() - t0)
@@ -212,7 +216,11 @@ def run(args: argparse.Namespace) -> int:
     if args.fruit < 1:
         print("harvest bench mapping: --fruit must be >= 1", file=sys.stderr)
         return 2
-    result = run_bench(args.seed, args.views, args.fruit, lambda line: print(line, file=sys.stderr), args.segmenter)
+    from harvest.experiments.progress import eta_progress, narrate
+
+    say = narrate("", args.json)
+    bar = eta_progress("frames fused", args.json) if sys.stderr.isatty() else None
+    result = run_bench(args.seed, args.views, args.fruit, say, args.segmenter, bar)
     if args.json:
         print(json.dumps(result))
         return 0

@@ -253,6 +253,9 @@ def _run_scene(scene: str, config: BenchConfig, progress) -> dict:
         out["ablation"] = ({"error": ablation_error} if ablation_call is None else
                            _ablation(records["region_guided"], ablation, np.asarray(clusters), config))
     out["targets"] = _targets(out, config.targets)
+    # Each planner's own successes and every planning's time, for the distributions (``--plot``).
+    out["distributions"] = {n: {"tcp_path_m": [round(r["tcp"], 4) for r in rs if r["ok"]],
+                                "time_s": [round(r["time_s"], 4) for r in rs]} for n, rs in records.items()}
     return out
 
 
@@ -470,10 +473,40 @@ def _print_scene(name: str, s: dict) -> None:
         print(f"  {key:34s} {verdict:15s} {json.dumps(shown)}")
 
 
+def plot(out: dict, directory) -> list:
+    """Per scene: each planner's success (bars) and the distributions of its tool-path lengths (own
+    successes) and planning times (every planning), as box plots."""
+    from harvest.experiments.plotting import new_figure, save_figure
+
+    paths = []
+    for scene, s in out["scenes"].items():
+        names = list(s["planners"])
+        fig, (a, b, c) = new_figure(12.0, 3.8, ncols=3)
+        a.bar(names, [s["planners"][n]["success_rate"] * 100 for n in names], color="tab:blue")
+        a.set_ylabel("success (%)")
+        a.set_ylim(0, 105)
+        d = s["distributions"]
+        b.boxplot([d[n]["tcp_path_m"] or [np.nan] for n in names], tick_labels=names)
+        b.set_ylabel("end-effector path (m), own successes")
+        c.boxplot([d[n]["time_s"] for n in names], tick_labels=names)
+        c.set_yscale("log")
+        c.set_ylabel("planning time (s), every planning")
+        for ax in (a, b, c):
+            ax.tick_params(axis="x", rotation=45, labelsize=8)
+        fig.suptitle(f"{scene} scene: {s['plans']} plannings per planner (seed {out['seed']})")
+        paths += save_figure(fig, directory, f"planners_{scene}")
+    return paths
+
+
 def run(args) -> int:
+    from harvest.experiments.plotting import PlotError
+    from harvest.experiments.progress import eta_progress
+
+    bars: dict = {}
+
     def progress(scene, i, n, k, kk):
-        if not args.json:
-            print(f"\r  {scene}: problem {i}/{n}, repeat {k}/{kk}   ", end="", file=sys.stderr, flush=True)
+        bar = bars.setdefault(scene, eta_progress(f"{scene} plannings", args.json))
+        bar((i - 1) * kk + k, n * kk)
 
     try:
         config = BenchConfig(seed=args.seed, runs=args.runs, repeats=args.repeats, chen_repeats=args.chen_repeats,
@@ -484,6 +517,12 @@ def run(args) -> int:
         print(f"harvest bench planners: {exc}", file=sys.stderr)
         return 2
     out = run_bench(config, progress=progress)
+    if args.plot:
+        try:
+            plot(out, args.plot)
+        except PlotError as exc:
+            print(f"harvest bench planners: {exc}", file=sys.stderr)
+            return 1
     if args.json:
         print(json.dumps(out))
         return 0
@@ -561,5 +600,8 @@ def register(subparsers) -> None:
                         f"planner's default, e.g. Bac's divide and conquer for bi_rrt, shown in the output)")
     p.add_argument("--no-ablation", action="store_true",
                    help="skip the region-guided granularity-1 ablation (one region: unguided workspace sampling)")
+    p.add_argument("--plot", metavar="DIR",
+                   help="also draw each scene's success and path-length and time distributions (PNG and SVG) "
+                        "into DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

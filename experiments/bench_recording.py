@@ -146,7 +146,7 @@ def measure_killed_file(path: Path, killed_ns: int, workdir: Path, replay: bool 
     return out
 
 
-def _sigkill(seed: int, fruit: int, kills: int, tmp: Path, progress) -> dict:
+def _sigkill(seed: int, fruit: int, kills: int, tmp: Path, progress, step=lambda: None) -> dict:
     rng = np.random.default_rng(seed)
     delays = rng.uniform(*KILL_DELAY_S, size=kills)
     runs = []
@@ -164,6 +164,7 @@ def _sigkill(seed: int, fruit: int, kills: int, tmp: Path, progress) -> dict:
         except Exception as exc:   # a file the tolerant reader cannot read is a result, not a crash
             run["error"] = f"demo --seed {s}: reading the killed file: {type(exc).__name__}: {exc}"
         runs.append(run)
+        step()
         if "error" in run:
             progress(f"  failed: {run['error']}")
         else:
@@ -207,7 +208,7 @@ def _ratio(a, b) -> float | None:
     return round(a / b, 4) if a is not None and b else None
 
 
-def _overhead(seed: int, fruit: int, runs: int, tmp: Path, progress) -> tuple[dict, Path | None]:
+def _overhead(seed: int, fruit: int, runs: int, tmp: Path, progress, step=lambda: None) -> tuple[dict, Path | None]:
     demo = ["--seed", str(seed), "--fruit", str(fruit)]
     off, on = [], []
     last_file = None
@@ -225,6 +226,7 @@ def _overhead(seed: int, fruit: int, runs: int, tmp: Path, progress) -> tuple[di
             (off if which == "off" else on).append(row)
             if which == "on":
                 last_file = path
+            step()
             progress(f"  {which}: {row['wall_s']} s wall, {row['cpu_s']} s CPU, {row['executed']}/"
                      f"{row['fruit_total']} executed" + (f", recorder {row['recording']}" if which == "on" else ""))
     w_off, w_on = _median([r["wall_s"] for r in off]), _median([r["wall_s"] for r in on])
@@ -260,12 +262,20 @@ def _replay(path: Path, progress, warm: bool) -> dict:
 
 
 def run_bench(seed: int = 11, fruit: int = 3, kills: int = 3, overhead_runs: int = 1,
-              progress=lambda line: None) -> dict:
-    """Every measurement of the module docstring; raises ChildFailed when an overhead demo fails."""
+              progress=lambda line: None, steps=None) -> dict:
+    """Every measurement of the module docstring; raises ChildFailed when an overhead demo fails.
+    ``progress(line)`` narrates; ``steps(done, total)`` counts the demo children run."""
+    done = [0]
+
+    def step() -> None:
+        done[0] += 1
+        if steps is not None:
+            steps(done[0], kills + 2 * overhead_runs)
+
     with tempfile.TemporaryDirectory(prefix="harvest-bench-recording-") as tmp:
         tmp = Path(tmp)
-        sigkill = _sigkill(seed, fruit, kills, tmp, progress)
-        overhead, recorded = _overhead(seed, fruit, overhead_runs, tmp, progress)
+        sigkill = _sigkill(seed, fruit, kills, tmp, progress, step)
+        overhead, recorded = _overhead(seed, fruit, overhead_runs, tmp, progress, step)
         warm = any("replay" in r for r in sigkill["runs"])
         replay = _replay(recorded, progress, warm) if recorded is not None else None
     return {"sigkill": sigkill, "overhead": overhead, "replay": replay, "targets": dict(TARGETS),
@@ -285,9 +295,11 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, name) < low:
             print(f"harvest bench recording: --{name.replace('_', '-')} must be >= {low}", file=sys.stderr)
             return 2
-    say = lambda line: print(f"bench recording: {line}", file=sys.stderr, flush=True)  # noqa: E731
+    from harvest.experiments.progress import eta_progress, narrate
+
     try:
-        out = run_bench(args.seed, args.fruit, args.kills, args.overhead_runs, say)
+        out = run_bench(args.seed, args.fruit, args.kills, args.overhead_runs, narrate("bench recording: ", args.json),
+                        eta_progress("demo runs", args.json))
     except ChildFailed as exc:
         print(f"harvest bench recording: {exc}", file=sys.stderr)
         return 1
