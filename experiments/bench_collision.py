@@ -16,7 +16,9 @@ import time
 import numpy as np
 
 
-def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: int, goal_fruit: int = 30) -> dict:
+def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: int, goal_fruit: int = 30,
+              progress=lambda done, total: None) -> dict:
+    """Fast checker against FCL on the same configurations; ``progress(done, total)`` after each timed pass."""
     from harvest.mapping.collision_scene import CollisionScene
     from harvest.planning.collision import FclChecker
     from harvest.planning.crops_arm import build_crops_arm
@@ -40,14 +42,17 @@ def run_bench(seed: int, configs: int, fcl_configs: int, repeats: int, fruit: in
         t0 = time.perf_counter()
         free_fast = fast.check_batch(qs)
         fast_t.append(time.perf_counter() - t0)
+        progress(len(fast_t), 2 * repeats + 1)
     n_fcl = min(fcl_configs, configs)
     free_fcl = np.empty(0, bool)
     for _ in range(repeats):
         t0 = time.perf_counter()
         free_fcl = np.fromiter((ref.is_free(q) for q in qs[:n_fcl]), bool, count=n_fcl)
         fcl_t.append(time.perf_counter() - t0)
+        progress(repeats + len(fcl_t), 2 * repeats + 1)
     sub = free_fast[:n_fcl]
     gs_ms = _goal_search_ms(arm, scene, row, seed, goal_fruit) if goal_fruit > 0 else []
+    progress(2 * repeats + 1, 2 * repeats + 1)
     return {
         "configs": configs,
         "fast": {"checks_per_s": configs / float(np.median(fast_t)), "free_fraction": float(free_fast.mean()),
@@ -82,7 +87,10 @@ def run(args: argparse.Namespace) -> int:
     if args.configs < 1 or args.fcl_configs < 1 or args.repeats < 1 or args.goal_fruit < 0:
         print("harvest bench collision: --configs, --fcl-configs and --repeats must be >= 1", file=sys.stderr)
         return 2
-    r = run_bench(args.seed, args.configs, args.fcl_configs, args.repeats, args.fruit, args.goal_fruit)
+    from harvest.experiments.progress import eta_progress
+
+    r = run_bench(args.seed, args.configs, args.fcl_configs, args.repeats, args.fruit, args.goal_fruit,
+                  eta_progress("timed passes", args.json))
     if args.json:
         print(json.dumps(r))
     else:

@@ -80,7 +80,11 @@ def _map_dask(address: str, fn, tasks: list, report: Progress, timeout_s: float)
         index = {f.key: i for i, f in enumerate(futures)}
         out: list = [None] * len(tasks)
         for done, fut in enumerate(as_completed(futures), start=1):
-            out[index[fut.key]] = fut.result()
+            try:
+                out[index[fut.key]] = fut.result()
+            except ImportError as exc:   # a worker without harvest-stack (or another version of it)
+                raise TaskRunnerError(f"--dask {address}: a worker cannot run the study's tasks ({exc}); install "
+                                      f"the same harvest-stack on every worker") from None
             report(done, len(tasks))
         return out
     finally:
