@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import re
 import signal
 import sys
@@ -179,7 +180,10 @@ BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harves
                                   "harvest.experiments.bench_planners", "harvest.experiments.bench_control",
                                   "harvest.experiments.bench_bridge", "harvest.experiments.bench_mapping",
                                   "harvest.experiments.bench_recording")
-STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity")
+STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity",
+                                  "harvest.experiments.study_sensitivity")
+#: Top-level commands of the experiments room (`harvest design`).
+EXPERIMENT_COMMAND_MODULES: tuple[str, ...] = ()
 TRAIN_MODULES: tuple[str, ...] = ("harvest.experiments.train_segmenter",)
 
 
@@ -272,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_replay)
 
     _register(COMMAND_MODULES, sub)
+    _register(EXPERIMENT_COMMAND_MODULES, sub)
     if BENCH_MODULES:
         bench = sub.add_parser("bench", help="speed and accuracy benchmarks (JSON out, medians)",
                                description="Benchmarks print medians side by side with their baseline.")
@@ -334,6 +339,11 @@ def main(argv: list[str] | None = None) -> int:
             PipelineError, TrajectoryError, ModelError) as exc:
         # Expected failures get one clear line; anything else is a bug and keeps its traceback.
         print(f"harvest {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        # The reader of stdout went away (`harvest ... --json | head`): nothing more to say to it.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
         return 1
 
 

@@ -28,8 +28,11 @@ import json
 import sys
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
+
+from harvest.mapping.types import ObstacleMap
 
 #: Bac 2015 Table 3 (Suc_Goal, Suc_Path, Suc_Mot), Fig. 10 (narrow spacing, big end effector), Fig. 11 (one
 #: robot position), Fig. 12 (mean φ_Dev) and Table 5 (constrained method, one row per stem spacing and end
@@ -65,7 +68,7 @@ def _side_group(side) -> str:
 def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, config=None,
               map_source: str = "truth",
               camera_heights_m: tuple[float, ...] | None = None, plan: bool = False,
-              plan_progress=None) -> dict:
+              plan_progress=None, runner=None, recorded=None, sense_progress=None) -> dict:
     """The study on one seeded row; ``config`` (AzimuthStudyConfig) holds the what-if settings.
 
     ``map_source="perceived"``: goals are searched on the map the simulated camera builds along the rail
@@ -74,106 +77,117 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
     ``camera_heights_m``: the platform camera's heights, a frame from each at every stop.
     ``plan``: also plan a path to every goal found (:func:`plan_goals`, Bac 2015 §5.3) and add Suc_Path,
     Suc_Mot and Table 5's columns per method; the goals are the same with or without it.
-    ``progress(done, total)`` is called after each goal search, ``plan_progress(done, total)`` after each plan.
+    ``runner`` (:class:`harvest.experiments.tasks.Runner`, default serial): where the goal searches and plans
+    run; the result is the same on any runner. ``recorded``: :class:`RecordedRow` s (``--from``) searched
+    instead of a generated row, their fitted maps being both the search map and the truth; ``n_fruit`` and
+    ``spacing`` are then as recorded.
+    ``progress(done, total)`` is called as goal-search tasks finish, ``plan_progress(done, total)`` as plan
+    tasks finish, ``sense_progress(frame, frames)`` per frame of the simulated camera.
     """
     from dataclasses import replace
 
-    from harvest.experiments.study_azimuth_config import SMALL_EE_SCALE, WIDE_SPACING_SCALE, AzimuthStudyConfig
-    from harvest.mapping.collision_scene import CollisionScene
-    from harvest.planning.crops_arm import build_crops_arm
-    from harvest.planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG, GoalSearch
-    from harvest.sim.crop_row import generate_crop_row
+    from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
+    from harvest.experiments.tasks import Runner
+    from harvest.planning.goal_search import CONSTRAINED_AZIMUTHS_DEG, FULL_AZIMUTHS_DEG
 
     cfg = config if config is not None else AzimuthStudyConfig()
+    runner = runner if runner is not None else Runner()
     t0 = time.perf_counter()
     # Three streams: the first two are those of the truth study (SeedSequence children do not depend on
     # how many are spawned), the third the camera's noise.
     row_rng, search_rng, sense_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
-    scale = WIDE_SPACING_SCALE if spacing == "wide" else 1.0
-    row = generate_crop_row(replace(cfg.row, n_fruit=n_fruit, spacing_scale=cfg.row.spacing_scale * scale), row_rng)
-    k = SMALL_EE_SCALE if ee == "small" else 1.0
-    arm = build_crops_arm(replace(cfg.arm, ee_width=cfg.arm.ee_width * k, ee_length=cfg.arm.ee_length * k,
-                                  ee_height=cfg.arm.ee_height * k))
-    truth_scene = CollisionScene(row.as_obstacle_map())
-    targets = dict(enumerate(row.fruit))
+    arm_cfg = scaled_arm(cfg.arm, ee)
     perceived = None
-    if map_source == "perceived":
-        from harvest.experiments.perceived_maps import SensingConfig, match_targets, sense_row
-
-        def sensing(i: int, n: int) -> None:
-            if progress:
-                sys.stderr.write(f"\rsensing the row: frame {i}/{n}" + ("\n" if i == n else ""))
-
-        how = SensingConfig() if camera_heights_m is None else SensingConfig(camera_heights_m=tuple(camera_heights_m))
-        perceived = sense_row(row, sense_rng, how,
-                              progress=sensing)
-        scene = CollisionScene(perceived.obstacle_map)
-        targets = match_targets(perceived.obstacle_map.fruit, row.fruit)
-        truth_check = FclTruth(arm, truth_scene)
-    elif map_source == "truth":
-        scene = truth_scene
+    if recorded is not None:
+        if map_source != "truth":
+            raise ValueError("map_source: a recorded row is its own map, only 'truth' applies")
+        rows = [recorded_study_row(r, k) for k, r in enumerate(recorded)]
+        n_fruit, spacing = sum(len(r.fruit) for r in rows), "as recorded"
     else:
-        raise ValueError(f"map_source: must be 'truth' or 'perceived', got {map_source!r}")
-    searches = {"constrained": GoalSearch(arm, scene, replace(cfg.goal, azimuths_deg=CONSTRAINED_AZIMUTHS_DEG))}
-    searches["full"] = GoalSearch(arm, scene, replace(cfg.goal, azimuths_deg=FULL_AZIMUTHS_DEG),
-                                  fast_arm=searches["constrained"].fast_arm)
-    groups = [_side_group(f.side) for f in row.fruit]
-    out: dict = {"seed": seed, "fruit": n_fruit, "spacing": spacing, "ee": ee, "map": map_source,
+        row = generate_row(cfg, n_fruit, spacing, row_rng)
+        truth_map = row.as_obstacle_map()
+        if map_source == "perceived":
+            from harvest.experiments.perceived_maps import SensingConfig, match_targets, sense_row
+
+            how = SensingConfig() if camera_heights_m is None else SensingConfig(camera_heights_m=tuple(camera_heights_m))
+            perceived = sense_row(row, sense_rng, how, progress=sense_progress)
+            rows = [StudyRow(f"seed {seed} perceived", perceived.obstacle_map, truth_map, row.fruit,
+                             match_targets(perceived.obstacle_map.fruit, row.fruit))]
+        elif map_source == "truth":
+            rows = [StudyRow(f"seed {seed} {spacing}", truth_map, truth_map, row.fruit, dict(enumerate(row.fruit)))]
+        else:
+            raise ValueError(f"map_source: must be 'truth' or 'perceived', got {map_source!r}")
+    fruit = [f for r in rows for f in r.fruit]
+    goal_cfgs = {"constrained": replace(cfg.goal, azimuths_deg=CONSTRAINED_AZIMUTHS_DEG),
+                 "full": replace(cfg.goal, azimuths_deg=FULL_AZIMUTHS_DEG)}
+    groups = [_side_group(f.side) for f in fruit]
+    out: dict = {"seed": seed, "fruit": n_fruit, "spacing": spacing, "ee": ee,
+                 "map": "recorded" if recorded is not None else map_source,
                  "n_by_side": {s: groups.count(s) for s in SIDES}}
+    if recorded is not None:
+        out["from"] = [r.source for r in recorded]
     if perceived is not None:
         omap = perceived.obstacle_map
         out["perceived"] = {"frames": perceived.frames, "camera_heights_m": list(how.camera_heights_m),
-                            "map_fruit": len(omap.fruit), "matched": len(targets),
-                            "visible": len(perceived.visible_fruit), "blocking_cells": scene.blocking.counts()}
-    total = len(searches) * len(row.fruit)
-    done = 0
-    n_positions = len(searches["constrained"].config.robot_positions_m)
+                            "map_fruit": len(omap.fruit), "matched": len(rows[0].targets),
+                            "visible": len(perceived.visible_fruit),
+                            "blocking_cells": cached_scene(rows[0].key, omap).blocking.counts()}
+    # One stream for all searches, drawn in the serial order (constrained over every fruit, then full):
+    # each task starts from the stream's state at its first fruit, so any runner gives the serial result.
+    tasks = [t for method, g in goal_cfgs.items() for r in rows
+             for t in search_tasks(r, arm_cfg, g, search_rng, tag=method)]
+    found_by_task = runner.map(search_goals, tasks, progress)
+    n_positions = len(cfg.goal.robot_positions_m)
     goals: dict[str, list] = {}          # per method and fruit: the goal found, or None
-    for method, gs in searches.items():
+    truth_check = {}
+    for method, g in goal_cfgs.items():
+        per = {}                          # (row, fruit index) → FruitGoal
+        for t, res in zip(tasks, found_by_task):
+            if t.tag == method:
+                per.update({(t.row_key, x.index): x for x in res})
         found, dev, ms = [], [], []
         goals[method] = kept = []
         reasons = {"out_of_reach": 0, "all_collide": 0, "not_perceived": 0, "collides_with_truth": 0}
         at_position = []          # per fruit: a free azimuth exists at each robot position (Fig. 11)
-        for i, f in enumerate(row.fruit):
-            target = targets.get(i)
-            if target is None:    # the map has no fruit here: nothing to search for
-                found.append(False)
-                at_position.append(np.zeros(n_positions, bool))
-                dev.append(0.0)
-                reasons["not_perceived"] += 1
-                done += 1
-                if progress:
-                    progress(done, total)
-                continue
-            r = gs.search(target, search_rng)
-            ok = r.found
-            if ok and perceived is not None and not truth_check.free(r.goal, f.instance):
-                ok = False
-                reasons["collides_with_truth"] += 1
-            elif not r.found:
-                reasons[r.goal.status.value] += 1
-            found.append(ok)
-            kept.append(r.goal if ok else None)
-            at_position.append(r.free_counts > 0)
-            dev.append(np.degrees(r.goal.phi_dev))
-            ms.append(r.elapsed_s * 1000)
-            done += 1
-            if progress:
-                progress(done, total)
-        found_a, dev_a, g = np.array(found), np.array(dev), np.array(groups)
+        for r in rows:
+            for i, f in enumerate(r.fruit):
+                x = per.get((r.key, i))
+                if x is None:    # the map has no fruit here: nothing to search for
+                    found.append(False)
+                    kept.append(None)
+                    at_position.append(np.zeros(n_positions, bool))
+                    dev.append(0.0)
+                    reasons["not_perceived"] += 1
+                    continue
+                ok = x.found
+                if ok and perceived is not None:
+                    if r.key not in truth_check:
+                        truth_check[r.key] = FclTruth(build_arm(arm_cfg), cached_scene("truth " + r.key, r.truth_map))
+                    if not truth_check[r.key].free(x.goal, f.instance):
+                        ok = False
+                        reasons["collides_with_truth"] += 1
+                elif not x.found:
+                    reasons[x.status] += 1
+                found.append(ok)
+                kept.append(x.goal if ok else None)
+                at_position.append(x.free_by_position)
+                dev.append(np.degrees(x.goal.phi_dev))
+                ms.append(x.search_ms)
+        found_a, dev_a, gr = np.array(found), np.array(dev), np.array(groups)
         out[method] = {
             "suc_goal": float(found_a.mean()),
-            "by_side": {s: float(found_a[g == s].mean()) if np.any(g == s) else 0.0 for s in SIDES},
-            "phi_dev_mean_deg": {s: float(dev_a[(g == s) & found_a].mean()) if np.any((g == s) & found_a) else 0.0
+            "by_side": {s: float(found_a[gr == s].mean()) if np.any(gr == s) else 0.0 for s in SIDES},
+            "phi_dev_mean_deg": {s: float(dev_a[(gr == s) & found_a].mean()) if np.any((gr == s) & found_a) else 0.0
                                  for s in SIDES},
             "by_position": {f"{p:.1f}": float(v) for p, v in
-                            zip(gs.config.robot_positions_m, np.mean(at_position, axis=0))},
+                            zip(g.robot_positions_m, np.mean(at_position, axis=0))},
             "failures": reasons,
             "search_ms_median": float(np.median(ms)) if ms else 0.0,
+            "per_fruit": {"side": [f.side.name.lower() for f in fruit], "found": [bool(v) for v in found_a],
+                          "phi_dev_deg": [float(v) if ok else None for v, ok in zip(dev_a, found_a)]},
         }
     if plan:
-        stats, has_path = plan_goals(arm, scene, truth_scene, searches, goals, targets, row.fruit, cfg, seed,
-                                     plan_progress)
+        stats, has_path = plan_goals(rows, arm_cfg, goal_cfgs, goals, cfg.plan, seed, runner, plan_progress)
         for method, m in stats.items():
             out[method].update(m)
         # Bac §6.1: fruit only the full method found a goal for, and how many of those got a path
@@ -181,6 +195,157 @@ def run_study(seed: int, n_fruit: int, spacing: str, ee: str, progress=None, con
         out["full_only"] = {"goals": len(only), "paths": sum(has_path["full"][i] for i in only)}
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+# --- shared by the studies (`harvest study azimuth`, `harvest study sensitivity`) ---------------------------
+
+def generate_row(cfg, n_fruit: int, spacing: str, row_rng: np.random.Generator):
+    """The generated row of ``cfg.row`` with ``n_fruit`` fruit; 'wide' regenerates it at 1.5× the spacing
+    (a different row: the sensitivity study moves the stems of one row apart instead)."""
+    from dataclasses import replace
+
+    from harvest.experiments.study_azimuth_config import WIDE_SPACING_SCALE
+    from harvest.sim.crop_row import generate_crop_row
+
+    scale = WIDE_SPACING_SCALE if spacing == "wide" else 1.0
+    return generate_crop_row(replace(cfg.row, n_fruit=n_fruit, spacing_scale=cfg.row.spacing_scale * scale), row_rng)
+
+
+def scaled_arm(arm_cfg, ee: str):
+    """The CROPS arm settings with the 'small' end effector (Bac 2015 Table 2: −25 % in each dimension) or as is."""
+    from dataclasses import replace
+
+    from harvest.experiments.study_azimuth_config import SMALL_EE_SCALE
+
+    k = SMALL_EE_SCALE if ee == "small" else 1.0
+    return replace(arm_cfg, ee_width=arm_cfg.ee_width * k, ee_length=arm_cfg.ee_length * k,
+                   ee_height=arm_cfg.ee_height * k)
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    """One row of a study: the map goals are searched on, the true row paths are checked against, the true
+    fruit (what is measured) and, per fruit index, the map fruit searched for (absent: not perceived).
+    ``key`` names the row's maps within a run (the per-process caches of scenes and searchers use it)."""
+
+    key: str
+    search_map: ObstacleMap
+    truth_map: ObstacleMap
+    fruit: tuple
+    targets: dict
+
+
+def recorded_study_row(recorded, k: int) -> StudyRow:
+    """A recorded session as a study row: its fitted map is both what is searched and the truth."""
+    omap = recorded.obstacle_map
+    return StudyRow(f"recorded {k} {recorded.source}", omap, omap, tuple(omap.fruit), dict(enumerate(omap.fruit)))
+
+
+@dataclass(frozen=True)
+class SearchTask:
+    """Goal searches for consecutive fruit of one row with one search setting, from the search stream's
+    state (``rng_state``) at the first of them: picklable, and the same result on any runner."""
+
+    tag: str
+    row_key: str
+    search_map: ObstacleMap
+    arm: object          # ArmConfig
+    goal: object         # GoalSearchConfig
+    targets: tuple       # (fruit index, the map's FruitPrimitive) in study order
+    rng_state: dict
+
+
+@dataclass(frozen=True)
+class FruitGoal:
+    """One fruit's goal search: the goal (or why none), whether a free azimuth exists at each robot position,
+    the smallest φ_Dev among the free azimuths at each position (NaN where none), the search time."""
+
+    index: int
+    found: bool
+    status: str
+    goal: object         # GoalConfiguration
+    free_by_position: np.ndarray
+    dev_by_position_deg: np.ndarray
+    search_ms: float
+
+
+#: Fruit per goal-search task: small enough for a progress bar that moves and for two workers to share the
+#: load, large enough that a task's set-up (the scene and checker on a fresh worker) is paid rarely.
+SEARCH_CHUNK = 8
+
+
+def search_tasks(row: StudyRow, arm_cfg, goal_cfg, rng: np.random.Generator, tag: str = "",
+                 chunk: int = SEARCH_CHUNK) -> list[SearchTask]:
+    """The goal-search tasks of ``row`` (its targets in fruit order, ``chunk`` per task), advancing ``rng``
+    by exactly the draws the searches make (one ``uniform`` of the IK seeds per fruit), so a task started
+    from its state draws what the serial loop would."""
+    n_draw = (len(goal_cfg.robot_positions_m) * len(goal_cfg.azimuths_deg), goal_cfg.n_seeds)
+    arm = build_arm(arm_cfg)
+    items = [(i, row.targets[i]) for i in range(len(row.fruit)) if i in row.targets]
+    tasks = []
+    for start in range(0, len(items), chunk):
+        tasks.append(SearchTask(tag, row.key, row.search_map, arm_cfg, goal_cfg, tuple(items[start:start + chunk]),
+                                rng.bit_generator.state))
+        for _ in items[start:start + chunk]:
+            rng.uniform(arm.lower, arm.upper, size=(*n_draw, arm.nq))
+    return tasks
+
+
+def search_goals(task: SearchTask) -> list[FruitGoal]:
+    """Run one :class:`SearchTask` (a module-level function, so any runner can ship it)."""
+    from harvest.planning.goal_configuration import phi_dev
+
+    rng = np.random.default_rng()
+    rng.bit_generator.state = task.rng_state
+    gs = cached_search(task.row_key, task.search_map, task.arm, task.goal)
+    az = np.radians(np.asarray(task.goal.azimuths_deg, float))
+    out = []
+    for i, target in task.targets:
+        r = gs.search(target, rng)
+        dev = np.degrees(phi_dev(target.azimuth, az))
+        dev_pos = np.where(r.free, dev[None, :], np.inf).min(axis=1)
+        out.append(FruitGoal(i, r.found, r.goal.status.value, r.goal, r.free_counts > 0,
+                             np.where(np.isfinite(dev_pos), dev_pos, np.nan), r.elapsed_s * 1000))
+    return out
+
+
+_CACHE: dict = {}
+_CACHE_SIZE = 8
+
+
+def _cached(key, make):
+    """A per-process cache of the costly set-ups (scenes, the fast arm's sphere tree, FCL), last used kept."""
+    if key in _CACHE:
+        _CACHE[key] = _CACHE.pop(key)
+    else:
+        while len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = make()
+    return _CACHE[key]
+
+
+def build_arm(arm_cfg):
+    from harvest.planning.crops_arm import build_crops_arm
+
+    return _cached(("arm", repr(arm_cfg)), lambda: build_crops_arm(arm_cfg))
+
+
+def cached_scene(key: str, omap: ObstacleMap):
+    from harvest.mapping.collision_scene import CollisionScene
+
+    return _cached(("scene", key), lambda: CollisionScene(omap))
+
+
+def cached_search(key: str, omap: ObstacleMap, arm_cfg, goal_cfg):
+    """The :class:`GoalSearch` of one map, arm and setting; the fast arm is shared between settings."""
+    from harvest.planning.fast_collision import FastArm
+    from harvest.planning.goal_search import GoalSearch
+
+    arm = build_arm(arm_cfg)
+    fast_arm = _cached(("fast_arm", repr(arm_cfg), repr(goal_cfg.checker.octree)),
+                       lambda: FastArm.build(arm, goal_cfg.checker.octree))
+    return _cached(("search", key, repr(arm_cfg), repr(goal_cfg)),
+                   lambda: GoalSearch(arm, cached_scene(key, omap), goal_cfg, fast_arm=fast_arm))
 
 
 #: The planning stream's first spawn key: after the row's, the goal search's and the camera's (0, 1, 2).
@@ -194,15 +359,33 @@ def plan_seed(seed: int, method: int, fruit: int) -> int:
     return int(state[0] % (2**31 - 2)) + 1
 
 
-def plan_goals(arm, scene, truth_scene, searches: dict, goals: dict, targets: dict, fruit: list, cfg, seed: int,
+@dataclass(frozen=True)
+class PlanTask:
+    """Plans to goals of one row: (tag, fruit index in the study, goal, map target instance, true instance,
+    OMPL seed) per item; picklable, each plan seeded on its own."""
+
+    row_key: str
+    search_map: ObstacleMap
+    truth_map: ObstacleMap
+    arm: object          # ArmConfig
+    goal: object         # GoalSearchConfig (its checker settings and the home configuration)
+    plan: object         # BiRrtConfig
+    items: tuple
+
+
+#: Goals per plan task (see SEARCH_CHUNK).
+PLAN_CHUNK = 4
+
+
+def plan_goals(rows: list[StudyRow], arm_cfg, goal_cfgs: dict, goals: dict, plan_cfg, seed: int, runner,
                progress=None) -> tuple[dict, dict]:
     """Bac 2015 §5.3: one bi-RRT attempt (:func:`harvest.planning.bi_rrt.plan_bi_rrt`: the ε cascade, 1500
     iterations per stage, divide-and-conquer smoothing) from the start configuration to every goal found,
-    per method, seeded by :func:`plan_seed`.
+    per method, seeded by :func:`plan_seed` (method index, fruit index in the study).
 
     Checkers: the planner searches and smooths on the fast checker of the map the goal was found on, at the
     goal's rail position; each smoothed path's dense check is FCL on the true row (``final_checker``) at
-    ``cfg.plan.final_check_resolution`` per joint (default the pipeline's FCL step), so a path counts only
+    ``plan_cfg.final_check_resolution`` per joint (default the pipeline's FCL step), so a path counts only
     if FCL finds it free, and one that collides sends the cascade on to the next ε, which is Bac's rule
     ("if the path contained a collision after path smoothing", §4). The target fruit follows the
     pipeline's rule (:func:`harvest.app.pipeline.planning_checkers`), not Bac's §2.3.2 one that
@@ -215,91 +398,127 @@ def plan_goals(arm, scene, truth_scene, searches: dict, goals: dict, targets: di
     smoothing and FCL for the final check, as the pipeline does. Times are OMPL's C++ against Bac's
     Matlab, so only their spread and their ratios between methods compare, not their values.
 
-    Measures: Suc_Path = paths / goals (Eq. 3; 0 when no goal), Suc_Mot = paths / fruit (Eq. 4). Planning
-    time is the planner call's wall time (search, smoothing, the FCL check) over the paths found, as
-    Table 5's (its per-ε times count paths found), with the sample SD (ddof=1); ``attempt_s`` is over
-    every attempt; ``failed`` lists each failed fruit with the planner's reason; ``wall_cap_stages`` counts
-    the cascade stages stopped by the planner's wall-clock safety cap rather than its iteration budget.
-
-    Returns, per method, the JSON additions (``suc_path``, ``suc_mot``, ``planning``), and per method and
-    fruit whether a path was found.
+    ``goals[method]``: per fruit of ``rows`` (in order) the goal or None. Returns, per method, the JSON
+    additions (:func:`plan_stats`), and per method and fruit whether a path was found.
     """
+    tasks = []
+    for m_index, (method, g) in enumerate(goal_cfgs.items()):
+        tasks += plan_tasks(rows, arm_cfg, g, goals[method], plan_cfg, seed, m_index, method)
+    outcomes = runner.map(plan_fruit, tasks, progress)
+    stats, has_path = {}, {}
+    for method in goal_cfgs:
+        per = {it[1]: o for t, res in zip(tasks, outcomes) for it, o in zip(t.items, res) if it[0] == method}
+        fruit = [f for r in rows for f in r.fruit]
+        stats[method], has_path[method] = plan_stats(goals[method], per, fruit, plan_cfg)
+    return stats, has_path
+
+
+def plan_tasks(rows: list[StudyRow], arm_cfg, goal_cfg, goals: list, plan_cfg, seed: int, seed_key: int,
+               tag: str, chunk: int = PLAN_CHUNK) -> list[PlanTask]:
+    """The plan tasks to ``goals`` (per fruit of ``rows`` in order, None: no goal), ``chunk`` per task; the
+    plan of fruit ``i`` is seeded by ``plan_seed(seed, seed_key, i)``."""
+    tasks, i = [], 0
+    for r in rows:
+        items = []
+        for k, f in enumerate(r.fruit):
+            goal = goals[i]
+            if goal is not None:
+                items.append((tag, i, goal, r.targets[k].instance, f.instance, plan_seed(seed, seed_key, i)))
+            i += 1
+        tasks += [PlanTask(r.key, r.search_map, r.truth_map, arm_cfg, goal_cfg, plan_cfg, tuple(items[s:s + chunk]))
+                  for s in range(0, len(items), chunk)]
+    return tasks
+
+
+def plan_fruit(task: PlanTask) -> list[dict]:
+    """Run one :class:`PlanTask`: per item the planner's outcome (a module-level function for any runner)."""
     from harvest.planning.bi_rrt import plan_bi_rrt
     from harvest.planning.collision import FclChecker
     from harvest.planning.fast_collision import FastChecker
     from harvest.planning.types import PlanStatus
 
-    fcl = FclChecker(arm, truth_scene, 0.0)
-    total = sum(g is not None for per in goals.values() for g in per)
-    done = 0
-    stats, has_path = {}, {}
-    keys = [f"{e:.2f}" for e in cfg.plan.resolutions]
-    for m_index, (method, gs) in enumerate(searches.items()):
-        times, raw, smooth, checks, check_s, attempt_s = [], [], [], [], [], []
-        by_eps = dict.fromkeys(keys, 0)
-        failures: dict[str, int] = {}
-        target_kept = wall_caps = 0
-        failed: list[dict] = []
-        has_path[method] = flags = []
-        for i, goal in enumerate(goals[method]):
-            if goal is None:
-                flags.append(False)
-                continue
-            rail = goal.rail_position
+    arm = build_arm(task.arm)
+    gs = cached_search(task.row_key, task.search_map, task.arm, task.goal)
+    fcl = _cached(("fcl", task.row_key, repr(task.arm)),
+                  lambda: FclChecker(arm, cached_scene("truth " + task.row_key, task.truth_map), 0.0))
+    out = []
+    for _, _, goal, target, true_instance, seed in task.items:
+        rail = goal.rail_position
 
-            def fast_checker(skip: int) -> FastChecker:
-                return FastChecker(arm, scene, rail, gs.config.checker, fast_arm=gs.fast_arm,
-                                   fast_scene=gs.fast_scene, skip_fruit=skip)
+        def fast_checker(skip: int) -> FastChecker:
+            return FastChecker(arm, gs.scene, rail, gs.config.checker, fast_arm=gs.fast_arm,
+                               fast_scene=gs.fast_scene, skip_fruit=skip)
 
-            checker = fast_checker(-1)
-            fcl.retarget(rail, exclude_fruit=None)
-            if checker.is_free(goal.q) and fcl.is_free(goal.q):
-                target_kept += 1
-            else:
-                checker = fast_checker(targets[i].instance)
-                fcl.retarget(rail, exclude_fruit=fruit[i].instance)
-            r = plan_bi_rrt(arm, checker, gs.home, goal.q, plan_seed(seed, m_index, i), cfg.plan,
-                            final_checker=fcl)
-            attempt_s.append(r.planning_time_s)
-            wall_caps += r.reason.count("wall-clock cap")
-            ok = r.status is PlanStatus.SUCCESS
-            if ok:
-                times.append(r.planning_time_s)
-                raw.append(r.jaic_raw)
-                smooth.append(r.jaic)
-                checks.append(r.collision_checks)
-                check_s.append(r.check_time_s)
-                key = f"{r.epsilon:.2f}"
-                by_eps[key] = by_eps.get(key, 0) + 1
-            else:
-                failures[r.status.value] = failures.get(r.status.value, 0) + 1
-                failed.append({"fruit": i, "side": _side_group(fruit[i].side), "status": r.status.value,
-                               "reason": r.reason})
-            flags.append(ok)
-            done += 1
-            if progress:
-                progress(done, total)
-        n_goal, n_path = sum(g is not None for g in goals[method]), len(times)
-        stats[method] = {
-            "suc_path": n_path / n_goal if n_goal else 0.0,
-            "suc_mot": n_path / len(goals[method]),
-            "planning": {
-                "fruit_evaluated": n_goal,
-                "paths": n_path,
-                "by_epsilon": {k: v / n_path if n_path else 0.0 for k, v in by_eps.items()},
-                "time_s": {"mean": _mean(times), "sd": float(np.std(times, ddof=1)) if n_path > 1 else 0.0},
-                "jaic_raw": {"mean": _mean(raw)},
-                "jaic_smoothed": {"mean": _mean(smooth)},
-                "collision_checks_mean": _mean(checks),
-                "check_s_mean": _mean(check_s),
-                "attempt_s": {"mean": _mean(attempt_s), "max": max(attempt_s, default=0.0)},
-                "target_kept": target_kept,
-                "wall_cap_stages": wall_caps,
-                "failures": failures,
-                "failed": failed,
-            },
-        }
-    return stats, has_path
+        checker = fast_checker(-1)
+        fcl.retarget(rail, exclude_fruit=None)
+        kept = bool(checker.is_free(goal.q) and fcl.is_free(goal.q))
+        if not kept:
+            checker = fast_checker(target)
+            fcl.retarget(rail, exclude_fruit=true_instance)
+        r = plan_bi_rrt(arm, checker, gs.home, goal.q, seed, task.plan, final_checker=fcl)
+        out.append({"ok": r.status is PlanStatus.SUCCESS, "status": r.status.value, "reason": r.reason,
+                    "time_s": r.planning_time_s, "jaic_raw": r.jaic_raw, "jaic": r.jaic,
+                    "checks": r.collision_checks, "check_s": r.check_time_s, "epsilon": r.epsilon,
+                    "target_kept": kept, "wall_caps": r.reason.count("wall-clock cap")})
+    return out
+
+
+def plan_stats(goals: list, outcomes: dict, fruit: list, plan_cfg) -> tuple[dict, list]:
+    """Suc_Path = paths / goals (Eq. 3; 0 when no goal), Suc_Mot = paths / fruit (Eq. 4) and Table 5's
+    columns from the plan outcomes (fruit index → :func:`plan_fruit` item). Planning time is the planner
+    call's wall time (search, smoothing, the FCL check) over the paths found, as Table 5's (its per-ε times
+    count paths found), with the sample SD (ddof=1); ``attempt_s`` is over every attempt; ``failed`` lists
+    each failed fruit with the planner's reason; ``wall_cap_stages`` counts the cascade stages stopped by the
+    planner's wall-clock safety cap rather than its iteration budget. Also per fruit whether a path was found.
+    """
+    times, raw, smooth, checks, check_s, attempt_s = [], [], [], [], [], []
+    keys = [f"{e:.2f}" for e in plan_cfg.resolutions]
+    by_eps = dict.fromkeys(keys, 0)
+    failures: dict[str, int] = {}
+    target_kept = wall_caps = 0
+    failed: list[dict] = []
+    flags = []
+    for i, goal in enumerate(goals):
+        if goal is None:
+            flags.append(False)
+            continue
+        o = outcomes[i]
+        target_kept += o["target_kept"]
+        attempt_s.append(o["time_s"])
+        wall_caps += o["wall_caps"]
+        if o["ok"]:
+            times.append(o["time_s"])
+            raw.append(o["jaic_raw"])
+            smooth.append(o["jaic"])
+            checks.append(o["checks"])
+            check_s.append(o["check_s"])
+            key = f"{o['epsilon']:.2f}"
+            by_eps[key] = by_eps.get(key, 0) + 1
+        else:
+            failures[o["status"]] = failures.get(o["status"], 0) + 1
+            failed.append({"fruit": i, "side": _side_group(fruit[i].side), "status": o["status"],
+                           "reason": o["reason"]})
+        flags.append(o["ok"])
+    n_goal, n_path = sum(g is not None for g in goals), len(times)
+    return {
+        "suc_path": n_path / n_goal if n_goal else 0.0,
+        "suc_mot": n_path / len(goals) if goals else 0.0,
+        "planning": {
+            "fruit_evaluated": n_goal,
+            "paths": n_path,
+            "by_epsilon": {k: v / n_path if n_path else 0.0 for k, v in by_eps.items()},
+            "time_s": {"mean": _mean(times), "sd": float(np.std(times, ddof=1)) if n_path > 1 else 0.0},
+            "jaic_raw": {"mean": _mean(raw)},
+            "jaic_smoothed": {"mean": _mean(smooth)},
+            "collision_checks_mean": _mean(checks),
+            "check_s_mean": _mean(check_s),
+            "attempt_s": {"mean": _mean(attempt_s), "max": max(attempt_s, default=0.0)},
+            "target_kept": target_kept,
+            "wall_cap_stages": wall_caps,
+            "failures": failures,
+            "failed": failed,
+        },
+    }, flags
 
 
 def _mean(values) -> float:
@@ -317,19 +536,6 @@ class FclTruth:
     def free(self, goal, true_instance: int) -> bool:
         self._fcl.retarget(goal.rail_position, exclude_fruit=true_instance)
         return self._fcl.is_free(goal.q)
-
-
-def _bar(done: int, total: int, what: str = "goal searches") -> None:
-    width = 30
-    k = int(width * done / total)
-    sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total} {what}")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
-
-
-def _plan_bar(done: int, total: int) -> None:
-    _bar(done, total, "path plans")
 
 
 def _human(r: dict) -> str:
@@ -417,8 +623,19 @@ def _human_paths(r: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from harvest.experiments.tasks import TaskRunnerError, runner_from_args
+
     if args.fruit < 1:
         print("harvest study azimuth: --fruit must be >= 1", file=sys.stderr)
+        return 2
+    if args.from_files and args.map != "truth":
+        print("harvest study azimuth: --from takes the recorded sessions' fitted maps; --map perceived needs a "
+              "generated row", file=sys.stderr)
+        return 2
+    try:
+        runner = runner_from_args(args)
+    except TaskRunnerError as exc:
+        print(f"harvest study azimuth: {exc}", file=sys.stderr)
         return 2
     config = None
     if args.config:
@@ -426,19 +643,72 @@ def run(args: argparse.Namespace) -> int:
         from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
 
         config = load_config_file(AzimuthStudyConfig, args.config)
+    from harvest.experiments.progress import eta_progress
     from harvest.sim.crop_row import CropRowError
 
     try:
-        r = run_study(args.seed, args.fruit, args.spacing, args.ee, progress=_bar, config=config,
+        recorded = load_from(args.from_files) if args.from_files else None
+        r = run_study(args.seed, args.fruit, args.spacing, args.ee, config=config,
                       map_source=args.map, camera_heights_m=args.camera_heights, plan=args.plan,
-                      plan_progress=_plan_bar)
-    except CropRowError as exc:
+                      progress=eta_progress("goal-search tasks", args.json),
+                      plan_progress=eta_progress("path-plan tasks", args.json),
+                      sense_progress=eta_progress("sensing the row: frames", args.json),
+                      runner=runner, recorded=recorded)
+    except (CropRowError, StudyInputError) as exc:
         print(f"harvest study azimuth: {exc}", file=sys.stderr)
         return 1
+    except TaskRunnerError as exc:
+        print(f"harvest study azimuth: {exc}", file=sys.stderr)
+        return 2
     if args.config:
         r["config"] = str(args.config)
+    if args.plot:
+        from harvest.experiments.plotting import PlotError
+        from harvest.experiments.study_plots import azimuth_plots
+
+        try:
+            r["plots"] = [str(p) for p in azimuth_plots(r, args.plot)]
+        except PlotError as exc:
+            print(f"harvest study azimuth: {exc}", file=sys.stderr)
+            return 1
     print(json.dumps(r) if args.json else _human(r))
     return 0
+
+
+class StudyInputError(ValueError):
+    """A study's input (``--from`` recordings) it cannot use."""
+
+
+def load_from(paths) -> list:
+    """The recorded rows of ``--from``, each with at least one fruit; :class:`StudyInputError` otherwise."""
+    from harvest.experiments.recorded_rows import RecordedRowError, load_recorded_rows
+
+    try:
+        rows = load_recorded_rows(paths)
+    except RecordedRowError as exc:
+        raise StudyInputError(str(exc)) from None
+    empty = [r.source for r in rows if not r.fruit]
+    if empty:
+        raise StudyInputError(f"--from {', '.join(empty)}: no fruit was fitted from the recording's clouds")
+    return rows
+
+
+def add_study_arguments(p: argparse.ArgumentParser) -> None:
+    """Options both studies share: --config, --from, --json, --plot and the runner's --workers, --dask."""
+    from harvest.experiments.tasks import add_runner_arguments
+
+    p.add_argument("--config", metavar="FILE",
+                   help="YAML or TOML what-if file with 'row' (CropRowConfig), 'goal' (GoalSearchConfig), 'arm' "
+                        "(ArmConfig) and 'plan' (BiRrtConfig, with --plan) tables (examples in configs/study/); "
+                        "the flags still apply on top")
+    p.add_argument("--from", dest="from_files", nargs="+", metavar="FILE", default=None,
+                   help="recorded sessions (MCAP) to study instead of a generated row: each session's clouds "
+                        "(segmented from its frames if it has none) are fused again into one map, fruit and stems "
+                        "fitted, and that map is searched; --fruit and the stem spacing are then as recorded")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text (and no progress bar)")
+    p.add_argument("--plot", metavar="DIR", default=None,
+                   help="also write the study's figures (PNG and SVG) into DIR, created if missing")
+    add_runner_arguments(p)
 
 
 def register(subparsers) -> None:
@@ -447,16 +717,14 @@ def register(subparsers) -> None:
                                           "row, constrained (13 azimuths) and full (36), eight robot positions; "
                                           "Suc_Goal and mean φ_Dev by side beside Table 3, Figs 10 and 12; with "
                                           "--plan also a path to each goal (§2.3.3–2.3.4, §5.3): Suc_Path and "
-                                          "Suc_Mot beside Table 3, and Table 5's columns.")
+                                          "Suc_Mot beside Table 3, and Table 5's columns. --plot DIR draws "
+                                          "Suc_Goal by side and method (Fig. 10), by robot position (Fig. 11) "
+                                          "and the φ_Dev histograms by side (Fig. 12).")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the row, the IK seeds and, with --plan, the planner (default 0)")
     p.add_argument("--fruit", type=int, default=158, help="fruit in the row (default 158, Bac 2015)")
     p.add_argument("--spacing", choices=("narrow", "wide"), default="narrow", help="stem spacing (wide = +50 %%)")
     p.add_argument("--ee", choices=("big", "small"), default="big", help="end-effector box (small = −25 %%)")
-    p.add_argument("--config", metavar="FILE",
-                   help="YAML or TOML what-if file with 'row' (CropRowConfig), 'goal' (GoalSearchConfig), 'arm' "
-                        "(ArmConfig) and 'plan' (BiRrtConfig, with --plan) tables; the flags above still apply "
-                        "on top")
     p.add_argument("--map", choices=("truth", "perceived"), default="truth",
                    help="plan on the row's true primitives (default) or on the map the simulated camera builds "
                         "along the rail (perception and mapping errors then count against Suc_Goal)")
@@ -468,7 +736,7 @@ def register(subparsers) -> None:
                         "Bac's bi-RRT (ε 0.07 → 0.05 → 0.03, 1500 iterations per stage, divide-and-conquer "
                         "smoothing; one attempt per fruit, §5.3), a path counting only if a dense FCL check "
                         "passes too: adds Suc_Path, Suc_Mot (Table 3) and Table 5's columns; seeded by --seed")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    add_study_arguments(p)
     p.set_defaults(func=run)
 
 

@@ -128,7 +128,6 @@ def test_plan_text_prints_table3_with_the_paper(capsys):
     assert rows["Suc_Path"][3:5] == ["100", "%"] and rows["Suc_Path"][7:9] == ["96", "%"]
     assert rows["Suc_Mot"][3:5] == ["63", "%"] and rows["Suc_Mot"][7:9] == ["64", "%"]
     assert "Table 5" in out.out and "mean JAIC after smoothing" in out.out and "0.91" in out.out
-    assert "path plans" in out.err
 
 
 def test_plan_config_file_reaches_the_planner(tmp_path, capsys):
@@ -149,3 +148,48 @@ def test_plan_flag_is_explained(capsys):
     with pytest.raises(SystemExit):
         main(["study", "azimuth", "--help"])
     assert "--plan" in capsys.readouterr().out
+
+
+def test_workers_give_the_serial_result():
+    """Goal searches and plans as tasks: two processes give exactly the serial study (timings aside)."""
+    from harvest.experiments.study_azimuth import run_study
+    from harvest.experiments.tasks import Runner
+
+    def measures(r):
+        drop = {"search_ms_median", "planning"}
+        return {m: ({k: v for k, v in r[m].items() if k not in drop},
+                    r[m]["planning"]["by_epsilon"], r[m]["planning"]["jaic_smoothed"], r[m]["planning"]["failures"])
+                for m in ("constrained", "full")} | {"full_only": r["full_only"]}
+
+    serial = run_study(6, 9, "narrow", "big", plan=True)
+    assert measures(run_study(6, 9, "narrow", "big", plan=True, runner=Runner(workers=2))) == measures(serial)
+
+
+def test_progress_is_reported_per_task():
+    from harvest.experiments.study_azimuth import run_study
+
+    calls = []
+    run_study(3, 3, "narrow", "big", progress=lambda d, t: calls.append((d, t)))
+    assert calls and calls[-1][0] == calls[-1][1] and [d for d, _ in calls] == sorted(d for d, _ in calls)
+
+
+def test_plot_writes_the_figures(tmp_path, capsys):
+    assert main(["study", "azimuth", "--json", "--fruit", "4", "--seed", "3", "--plot", str(tmp_path)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    for stem in ("fig10_suc_goal_by_side_and_method", "fig11_suc_goal_by_position", "fig12_phi_dev_histograms"):
+        for ext in ("png", "svg"):
+            assert (tmp_path / f"{stem}.{ext}").stat().st_size > 0 and str(tmp_path / f"{stem}.{ext}") in r["plots"]
+
+
+def test_from_recording(capsys):
+    from harvest.experiments.recorded_rows import load_recorded_rows
+
+    path = "recordings/reference/demo-seed2-fruit2.mcap"
+    code = main(["study", "azimuth", "--json", "--from", path])
+    out = capsys.readouterr()
+    if any(r.fruit for r in load_recorded_rows([path])):
+        assert code == 0 and json.loads(out.out)["spacing"] == "as recorded"
+    else:
+        assert code == 1 and "no fruit" in out.err
+    assert main(["study", "azimuth", "--from", path, "--map", "perceived"]) == 2
+    assert "--from" in capsys.readouterr().err
