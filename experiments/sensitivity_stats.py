@@ -111,6 +111,26 @@ def _fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> dict:
                 "correlation": float(np.ravel(res.cov_struct.dep_params)[0])}
 
 
+def _score_test(x: np.ndarray, y: np.ndarray, groups: np.ndarray, j: int, row: dict) -> dict:
+    """The generalized score test of β_j = 0 (Rotnitzky & Jewell 1990; statsmodels' ``compare_score_test``):
+    the model without column j (its level merged with the reference) is fitted and the full model's robust
+    score evaluated there. It needs no estimate of β_j, so unlike the Wald test it stays valid when separation
+    sends β_j to ±∞. Not in Bac 2015 (whose fit had no separation); p Bonferroni-corrected ×3 as the Wald p."""
+    import statsmodels.api as sm
+    from statsmodels.genmod.cov_struct import Exchangeable
+
+    if row.get("diverges_to") == "indeterminate":     # both levels always reached: nothing to tell apart
+        return {"statistic": 0.0, "p": 1.0, "p_bonferroni": 1.0, "note": "both levels always reached"}
+    cols = [k for k in range(x.shape[1]) if k != j]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        full = sm.GEE(y, x, groups=groups, family=sm.families.Binomial(), cov_struct=Exchangeable())
+        sub = sm.GEE(y, x[:, cols], groups=groups, family=sm.families.Binomial(), cov_struct=Exchangeable())
+        r = full.compare_score_test(sub.fit(maxiter=100))
+    p = float(r["p-value"])
+    return {"statistic": float(r["statistic"]), "p": p, "p_bonferroni": min(1.0, p * len(SIDE_TERMS))}
+
+
 def _full_rank(x: np.ndarray, order: list[int]) -> list[int]:
     """Columns of ``x`` taken greedily in ``order`` while they add rank."""
     kept: list[int] = []
@@ -176,6 +196,7 @@ def analyse(obs: list[Observation]) -> dict:
         if key in terms:
             p = terms[key]["p"]
             terms[key]["p_bonferroni"] = None if p is None else min(1.0, p * len(SIDE_TERMS))
+            terms[key]["score_test"] = _score_test(x, y, groups, names.index(key), terms[key])
     c = estimates["constant"]
     constant = term_row(*c) if c is not None else {"beta": None, "se": None, "odds_ratio": None, "ci95": None,
                                                    "p": None, "diverges_to": sep_cols.get(0, "±inf")}

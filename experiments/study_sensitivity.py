@@ -335,6 +335,14 @@ def gee_lines(g: dict) -> list[str]:
         lines.append(f"  SEPARATION: {s['observations']} observations are predicted perfectly ({levels}); the "
                      f"terms {', '.join(s['terms'])} have no finite estimate; the others are fitted on the "
                      f"{s['fit_on_observations']} remaining observations")
+    scores = [(labels[k], g["terms"][k]["score_test"]) for k, *_ in TERMS
+              if k in g["terms"] and "score_test" in g["terms"][k]]
+    if scores:
+        lines.append("  generalized score tests of the side contrasts (robust; valid under separation, where the Wald "
+                     "test is not; not in the paper):")
+        for label, t in scores:
+            lines.append(f"    {label:<24} χ²(1) {t['statistic']:7.2f}  p {t['p']:9.2g}  p Bonf. {t['p_bonferroni']:9.2g}"
+                         + (f"  ({t['note']})" if "note" in t else ""))
     w = g.get("without_front")
     if w is not None:
         if "error" in w:

@@ -138,6 +138,10 @@ def test_separation_is_detected_and_other_terms_still_estimated():
     for key in ("side_right_vs_front", "side_left_vs_front", "side_back_vs_front"):
         assert g["terms"][key]["beta"] is None and g["terms"][key]["diverges_to"] == "-inf"
     assert g["terms"]["ee_big_vs_small"]["beta"] < 0 and g["terms"]["ee_big_vs_small"]["p"] < 0.05
+    # the score test needs no estimate of the diverging β: every side is below front, significantly
+    for key in ("side_right_vs_front", "side_left_vs_front", "side_back_vs_front"):
+        score = g["terms"][key]["score_test"]
+        assert score["p_bonferroni"] < 0.01 and score["p_bonferroni"] == pytest.approx(min(1.0, 3 * score["p"]))
 
 
 def test_back_against_the_sides_when_front_separates():
