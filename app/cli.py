@@ -183,7 +183,7 @@ BENCH_MODULES: tuple[str, ...] = ("harvest.experiments.bench_collision", "harves
 STUDY_MODULES: tuple[str, ...] = ("harvest.experiments.study_azimuth", "harvest.experiments.study_granularity",
                                   "harvest.experiments.study_sensitivity")
 #: Top-level commands of the experiments room (`harvest design`).
-EXPERIMENT_COMMAND_MODULES: tuple[str, ...] = ()
+EXPERIMENT_COMMAND_MODULES: tuple[str, ...] = ("harvest.experiments.design_cli",)
 TRAIN_MODULES: tuple[str, ...] = ("harvest.experiments.train_segmenter",)
 
 

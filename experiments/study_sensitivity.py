@@ -432,11 +432,11 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("sensitivity", help="Bac 2015 sensitivity analysis (Tables 4 and 5, Figs 10–12)",
                               description="Bac 2015 §5.2–5.3 on generated rows: every combination of stem spacing "
-                                          "(narrow; wide = the same row's stems moved 50 %% apart) and end effector "
-                                          "(big; small = −25 %%), the constrained goal search at eight robot "
+                                          "(narrow; wide = the same row's stems moved 50 % apart) and end effector "
+                                          "(big; small = −25 %), the constrained goal search at eight robot "
                                           "positions for every fruit; Suc_Goal by side (Fig. 10) and per position "
                                           "(Fig. 11), mean φ_Dev (Fig. 12), Table 4's repeated-measures logistic "
-                                          "regression (GEE clustered by fruit; odds ratios, 95 %% intervals, "
+                                          "regression (GEE clustered by fruit; odds ratios, 95 % intervals, "
                                           "Bonferroni side contrasts, QIC; separation detected and reported); "
                                           "with --plan Table 5. The paper's values are printed beside ours.")
     p.add_argument("--seed", type=int, default=0,
