@@ -637,12 +637,7 @@ def run(args: argparse.Namespace) -> int:
     except TaskRunnerError as exc:
         print(f"harvest study azimuth: {exc}", file=sys.stderr)
         return 2
-    config = None
-    if args.config:
-        from harvest.core.config_file import load_config_file
-        from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
-
-        config = load_config_file(AzimuthStudyConfig, args.config)
+    config = study_config(args)
     from harvest.experiments.progress import eta_progress
     from harvest.sim.crop_row import CropRowError
 
@@ -660,18 +655,35 @@ def run(args: argparse.Namespace) -> int:
     except TaskRunnerError as exc:
         print(f"harvest study azimuth: {exc}", file=sys.stderr)
         return 2
+    from harvest.experiments.study_plots import azimuth_plots
+
+    return finish_study(r, args, "harvest study azimuth", azimuth_plots, _human)
+
+
+def study_config(args: argparse.Namespace):
+    """The what-if settings of ``--config`` (an AzimuthStudyConfig), or None for the defaults."""
+    if not args.config:
+        return None
+    from harvest.core.config_file import load_config_file
+    from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
+
+    return load_config_file(AzimuthStudyConfig, args.config)
+
+
+def finish_study(r: dict, args: argparse.Namespace, name: str, plots, human) -> int:
+    """A Bac study's last steps: note the ``--config`` file, draw ``plots(r, DIR)`` for ``--plot`` (their paths
+    added as ``plots``), print JSON or ``human(r)``; the exit status."""
+    from harvest.experiments.plotting import PlotError
+
     if args.config:
         r["config"] = str(args.config)
     if args.plot:
-        from harvest.experiments.plotting import PlotError
-        from harvest.experiments.study_plots import azimuth_plots
-
         try:
-            r["plots"] = [str(p) for p in azimuth_plots(r, args.plot)]
+            r["plots"] = [str(p) for p in plots(r, args.plot)]
         except PlotError as exc:
-            print(f"harvest study azimuth: {exc}", file=sys.stderr)
+            print(f"{name}: {exc}", file=sys.stderr)
             return 1
-    print(json.dumps(r) if args.json else _human(r))
+    print(json.dumps(r) if args.json else human(r))
     return 0
 
 

@@ -24,7 +24,6 @@ replaces narrow/wide in the keys); D_EE and side still vary.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import replace
@@ -382,7 +381,7 @@ def plan_lines(plan: dict) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from harvest.experiments.progress import eta_progress
-    from harvest.experiments.study_azimuth import StudyInputError, load_from
+    from harvest.experiments.study_azimuth import StudyInputError, finish_study, load_from, study_config
     from harvest.experiments.tasks import TaskRunnerError, runner_from_args
     from harvest.sim.crop_row import CropRowError
 
@@ -395,12 +394,7 @@ def run(args: argparse.Namespace) -> int:
     except TaskRunnerError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 2
-    config = None
-    if args.config:
-        from harvest.core.config_file import load_config_file
-        from harvest.experiments.study_azimuth_config import AzimuthStudyConfig
-
-        config = load_config_file(AzimuthStudyConfig, args.config)
+    config = study_config(args)
     try:
         recorded = load_from(args.from_files) if args.from_files else None
         r = run_sensitivity(args.seed, args.fruit, args.rows, args.plan, config, runner, recorded,
@@ -412,19 +406,9 @@ def run(args: argparse.Namespace) -> int:
     except TaskRunnerError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 2
-    if args.config:
-        r["config"] = str(args.config)
-    if args.plot:
-        from harvest.experiments.plotting import PlotError
-        from harvest.experiments.study_plots import sensitivity_plots
+    from harvest.experiments.study_plots import sensitivity_plots
 
-        try:
-            r["plots"] = [str(p) for p in sensitivity_plots(r, args.plot)]
-        except PlotError as exc:
-            print(f"{name}: {exc}", file=sys.stderr)
-            return 1
-    print(json.dumps(r) if args.json else human(r))
-    return 0
+    return finish_study(r, args, name, sensitivity_plots, human)
 
 
 def register(subparsers) -> None:
