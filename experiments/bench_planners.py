@@ -43,6 +43,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from harvest.experiments.arguments import non_negative_float, positive_float, positive_int
 from harvest.experiments.paired_stats import BootstrapConfig, mcnemar_exact, paired_ratio, paired_test
 from harvest.experiments.problems import ROW_SHIFT_M, PerturbationConfig, perturbed, problems
 
@@ -533,26 +534,6 @@ def run(args) -> int:
     return 0
 
 
-def _number(cast, minimum: float, strict: bool):
-    """An argparse type: ``cast(text)``, finite, > ``minimum`` (``strict``) or >= it, else a clear error."""
-    what = f"{'an integer' if cast is int else 'a number'} {'>' if strict else '>='} {minimum:g}"
-
-    def parse(text: str):
-        try:
-            v = cast(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what}, got {text!r}") from None
-        if not np.isfinite(v) or (v <= minimum if strict else v < minimum):
-            raise argparse.ArgumentTypeError(f"{what}, got {text}")
-        return v
-    return parse
-
-
-_positive_int = _number(int, 1, strict=False)
-_positive_float = _number(float, 0.0, strict=True)
-_non_negative_float = _number(float, 0.0, strict=False)
-
-
 def _planner_list(text: str) -> tuple[str, ...]:
     names = tuple(s.strip() for s in text.split(",") if s.strip())
     unknown = [n for n in names if n not in PLANNERS]
@@ -576,12 +557,12 @@ def register(subparsers) -> None:
                     "planner solved; paired ratios to RRT-Connect with 95 % bootstrap intervals; the granularity-1 "
                     "ablation of the region-guided planner; issue #13's targets, each said to hold or fail.")
     p.add_argument("--seed", type=int, default=0, help="seed of the rows, perturbations and planners (default 0)")
-    p.add_argument("--runs", type=_positive_int, default=50, help="row problems (default 50, as Chen 2023)")
-    p.add_argument("--repeats", type=_positive_int, default=5,
+    p.add_argument("--runs", type=positive_int, default=50, help="row problems (default 50, as Chen 2023)")
+    p.add_argument("--repeats", type=positive_int, default=5,
                    help="plannings per row problem and planner, each on a perturbed scene with its own seed (default 5)")
-    p.add_argument("--chen-repeats", type=_positive_int, default=50,
+    p.add_argument("--chen-repeats", type=positive_int, default=50,
                    help="plannings of the Chen Fig. 6-style scene per planner (default 50, as Chen 2023 §3.2)")
-    p.add_argument("--timeout", type=_positive_float, default=2.0,
+    p.add_argument("--timeout", type=positive_float, default=2.0,
                    help="time-out of every planner, s (default 2, Chen 2023 §3.1)")
     p.add_argument("--planners", type=_planner_list, default=PLANNERS,
                    help=f"comma-separated planners to compare (default all: {','.join(PLANNERS)}); paired ratios "
@@ -592,7 +573,7 @@ def register(subparsers) -> None:
     p.add_argument("--map", choices=("truth", "perceived"), default="truth",
                    help="plan the rows on their true primitives (default) or on the maps the simulated camera builds "
                         "(a path then succeeds only if it is also free in the true row; such maps are not perturbed)")
-    p.add_argument("--row-shift", type=_non_negative_float, default=ROW_SHIFT_M,
+    p.add_argument("--row-shift", type=non_negative_float, default=ROW_SHIFT_M,
                    help=f"radius (m) of the rows' perturbation: each stem but the target's moved horizontally with "
                         f"its wire and fruit (default {ROW_SHIFT_M}; Chen's 0.1 lets stems cross; 0 = none)")
     p.add_argument("--smoother", choices=SMOOTHERS + ("own",), default=DEFAULT_SMOOTHER,

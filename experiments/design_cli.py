@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from harvest.experiments.arguments import positive_float, positive_int
 from harvest.experiments.design_astar import GridConfig
 from harvest.experiments.design_optimise import CASES, PAPER, DesignError, build_tasks, run_task, with_budget
 from harvest.experiments.progress import eta_progress
@@ -24,26 +25,6 @@ def _csv(text: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in text.split(",") if x.strip())
 
 
-def _positive(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
-
-
-def _step(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v:g}")
-    return v
-
-
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "design", help="Van Henten 2009: optimal link types and lengths of a cucumber-picking arm (A* + DIRECT)",
@@ -56,11 +37,11 @@ def register(subparsers) -> None:
                    help="optimise only these link types (Case 1: RRR,RRP,RPR,RPP,PRR,PRP,PPR; Case 2: PPR,PRR,PRP)")
     p.add_argument("--goal", type=_csv, default=None, metavar="G[,G]",
                    help="Case 2 only: only these goals (behind, left, right, in_front)")
-    p.add_argument("--budget", type=_positive, default=None, metavar="N",
+    p.add_argument("--budget", type=positive_int, default=None, metavar="N",
                    help="DIRECT evaluations per design (default 325, the most the paper's Case 1 used, §3.1.3)")
-    p.add_argument("--grid-deg", type=_step, default=None, metavar="DEG",
+    p.add_argument("--grid-deg", type=positive_float, default=None, metavar="DEG",
                    help="A* grid step of a rotation (default 5; must divide 360)")
-    p.add_argument("--grid-mm", type=_step, default=None, metavar="MM", help="A* grid step of a translation (default 10)")
+    p.add_argument("--grid-mm", type=positive_float, default=None, metavar="MM", help="A* grid step of a translation (default 10)")
     p.add_argument("--no-pprr", action="store_true",
                    help="skip the evaluation of the paper's recommended PPRR and the project's PPRR arm")
     p.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")

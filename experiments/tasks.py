@@ -107,10 +107,7 @@ def runner_from_args(args: argparse.Namespace) -> Runner:
 
 
 def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (0: one per core), got {n}")
-    return n or (os.cpu_count() or 1)
+    """A worker count >= 0; 0 means one per core."""
+    from harvest.experiments.arguments import non_negative_int
+
+    return non_negative_int(text) or (os.cpu_count() or 1)

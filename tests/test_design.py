@@ -194,7 +194,7 @@ def test_cli_case1_with_pprr(capsys, tmp_path):
     (["--case", "2", "--type", "RRR"], "RRR not in the case"),
     (["--case", "1", "--goal", "left"], "case 2 only"),
     (["--case", "2", "--goal", "above"], "above not in the case"),
-    (["--case", "1", "--budget", "0"], "must be >= 1"),
+    (["--case", "1", "--budget", "0"], "an integer >= 1, got 0"),
     (["--case", "1", "--grid-deg", "7"], "does not divide 360"),
 ])
 def test_cli_bad_input(capsys, argv, message):
