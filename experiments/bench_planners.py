@@ -229,12 +229,13 @@ def _run_scene(scene: str, config: BenchConfig, progress) -> dict:
     plist, repeats = _scene_problems(scene, config)
     records: dict[str, list[dict]] = {name: [] for name in calls}
     ablation: list[dict] = []
-    clusters, redraws, nominal, straight_free = [], 0, 0, 0
+    clusters, redraws, infeasible, nominal, straight_free = [], 0, 0, 0, 0
     for i, problem in enumerate(plist):
         for k in range(repeats):
             inst = perturbed(problem, np.random.default_rng([config.seed, _SCENE_IDS[scene], i, k, 1]),
                              config.perturbation)
             redraws += inst.redraws
+            infeasible += inst.infeasible_redraws
             nominal += inst.nominal
             straight_free += inst.straight_line_free
             seed = _plan_seed(config.seed, scene, i, k)
@@ -248,7 +249,7 @@ def _run_scene(scene: str, config: BenchConfig, progress) -> dict:
     radius = float(plist[0].perturb.radius_m) if perturbable else 0.0   # StemShift and BlockShift name it
     out = _summarise(records, np.asarray(clusters), config, {name: s for name, (_, s) in calls.items()})
     out = {"runs": len(plist), "repeats": repeats, "plans": len(clusters), **out,
-           "perturbation": {"radius_m": radius, "redrawn": int(redraws),
+           "perturbation": {"radius_m": radius, "redrawn": int(redraws), "redrawn_infeasible": int(infeasible),
                             "nominal_instances": int(nominal), "straight_line_free": int(straight_free)}}
     if config.ablation:
         out["ablation"] = ({"error": ablation_error} if ablation_call is None else

@@ -10,8 +10,9 @@ in the slab and hangs from its wire (a vertical shift would only slide it along 
 smaller (``ROW_SHIFT_M``) because stems stand 0.1–0.3 m apart (Bac 2015 §4), so 0.1 m would let stems
 cross and fruit interpenetrate; and the target's stem stays put, with the target, because the goal
 configuration was searched for the fruit beside that stem. A perturbation whose start or goal collides
-(fast checker or FCL) is redrawn, up to ``PerturbationConfig.max_draws`` times; after that the nominal
-scene is planned on, and both counts are reported.
+(fast checker or FCL), or for which the feasibility oracle finds no path (:class:`PerturbationConfig`), is
+redrawn, up to ``PerturbationConfig.max_draws`` times; after that the nominal scene is planned on, and the
+counts are reported.
 """
 from __future__ import annotations
 
@@ -61,14 +62,28 @@ class PlanningProblem:
 @dataclass(frozen=True, slots=True)
 class PerturbationConfig:
     """How perturbed instances are drawn: ``max_draws`` perturbations tried before the nominal scene is kept;
-    ``enabled`` False plans every repeat on the nominal scene (only the planners' seeds change)."""
+    ``enabled`` False plans every repeat on the nominal scene (only the planners' seeds change).
+
+    ``feasibility_iterations``: Chen 2023 §3.1 keeps every perturbed problem feasible, i.e. a path exists;
+    free start and goal do not show that. So a draw is kept only when a feasibility oracle finds a path: one
+    RRT-Connect stage at ε ``feasibility_epsilon`` (Bac's finest) with this many iterations, about 13× Bac's
+    1500 (0: no oracle, only start and goal checked). Its budget is iterations; ``feasibility_cap_s`` is a
+    wall-clock safety cap. Known bias, named: a problem only an other kind of planner could solve would be
+    redrawn; with ~13× the iteration budget the planners get, such problems should be rare.
+    """
 
     max_draws: int = 20
     enabled: bool = True
+    feasibility_iterations: int = 20_000
+    feasibility_epsilon: float = 0.03
+    feasibility_cap_s: float = 30.0
 
     def __post_init__(self):
         if int(self.max_draws) < 1:
             raise ValueError(f"PerturbationConfig.max_draws: must be >= 1, got {self.max_draws}")
+        if int(self.feasibility_iterations) < 0:
+            raise ValueError(f"PerturbationConfig.feasibility_iterations: must be >= 0, got "
+                             f"{self.feasibility_iterations}")
 
 
 @dataclass(frozen=True)
@@ -81,6 +96,7 @@ class PerturbedProblem:
     redraws: int
     nominal: bool
     straight_line_free: bool
+    infeasible_redraws: int = 0      # of ``redraws``: start and goal free, but the oracle found no path
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,15 +164,32 @@ def perturbed(problem: PlanningProblem, rng: np.random.Generator,
     if problem.perturb is None or problem.obstacle_map is None or not config.enabled:
         return PerturbedProblem(problem, 0, True, False)
     checker = problem.checker
+    infeasible = 0
     for draw in range(int(config.max_draws)):
         omap = problem.perturb(problem.obstacle_map, rng)
+        oracle_seed = int(rng.integers(1, 2**31))      # drawn every time, so the draws do not depend on it
         p = make_problem(problem.arm, omap, problem.scene_config, checker.rail_position, problem.target,
                          problem.start, problem.goal, label=problem.label, perturb=problem.perturb,
                          fast_arm=checker.fast_arm, checker_config=checker.config, truth=problem.truth)
         if all(c.is_free(q) for c in (p.checker, p.fcl) for q in (p.start, p.goal)):
+            if not _feasible(p, oracle_seed, config):
+                infeasible += 1
+                continue
             p.checker.n_checks = 0           # the feasibility checks are the bench's, not a planner's
-            return PerturbedProblem(p, draw, False, bool(p.checker.segment_free(p.start, p.goal, 0.01)))
-    return PerturbedProblem(problem, int(config.max_draws), True, False)
+            return PerturbedProblem(p, draw, False, bool(p.checker.segment_free(p.start, p.goal, 0.01)), infeasible)
+    return PerturbedProblem(problem, int(config.max_draws), True, False, infeasible)
+
+
+def _feasible(p: PlanningProblem, seed: int, config: PerturbationConfig) -> bool:
+    """Whether the oracle of ``config`` (one RRT-Connect stage, iteration budget) finds a path for ``p``."""
+    if config.feasibility_iterations <= 0:
+        return True
+    from harvest.planning.bi_rrt import BiRrtConfig, plan_bi_rrt
+    from harvest.planning.types import PlanStatus
+
+    oracle = BiRrtConfig(resolutions=(config.feasibility_epsilon,), max_iterations=int(config.feasibility_iterations),
+                         smoother="shortcut", shortcut_attempts=0, stage_timeout_s=config.feasibility_cap_s)
+    return plan_bi_rrt(p.arm, p.checker, p.start, p.goal, seed, oracle).status is PlanStatus.SUCCESS
 
 
 def planning_problems(seed: int, runs: int) -> Iterator[tuple]:

@@ -114,6 +114,13 @@ def test_perturbation_keeps_problems_feasible_and_differs_between_repeats():
             assert not shift.any()
     # no perturbation asked for: the nominal problem
     assert perturbed(p, np.random.default_rng(0), PerturbationConfig(enabled=False)).problem is p
+    # the feasibility oracle found a path for each kept instance; starved to one iteration it only solves an
+    # instance whose straight line the perturbation left free, and every other draw it rejects is counted
+    assert a.infeasible_redraws == 0
+    starved = PerturbationConfig(max_draws=3, feasibility_iterations=1)
+    insts = [perturbed(p, np.random.default_rng([3, 1, k]), starved) for k in range(6)]
+    assert all(i.straight_line_free or (i.nominal and i.problem is p) for i in insts)
+    assert sum(i.infeasible_redraws for i in insts) >= 1
 
 
 def test_chen_scene_builds_and_needs_planning():
