@@ -26,6 +26,7 @@ from typing import Any, Callable, Protocol
 import zenoh
 
 from harvest.bridge import codec as codec_mod
+from harvest.bridge.allocator import tune_for_large_messages
 from harvest.bridge.keys import TopicTypeError, UnknownKey, channel_type, check_type
 from harvest.bridge.qos import qos_for
 from harvest.bridge.zenoh_config import zenoh_config
@@ -277,6 +278,7 @@ class Bus:
 
     def __init__(self, session: zenoh.Session, *, recorder: MessageSink | None = None,
                  close_session: bool = False):
+        tune_for_large_messages()     # once per process: clouds and images allocate megabytes per message
         self.session = session
         self.recorder = recorder
         self.id = uuid.uuid4().hex[:16]
