@@ -363,13 +363,25 @@ def _goal_bytes() -> int:
     return len(codec_for(type(g)).encode(g))
 
 
+#: The bench's phases, each announced by one progress line: plain small, clouds, goals; TLS small; codec.
+PHASES = 5
+
+
 def run(args: argparse.Namespace) -> int:
-    say = (lambda line: None) if args.json else (lambda line: print(line, file=sys.stderr, flush=True))
+    from harvest.experiments.progress import eta_progress, narrate
+
+    line, bar, started = narrate("bench bridge: ", args.json), eta_progress("phases", args.json), [0]
+
+    def say(text: str) -> None:          # a phase starts: the previous one is done
+        bar(started[0], PHASES)
+        started[0] += 1
+        line(text)
     for name in ("pings", "clouds", "goals", "codec_runs"):
         if getattr(args, name) < 2:
             print(f"harvest bench bridge: --{name.replace('_', '-')} must be at least 2", file=sys.stderr)
             return 2
     out = run_bench(args, say)
+    bar(PHASES, PHASES)
     if args.json:
         print(json.dumps(out))
     else:
