@@ -360,6 +360,29 @@ def _array_wire(number: int, value: Any, path: str) -> list:
     return [_varint((number << 3) | 2) + _varint(body) + head, memoryview(contiguous).cast("B")]
 
 
+def _generated_builder(cls: type, major: int, names: list[str], inlines: list[tuple[str, Any]]
+                       ) -> Callable[[Message], Any]:
+    """A fast builder for ``cls`` written out as one function: the fields read straight off the message and
+    passed positionally, in the dataclass's order. The same values as the closure-per-field builder, without
+    its dict, keyword call and a call per field; received messages are mostly small (states, results), where
+    that Python per message is most of the decode (about a third of a 1 KB result's)."""
+    env: dict[str, Any] = {"_cls": cls, "_major": major, "_Slow": _Slow}
+    args = []
+    for i, (name, (kind, fn)) in enumerate(zip(names, inlines)):
+        if kind == "attr":
+            args.append(f"m.{name}")
+        elif kind == "item":
+            env[f"_f{i}"] = fn
+            args.append(f"_f{i}(m.{name})")
+        else:
+            env[f"_f{i}"] = fn
+            args.append(f"_f{i}(m)")
+    source = (f"def build_fast(m):\n    if m.schema_major != _major:\n        raise _Slow\n"
+              f"    return _cls({', '.join(args)})\n")
+    exec(compile(source, f"<harvest.bridge fast builder of {cls.__qualname__}>", "exec"), env)   # noqa: S102
+    return env["build_fast"]
+
+
 class _Compiler:
     def __init__(self) -> None:
         self.structs: dict[type, _Struct] = {}
@@ -375,8 +398,10 @@ class _Compiler:
         gets: list[tuple[str, _Get]] = []
         fast_puts: list[tuple[str, Callable[[Any, Message], None]]] = []
         fast_gets: list[tuple[str, Callable[[Message], Any]]] = []
+        inlines: list[tuple[str, Any]] = []
         for name, hint in fields:
-            put, get, fast_put, fast_get = self._field(name, hint)
+            put, get, fast_put, fast_get, inline = self._field(name, hint)
+            inlines.append(inline)
             puts.append(put)
             gets.append((name, get))
             fast_puts.append((name, fast_put))
@@ -433,6 +458,9 @@ class _Compiler:
                               if name not in defaulted or message.HasField(name)})
             return cls(**{name: get(message) for name, get in fast_gets})
 
+        if not defaulted and all(name.isidentifier() for name in names):
+            build_fast = _generated_builder(cls, major, names, inlines)
+
         is_array = [hint is np.ndarray or typing.get_origin(hint) is np.ndarray for _, hint in fields]
         converter = _Struct(fill, build, tuple(zip(names, puts, is_array)), fill_fast, build_fast)
         self.structs[cls] = converter
@@ -457,8 +485,11 @@ class _Compiler:
         struct = self.struct(hint)
         return struct.fill, struct.build, True, struct.fill_fast, struct.build_fast
 
-    def _field(self, name: str, hint: Any) -> tuple[_Put, _Get, Callable[[Any, Message], None], Callable[[Message], Any]]:
-        """(put, get, fast put, fast get) of one field."""
+    def _field(self, name: str, hint: Any) -> tuple[_Put, _Get, Callable[[Any, Message], None], Callable[[Message], Any],
+                                                   tuple[str, Any]]:
+        """(put, get, fast put, fast get, inline) of one field; ``inline`` says how a generated builder reads it:
+        ("attr", None) the message attribute as upb gives it, ("item", decode) ``decode(attribute)``, or
+        ("get", fast get) ``fast_get(message)``."""
         put, get = self._full_field(name, hint)
         repeated = typing.get_origin(hint) is tuple
         if repeated:
@@ -474,18 +505,21 @@ class _Compiler:
 
             def fast_get(message):
                 return tuple(map(fast_decode, getattr(message, name)))
+            inline = ("get", fast_get)
         elif repeated:   # the full converters, with no path: they already work a whole field at C speed
             def fast_put(value, message):
                 put(value, message, "")
 
             def fast_get(message):
                 return get(message, "")
+            inline = ("get", fast_get)
         elif is_message:
             def fast_put(value, message):
                 fast_encode(value, getattr(message, name))
 
             def fast_get(message):
                 return fast_decode(getattr(message, name))
+            inline = ("item", fast_decode)
         else:
             def fast_put(value, message):
                 setattr(message, name, fast_encode(value))
@@ -495,10 +529,12 @@ class _Compiler:
 
                 def fast_get(message):
                     return getter(message)
+                inline = ("attr", None)
             else:
                 def fast_get(message):
                     return fast_decode(getattr(message, name))
-        return put, get, fast_put, fast_get
+                inline = ("item", fast_decode)
+        return put, get, fast_put, fast_get, inline
 
     def _full_field(self, name: str, hint: Any) -> tuple[_Put, _Get]:
         repeated = typing.get_origin(hint) is tuple

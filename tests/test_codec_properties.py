@@ -39,6 +39,17 @@ def test_every_valid_message_round_trips_exactly(cls, seed, stamp_ns, frame_id):
 
 
 @SETTINGS
+@given(cls=st.sampled_from(TYPES), seed=seeds)
+def test_the_fast_builder_gives_what_the_full_converter_gives(cls, seed):
+    """The fast builders (generated per type, or closure per field) and the path-naming full converter agree."""
+    c = codec.codec_for(cls)
+    msg = BUILDERS[cls](np.random.default_rng(seed))
+    parsed = c.message_class()
+    parsed.ParseFromString(codec.encode(msg))
+    assert message_diff(c._struct.build_fast(parsed), c._struct.build(parsed, "")) is None
+
+
+@SETTINGS
 @given(cls=st.sampled_from(TYPES), data=st.binary(max_size=200))
 def test_arbitrary_bytes_decode_or_raise_a_typed_error(cls, data):
     try:
