@@ -501,7 +501,7 @@ def plot(out: dict, directory) -> list:
 
 
 def run(args) -> int:
-    from harvest.experiments.plotting import PlotError
+    from harvest.experiments.plotting import draw_or_report
     from harvest.experiments.progress import eta_progress
 
     bars: dict = {}
@@ -519,12 +519,8 @@ def run(args) -> int:
         print(f"harvest bench planners: {exc}", file=sys.stderr)
         return 2
     out = run_bench(config, progress=progress)
-    if args.plot:
-        try:
-            plot(out, args.plot)
-        except PlotError as exc:
-            print(f"harvest bench planners: {exc}", file=sys.stderr)
-            return 1
+    if args.plot and draw_or_report(lambda: plot(out, args.plot), "harvest bench planners") is None:
+        return 1
     if args.json:
         print(json.dumps(out))
         return 0

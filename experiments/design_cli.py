@@ -80,12 +80,11 @@ def run(args: argparse.Namespace) -> int:
     out = report(args.case, designs, extras, wall, runner.describe())
     if args.plot:
         from harvest.experiments.design_plots import plot_case
-        from harvest.experiments.plotting import PlotError
-        try:
-            best = designs if args.case != 2 else [r for r in designs if r.types == "PRR"]
-            out["plots"] = [str(p) for p in plot_case(args.case, cfg.scene(), best, args.plot)]
-        except PlotError as exc:
-            print(f"harvest design: {exc}", file=sys.stderr)
+        from harvest.experiments.plotting import draw_or_report
+
+        best = designs if args.case != 2 else [r for r in designs if r.types == "PRR"]
+        out["plots"] = draw_or_report(lambda: plot_case(args.case, cfg.scene(), best, args.plot), "harvest design")
+        if out["plots"] is None:
             return 1
     if args.json:
         print(json.dumps(out, allow_nan=False, default=float))

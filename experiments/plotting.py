@@ -34,3 +34,15 @@ def save_figure(fig, directory: str | Path, name: str) -> list[Path]:
     finally:
         plt.close(fig)
     return paths
+
+
+def draw_or_report(draw, command: str) -> list[str] | None:
+    """``--plot`` for a command: the paths ``draw()`` wrote, or None after saying on stderr why it could not
+    (the command then exits 1)."""
+    import sys
+
+    try:
+        return [str(p) for p in draw()]
+    except PlotError as exc:
+        print(f"{command}: {exc}", file=sys.stderr)
+        return None

@@ -632,11 +632,7 @@ def run(args: argparse.Namespace) -> int:
         print("harvest study azimuth: --from takes the recorded sessions' fitted maps; --map perceived needs a "
               "generated row", file=sys.stderr)
         return 2
-    try:
-        runner = runner_from_args(args)
-    except TaskRunnerError as exc:
-        print(f"harvest study azimuth: {exc}", file=sys.stderr)
-        return 2
+    runner = runner_from_args(args)      # --workers is checked by its argument type
     config = study_config(args)
     from harvest.experiments.progress import eta_progress
     from harvest.sim.crop_row import CropRowError
@@ -673,15 +669,13 @@ def study_config(args: argparse.Namespace):
 def finish_study(r: dict, args: argparse.Namespace, name: str, plots, human) -> int:
     """A Bac study's last steps: note the ``--config`` file, draw ``plots(r, DIR)`` for ``--plot`` (their paths
     added as ``plots``), print JSON or ``human(r)``; the exit status."""
-    from harvest.experiments.plotting import PlotError
+    from harvest.experiments.plotting import draw_or_report
 
     if args.config:
         r["config"] = str(args.config)
     if args.plot:
-        try:
-            r["plots"] = [str(p) for p in plots(r, args.plot)]
-        except PlotError as exc:
-            print(f"{name}: {exc}", file=sys.stderr)
+        r["plots"] = draw_or_report(lambda: plots(r, args.plot), name)
+        if r["plots"] is None:
             return 1
     print(json.dumps(r) if args.json else human(r))
     return 0

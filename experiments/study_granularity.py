@@ -88,7 +88,7 @@ def plot(out: dict, directory) -> list:
 
 
 def run(args) -> int:
-    from harvest.experiments.plotting import PlotError
+    from harvest.experiments.plotting import draw_or_report
     from harvest.experiments.progress import eta_progress
     from harvest.experiments.tasks import TaskRunnerError, runner_from_args
 
@@ -102,12 +102,8 @@ def run(args) -> int:
     except TaskRunnerError as exc:
         print(f"harvest study granularity: {exc}", file=sys.stderr)
         return 2
-    if args.plot:
-        try:
-            plot(out, args.plot)
-        except PlotError as exc:
-            print(f"harvest study granularity: {exc}", file=sys.stderr)
-            return 1
+    if args.plot and draw_or_report(lambda: plot(out, args.plot), "harvest study granularity") is None:
+        return 1
     if args.json:
         print(json.dumps(out))
         return 0

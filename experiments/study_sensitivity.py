@@ -389,11 +389,7 @@ def run(args: argparse.Namespace) -> int:
     if args.fruit < 1 or args.rows < 1:
         print(f"{name}: --fruit and --rows must be >= 1", file=sys.stderr)
         return 2
-    try:
-        runner = runner_from_args(args)
-    except TaskRunnerError as exc:
-        print(f"{name}: {exc}", file=sys.stderr)
-        return 2
+    runner = runner_from_args(args)      # --workers is checked by its argument type
     config = study_config(args)
     try:
         recorded = load_from(args.from_files) if args.from_files else None
