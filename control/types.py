@@ -26,12 +26,28 @@ def check_commander(owner, field: str = "commander") -> str:
     return value
 
 
+#: Joint-name tuples already validated, each kept as one canonical tuple: a controller sends the same names
+#: in every state, result and trajectory, so a received message is checked by one dict lookup (hashing and
+#: comparing its strings) instead of building two sets, and shares the canonical tuple's strings.
+_VALID_NAMES: dict[tuple, tuple[str, ...]] = {}
+_VALID_NAMES_MAX = 256   # distinct joint sets remembered (a robot has a handful)
+
+
 def _check_names(owner, field="joint_names") -> tuple[str, ...]:
     names = tuple(getattr(owner, field))
+    try:
+        known = _VALID_NAMES.get(names)
+    except TypeError:        # an unhashable item: not a string, refused below
+        known = None
+    if known is not None:    # equal to validated names: the message holds those (real str, whatever was given)
+        object.__setattr__(owner, field, known)
+        return known
     if not names or set(map(type, names)) != {str} or "" in names:   # C-speed: names ride on every state
         raise InvalidMessage(type(owner).__name__, field, "must be a non-empty tuple of non-empty strings")
     if len(set(names)) != len(names):
         raise InvalidMessage(type(owner).__name__, field, f"duplicate names in {names}")
+    if len(_VALID_NAMES) < _VALID_NAMES_MAX:
+        _VALID_NAMES[names] = names
     object.__setattr__(owner, field, names)
     return names
 

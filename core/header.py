@@ -4,12 +4,15 @@ Lives in ``perception`` because it is the most upstream stage: every other stage
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 #: Stamps are signed 64-bit nanoseconds on the wire and in MCAP (until the year 2262).
 _STAMP_MAX_NS = 2**63 - 1
+#: dtype -> np.dtype of check_array's ``dtype`` arguments (a handful of types).
+_DTYPES: dict = {}
 
 
 class InvalidMessage(ValueError):
@@ -43,6 +46,18 @@ class Header:
         return self.stamp_ns * 1e-9
 
 
+#: 1-D arrays up to this many elements (joint vectors) are checked for NaN/inf in Python, larger by isfinite.
+_SMALL_CHECK_MAX_SIZE = 64
+
+
+def _all_finite(value: np.ndarray) -> bool:
+    """No NaN or inf in float ``value``. A joint vector's items checked one by one cost about a third less
+    than isfinite's temporary array and reduction, which is faster from a few dozen items on."""
+    if value.ndim == 1 and value.size <= _SMALL_CHECK_MAX_SIZE:
+        return all(map(math.isfinite, value.tolist()))
+    return bool(np.isfinite(value).all())
+
+
 def check_array(
     owner: object,
     field: str,
@@ -54,20 +69,27 @@ def check_array(
     """Check ``owner.field`` is an ndarray of ``dtype`` and ``shape`` (None = any length), all finite.
 
     The array is made read-only so a frozen message stays frozen. Raises InvalidMessage naming the field.
+    Every received message runs this per array, so the common case is kept to a few C calls.
     """
-    name = type(owner).__name__
     value = getattr(owner, field)
     if not isinstance(value, np.ndarray):
-        raise InvalidMessage(name, field, f"must be a numpy array, got {type(value).__name__}")
-    if value.dtype != np.dtype(dtype):
-        raise InvalidMessage(name, field, f"dtype must be {np.dtype(dtype)}, got {value.dtype}")
-    if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
-        want = "×".join("N" if s is None else str(s) for s in shape)
-        raise InvalidMessage(name, field, f"shape must be ({want}), got {value.shape}")
-    if finite and value.dtype.kind == "f" and not np.isfinite(value).all():
+        raise InvalidMessage(type(owner).__name__, field, f"must be a numpy array, got {type(value).__name__}")
+    want = _DTYPES.get(dtype)
+    if want is None:
+        want = np.dtype(dtype)
+        if len(_DTYPES) < 64:
+            _DTYPES[dtype] = want
+    kind = value.dtype
+    if kind != want:
+        raise InvalidMessage(type(owner).__name__, field, f"dtype must be {want}, got {kind}")
+    got = value.shape
+    if got != shape and (len(got) != len(shape) or any(s is not None and s != v for s, v in zip(shape, got))):
+        text = "×".join("N" if s is None else str(s) for s in shape)
+        raise InvalidMessage(type(owner).__name__, field, f"shape must be ({text}), got {got}")
+    if finite and kind.kind == "f" and not _all_finite(value):
         bad = int(np.count_nonzero(~np.isfinite(value)))
-        if bad:
-            raise InvalidMessage(name, field, f"{bad} non-finite values (NaN or inf)")
+        if bad:   # (a float type wider than Python's can look non-finite as Python floats)
+            raise InvalidMessage(type(owner).__name__, field, f"{bad} non-finite values (NaN or inf)")
     if value.flags.writeable:
         # A read-only view: cheap (no copy of images), and the frozen message cannot be edited through it.
         value = value.view()

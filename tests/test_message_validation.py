@@ -87,3 +87,30 @@ def test_messages_are_frozen_and_arrays_read_only():
     arr = getattr(msg, _array_fields(msg)[0])
     with pytest.raises(ValueError):
         arr.reshape(-1)[0] = 0
+
+
+def test_joint_names_checked_again_after_a_valid_set_is_remembered():
+    from harvest.control.types import JointState
+
+    head = Header(1, "base")
+    first = JointState(head, ("shoulder", "elbow"), np.zeros(2), np.zeros(2))
+    again = JointState(head, ["shoulder", "elbow"], np.ones(2), np.ones(2))   # a list, equal to the cached set
+    assert again.joint_names == ("shoulder", "elbow") and type(again.joint_names) is tuple
+    assert again.joint_names is first.joint_names       # the remembered tuple, shared
+    for bad in (("shoulder", "shoulder"), ("shoulder", ""), ("shoulder", 3), ("shoulder", ["elbow"]), ()):
+        with pytest.raises(InvalidMessage, match="joint_names"):
+            JointState(head, bad, np.zeros(len(bad)), np.zeros(len(bad)))
+
+
+@pytest.mark.parametrize("shape", [(1,), (37,), (64,), (65,), (3, 4), (2000,)])
+def test_finite_check_finds_every_nan_and_inf_whatever_the_size(shape):
+    from harvest.core.header import _all_finite
+
+    rng = np.random.default_rng(sum(shape))
+    for dtype in (np.float64, np.float32):
+        clean = rng.normal(scale=1e30, size=shape).astype(dtype)
+        assert _all_finite(clean)
+        for bad in (np.nan, np.inf, -np.inf):
+            v = clean.copy()
+            v.flat[rng.integers(v.size)] = bad
+            assert not _all_finite(v)
