@@ -36,14 +36,39 @@ Departures from the paper, each for a reason:
   rad) from it towards the nearest vertex of the other root's tree (towards q_goal with
   ``roots="start"``), keeping each free step. Chen names no local planner for RM.update; the two trees
   meet in the workspace on different arm shapes, and RM.update's straight edges alone rarely join them
-  (20 % success without it, ``bridge_step=0``).
+  (20 % success without it, ``bridge_step=0``). The steps of one connect are checked in chunks of 1, 2,
+  4, … steps, one batched call each (the same configurations as step by step, the same result, fewer
+  calls on long connects); ``edges_tried`` counts a connect as one.
 * Unguided samples (``uniform_fraction`` = 0.1 of them): a uniform random configuration and an RRT
   extension of at most ``uniform_step`` towards it from the nearest vertex of one tree, then the greedy
   connect. Where the workspace guidance leads into a dead end (an arm shape no pose sample of the lead
   region reaches), these keep the search going as RRT-Connect's would. Measured on perturbed rows
   (``bench planners``' instances, tuning seeds 11 and 12, 81 plannings): success 91.7 → 94.4 % on seed 11,
   equal to RRT-Connect's there (the one instance both fail is the same), 100 % either way on seed 12; p95
-  0.55 → 0.42 s and 0.065 → 0.054 s; 0.25 did worse (p95 2 s).
+  0.55 → 0.42 s and 0.065 → 0.054 s; 0.25 did worse (p95 2 s). Those figures were measured while one
+  draw per batch replaced the whole batch of ``batch`` = 8 samples by one uniform sample, an effective
+  share of 0.1 / (0.1 + 0.9 · 8) ≈ 1.4 %; the share is now drawn per sample (issue #13). On seed 4242's
+  slow instances (row problem 6 repeat 2, 7/0, 2/2) samples to a path 1607 → 110, 1912 → 119, 836 → 31
+  (RRT-Connect: 11, 284 and ~60 iterations); with the far extension below, 11 hard instances × 6 planner
+  seeds (seeds 4242 and 11): 0.05, 0.1 and 0.2 solve 51, 52 and 48 of 66 within 2 s.
+* Far extension (``far_extend``): when FindNearestInQ's nearest solution lies farther than α_max from
+  q_nearest, §2.2.1 drops the sample; we keep an RRT step of α_max from q_nearest towards it (a vertex of
+  kind −4, not a guided vertex: it need not lie in the sampled region), then the greedy connect. Why: the
+  goal sits among stems and fruit, and the pose samples of its tree (a random harvest azimuth in a region
+  ~0.3 m across) need a large joint change from q_goal: on seed 11 row problem 4 repeat 1, of 1352
+  samples of the goal's tree 407 had a valid solution and 373 of those were too far, so after 3000
+  samples the goal's tree held 26 vertices and the start's 9018. With the extension, the 11 hard
+  instances above: 39 → 52 of 66 solved within 2 s (seed 11 problem 4: 3 → 14 of 18); α_max 4 without
+  it: 47; with it, α_max 3: 49, α_max 1: 45.
+* Known limit, measured, not fixed: seed 4242 row problem 19 (repeats 0 and 1) has its goal in a pocket
+  of the configuration space (the arm folded, links 5 and 8 near contact, joint 7 at its lower limit):
+  of straight edges from q_goal, 11 % of those 0.2 rad long are free and none of those 0.4 rad long; no
+  pose sample near the goal leaves it, and the trees join only when a vertex happens to see q_goal along
+  a free line. RRT-Connect needs 8 300–21 600 iterations there (4 of 6 seeds within 10 s); this planner
+  solves 2 of 12 (6 seeds each) within 3000 samples and 2 s. Tried without gain: the connect growing the
+  other tree (as RRT-Connect's CONNECT does; 175 against 177 of 180 solved on seeds 4242, 11, 12), a
+  connect from both trees, connect steps of 0.05, 0.1, 1 or 3 rad, an RRT step halved down to 0.06 rad
+  when blocked, and an unguided share that grows while rounds stall (×1.5 per stalled round, to 0.5).
 * IK is numerical (damped least squares from seeds), not analytic: the 9-DOF arm has a continuum of
   solutions per pose, so "all solutions" means the distinct ones the seeds converge to (``distinct``).
   The random seeds are valid FREEVOL configurations whose tool point lies in the sampled region (uniform
@@ -88,6 +113,7 @@ from scipy.spatial.transform import Rotation
 from harvest.planning.arm_model import ArmModel
 from harvest.planning.chain import Chain, fk_batch
 from harvest.planning.collision import CollisionChecker
+from harvest.planning.counting_checker import batches_natively
 from harvest.planning.ik import IkConfig, ik_batch
 from harvest.planning.ompl_setup import state_of
 from harvest.planning.python_planner import PythonPlanner, RunSettings, plan_with
@@ -146,7 +172,9 @@ class RegionGuidedConfig:
     bridge_step: step (rad) of the greedy connect towards the other tree after each vertex; 0 = none.
     uniform_fraction, uniform_step: share of samples drawn uniformly in the configuration space instead of
         by Algorithm 2 (an RRT extension of at most ``uniform_step`` from the nearest vertex of one tree,
-        then the greedy connect), 0 = none; see the module docstring for why.
+        then the greedy connect), drawn per sample, 0 = none; see the module docstring for why.
+    far_extend: a pose sample whose nearest solution is farther than ``alpha_max`` adds an RRT step of
+        ``alpha_max`` towards it instead of nothing (module docstring).
     motion_resolution: joint-space step of edge checks (rad or m); equal to the final dense check, so a
         roadmap path never fails it.
     max_iterations: the budget, in Algorithm 2 samples: spent, the planner gives up (TIMEOUT, and the
@@ -191,6 +219,7 @@ class RegionGuidedConfig:
     bridge_step: float = 0.3
     uniform_fraction: float = 0.1
     uniform_step: float = 1.0
+    far_extend: bool = True
     motion_resolution: float = 0.01
     max_iterations: int = 3000
     timeout_s: float = 10.0
@@ -260,15 +289,45 @@ def _edge_free(checker: CollisionChecker, a: np.ndarray, b: np.ndarray, resoluti
     return segment_free_batched(checker, a, b, resolution)
 
 
-def _drop_collinear(path: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+def _free_steps(checker: CollisionChecker, origin: np.ndarray, target: np.ndarray, steps: int,
+                resolution: float) -> int:
+    """How many of the ``steps`` equal steps of the straight line origin → target are free, each step's edge
+    checked at ``resolution`` (the configurations :func:`_edge_free` checks step by step). A natively
+    batching checker gets them in chunks of 1, 2, 4, … steps, one ``check_batch`` per chunk, stopping at the
+    chunk with the first collision: a handful of calls for a long connect instead of one per step."""
+    ends = origin + (target - origin) * (np.arange(steps + 1) / steps)[:, None]
+    if not batches_natively(checker):
+        for k in range(steps):
+            if not _edge_free(checker, ends[k], ends[k + 1], resolution):
+                return k
+        return steps
+    m = max(1, int(np.ceil(np.max(np.abs(ends[1] - ends[0])) / resolution - 1e-12)))   # states per step
+    line = origin + (target - origin) * (np.arange(1, steps * m + 1) / (steps * m))[:, None]
+    done, size = 0, 1
+    while done < steps:
+        hi = min(steps, done + size)
+        free = checker.check_batch(line[done * m:hi * m])
+        if not free.all():
+            return done + int(np.argmin(free)) // m
+        done, size = hi, size * 2
+    return steps
+
+
+def _drop_collinear(path: np.ndarray, checker: CollisionChecker, resolution: float, tol: float = 1e-9) -> np.ndarray:
     """The path without vertices that lie on the straight segment between their neighbours (the greedy
-    connect's intermediate vertices): the same motion, fewer waypoints for the smoother."""
+    connect's intermediate vertices): the same motion, fewer waypoints for the smoother. A merged segment is
+    checked again at ``resolution`` (its samples fall between its steps' samples, and a dense check of the
+    merged segment can meet a contact the steps' checks stepped over); where it is not free the run's
+    vertices stay."""
     keep = [0]
-    for i in range(1, len(path) - 1):
-        ab, bc = path[i] - path[keep[-1]], path[i + 1] - path[i]
-        if np.linalg.norm(ab) * np.linalg.norm(bc) - float(ab @ bc) > tol:
-            keep.append(i)
-    keep.append(len(path) - 1)
+    for i in range(1, len(path)):
+        if i < len(path) - 1:
+            ab, bc = path[i] - path[keep[-1]], path[i + 1] - path[i]
+            if np.linalg.norm(ab) * np.linalg.norm(bc) - float(ab @ bc) <= tol:
+                continue                                   # on the line from the last kept vertex
+        if i - keep[-1] > 1 and not _edge_free(checker, path[keep[-1]], path[i], resolution):
+            keep.extend(range(keep[-1] + 1, i))            # the merged run collides: keep its steps
+        keep.append(i)
     return path[keep].copy()
 
 
@@ -323,7 +382,8 @@ class _Roadmap:
 @dataclass
 class RegionSearch:
     """What one search did: the vertex path (or None), the roadmap's vertices with the region each was
-    sampled in (``sampled``: −1 for q_start and q_goal, −2 for the bridge's steps), its tool point (``tcp``,
+    sampled in (``sampled``: −1 for q_start and q_goal, −2 for the bridge's steps, −3 for unguided samples, −4
+    for far extensions), its tool point (``tcp``,
     world frame; the pose sample's position for a guided vertex) and the region that lies in (``region``),
     the exploration orders drawn, the obstacle regions and the counters behind the PlanResult's reason."""
 
@@ -440,7 +500,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
     orders: list[list[int]] = []
     counters = {"samples": 0, "ik_converged": 0, "no_solution": 0, "too_near": 0, "too_far": 0,
                 "distinct_solutions": 0, "edges_tried": 0,
-                "all_collide": 0, "uniform": 0}
+                "all_collide": 0, "uniform": 0, "far_extended": 0}
 
     def weights() -> np.ndarray:
         # UpdateWeights (Alg. 1 line 8): FREEVOL alone before exploring (§2.1), then low coverage and
@@ -468,40 +528,41 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
                     conn[rm.region[w]] += 1
         return v
 
+    def steer(a: int, target: np.ndarray, w: int) -> bool:
+        """From vertex a straight towards ``target`` in steps of ``bridge_step``, keeping every free step as a
+        vertex; on arrival the last step joins vertex w (q_goal's new vertex when w < 0). Whether it arrived."""
+        origin = rm.q[a].copy()
+        steps = max(1, int(np.ceil(float(np.linalg.norm(target - origin)) / c.bridge_step)))
+        qs = origin + (target - origin) * (np.arange(1, steps + 1) / steps)[:, None]
+        counters["edges_tried"] += 1
+        free = _free_steps(checker, origin, target, steps, c.motion_resolution)
+        kept = min(free, steps - 1)
+        tcp = fk_batch(chain, qs[:kept], world_T_base)[:, :3, 3] if kept else np.zeros((0, 3))
+        regions = grid.locate(tcp) if kept else np.zeros(0, np.int64)
+        last = a
+        for k in range(kept):
+            u = rm.add(qs[k], tcp[k], int(regions[k]), -2)
+            rm.connect(last, u, float(np.linalg.norm(rm.q[last] - qs[k])))
+            last = u
+        if free < steps:
+            return False
+        if w < 0:
+            w = rm.add(q_goal, p_goal, r_goal, -1)
+        rm.connect(last, w, float(np.linalg.norm(rm.q[last] - qs[-1])))
+        return True
+
     def bridge(v: int) -> int:
         """Greedy connect (RRT-Connect's) from v towards the nearest vertex of the other root's tree, or with
         ``roots="start"`` towards q_goal itself (RM.ispath's local planner), in steps of ``bridge_step``,
         keeping every free step as a vertex. Returns q_goal's vertex when this added it, else −1."""
-        if v_goal >= 0:
-            other = v_goal if rm.connected(v, v_start) else v_start
-            if not rm.connected(v, v_start) and not rm.connected(v, v_goal):
-                return -1
-            members = np.flatnonzero(rm.component[:rm.size] == rm.component[other])
-            d = np.linalg.norm(rm.q[members] - rm.q[v], axis=1)
-            w = int(members[np.argmin(d)])
-            target = rm.q[w]
-        elif rm.connected(v, v_start):
-            w, target = -1, q_goal
-        else:
+        if v_goal < 0:
+            return rm.size - 1 if rm.connected(v, v_start) and steer(v, q_goal, -1) else -1
+        if not rm.connected(v, v_start) and not rm.connected(v, v_goal):
             return -1
-        origin = rm.q[v].copy()
-        steps = max(1, int(np.ceil(float(np.linalg.norm(target - origin)) / c.bridge_step)))
-        last = v
-        for k in range(1, steps + 1):
-            q = origin + (target - origin) * (k / steps)
-            counters["edges_tried"] += 1
-            if not _edge_free(checker, rm.q[last], q, c.motion_resolution):
-                return -1
-            if k == steps:
-                added = w < 0
-                if added:
-                    w = rm.add(q_goal, p_goal, r_goal, -1)
-                rm.connect(last, w, float(np.linalg.norm(rm.q[last] - q)))
-                return w if added else -1
-            p = fk_batch(chain, q[None], world_T_base)[0, :3, 3]
-            u = rm.add(q, p, int(grid.locate(p)[0]), -2)
-            rm.connect(last, u, float(np.linalg.norm(rm.q[last] - q)))
-            last = u
+        other = v_goal if rm.connected(v, v_start) else v_start
+        members = np.flatnonzero(rm.component[:rm.size] == rm.component[other])
+        w = int(members[np.argmin(np.linalg.norm(rm.q[members] - rm.q[v], axis=1))])
+        steer(v, rm.q[w].copy(), w)
         return -1
 
     def try_goal(v: int) -> int:
@@ -619,12 +680,18 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
             if time.perf_counter() - t0 >= c.timeout_s:
                 capped = True
                 break
-            if c.uniform_fraction > 0 and rng.random() < c.uniform_fraction:
+            # The unguided share, drawn per sample: this many of the batch's k samples are uniform extensions.
+            unguided = int((rng.random(k) < c.uniform_fraction).sum()) if c.uniform_fraction > 0 else 0
+            for _ in range(unguided):
                 iterations += 1
                 i += 1
                 counters["samples"] += 1
                 counters["uniform"] += 1
                 uniform_extend()
+                if done():
+                    break
+            k -= unguided
+            if k <= 0 or done():
                 continue
             # Alg. 2 lines 1–5: positions uniform in the chosen regions, and orientations.
             chosen, roots = sample_regions(order, k)
@@ -671,6 +738,20 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
                     counters["too_near"] += 1
                 elif dq[best] > c.alpha_max:                                                        # §2.2.1
                     counters["too_far"] += 1
+                    if c.far_extend:
+                        q_far = q_nearest + (distinct[best] - q_nearest) * (c.alpha_max / dq[best])
+                        if checker.is_free(q_far) and _edge_free(checker, q_nearest, q_far, c.motion_resolution):
+                            p = fk_batch(chain, q_far[None], world_T_base)[0, :3, 3]
+                            v = rm.add(q_far, p, int(grid.locate(p[None])[0]), -4)
+                            rm.connect(int(near[b, 0]), v, float(np.linalg.norm(q_far - q_nearest)))
+                            counters["far_extended"] += 1
+                            if v_goal < 0:
+                                v_goal = try_goal(v)
+                            if c.bridge_step > 0 and not done():
+                                g = bridge(v)
+                                v_goal = g if g >= 0 else v_goal
+                            if done():
+                                break
                 else:
                     q = distinct[best]
                     v = add_vertex(q, pos[b], int(grid.locate(pos[b])[0]), int(chosen[b]), int(near[b, 0]))
@@ -696,7 +777,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
              "obstacle_regions_dropped": dropped, **counters}
     path = None
     if done():
-        path = _drop_collinear(rm.q[rm.path(v_start, v_goal)])
+        path = _drop_collinear(rm.q[rm.path(v_start, v_goal)], checker, c.motion_resolution)
     return RegionSearch(grid, path, rm.q[:rm.size].copy(), rm.tcp[:rm.size].copy(), rm.region[:rm.size].copy(),
                         rm.sampled[:rm.size].copy(), orders, blocked, freevol, stats)
 

@@ -4,10 +4,18 @@ import numpy as np
 import pytest
 
 from harvest.planning.chain import chain_of, fk_batch
-from harvest.planning.collision import FclChecker
+from harvest.planning.collision import CollisionChecker, FclChecker
 from harvest.planning.fast_collision import FastChecker
 from harvest.planning.path_metrics import tcp_path_length
-from harvest.planning.region_guided import RegionGuidedConfig, WorkspaceGrid, plan_region_guided, region_guided_search
+from harvest.planning.region_guided import (
+    RegionGuidedConfig,
+    WorkspaceGrid,
+    _drop_collinear,
+    _edge_free,
+    _free_steps,
+    plan_region_guided,
+    region_guided_search,
+)
 from harvest.planning.types import PlanStatus
 from harvest.planning.workspace_regions import obstacle_shares, scene_cylinders
 
@@ -175,6 +183,87 @@ def test_line_2_roadmap_starts_from_q_start_alone(problem):
     default = region_guided_search(arm, chain_of(arm), fast, home, q_goal, np.random.default_rng(0),
                                    RegionGuidedConfig(max_iterations=120))
     np.testing.assert_array_equal(default.q[1], q_goal)                         # the default's second root
+
+
+def test_unguided_share_is_drawn_per_sample(problem):
+    """``uniform_fraction`` is the share of samples, not of batches: with a roadmap that can never reach
+    q_goal (q_start alone, no connect, a goal radius no vertex meets) every sample of the budget is drawn,
+    and about half are unguided at 0.5 (one draw per batch of 8 gave 0.5 / (0.5 + 0.5 · 8) ≈ 11 %)."""
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    cfg = RegionGuidedConfig(roots="start", bridge_step=0.0, goal_radius=1e-9, uniform_fraction=0.5,
+                             max_iterations=400)
+    s = region_guided_search(arm, chain_of(arm), fast, home, q_goal, np.random.default_rng(2), cfg)
+    assert s.path is None and s.stats["samples"] == 400
+    assert 0.4 <= s.stats["uniform"] / s.stats["samples"] <= 0.6                 # binomial sd 0.025
+    none = region_guided_search(arm, chain_of(arm), fast, home, q_goal, np.random.default_rng(2),
+                                RegionGuidedConfig(roots="start", bridge_step=0.0, goal_radius=1e-9,
+                                                   uniform_fraction=0.0, max_iterations=100))
+    assert none.stats["uniform"] == 0 and np.all(none.sampled != -3)
+
+
+def test_far_solutions_extend_alpha_max_towards_them(problem):
+    """With a small α_max most nearest IK solutions are too far: ``far_extend`` keeps a valid step of exactly
+    α_max from q_nearest towards each (kind −4), without it they add nothing."""
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    chain = chain_of(arm)
+    base = dict(alpha_max=0.3, bridge_step=0.0, max_iterations=150)
+    on = region_guided_search(arm, chain, fast, home, q_goal, np.random.default_rng(1),
+                              RegionGuidedConfig(far_extend=True, **base))
+    off = region_guided_search(arm, chain, fast, home, q_goal, np.random.default_rng(1),
+                               RegionGuidedConfig(far_extend=False, **base))
+    far = np.flatnonzero(on.sampled == -4)
+    assert on.stats["too_far"] > 0 and len(far) == on.stats["far_extended"] > 0
+    assert off.stats["too_far"] > 0 and off.stats["far_extended"] == 0 and not np.any(off.sampled == -4)
+    assert fast.check_batch(on.q[far]).all()
+    for v in far:                                     # a step of α_max from an earlier vertex (its q_nearest)
+        d = np.linalg.norm(on.q[:v] - on.q[v], axis=1)
+        assert np.any(np.abs(d - 0.3) < 1e-9)
+    tcp = fk_batch(chain, on.q[far], fast.world_T_base)[:, :3, 3]
+    np.testing.assert_allclose(on.tcp[far], tcp, atol=1e-9)                     # its own tool point
+
+
+def test_connect_steps_are_checked_in_chunks_with_the_step_by_step_answer(problem):
+    arm, scene, rail, home, q_goal = problem
+    fast = FastChecker(arm, scene, rail)
+    rng = np.random.default_rng(0)
+    counts = []
+    for _ in range(12):
+        target = rng.uniform(arm.lower, arm.upper)
+        steps = int(rng.integers(1, 20))
+        ends = home + (target - home) * (np.arange(steps + 1) / steps)[:, None]
+        ref = next((k for k in range(steps) if not _edge_free(fast, ends[k], ends[k + 1], 0.01)), steps)
+        assert _free_steps(fast, home, target, steps, 0.01) == ref
+        counts.append(ref / steps)
+    assert min(counts) < 1.0 and max(counts) > 0.0                              # blocked and free steps met
+
+
+class _ThinWall(CollisionChecker):
+    """A 2-joint world with one thin wall across joint 0 (a band narrower than the check resolution)."""
+
+    rail_position = 0.0
+
+    def __init__(self, lo: float, hi: float):
+        self.lo, self.hi = lo, hi
+
+    def is_free(self, q):
+        return not self.lo <= q[0] <= self.hi
+
+    def check(self, q):
+        raise NotImplementedError
+
+
+def test_collinear_steps_merge_only_where_the_merged_segment_is_free():
+    """Three steps of 0.1 along joint 0, checked at 0.04 (samples at 1/30, 2/30, … of 0.1), step over a wall
+    at 0.0375 that the merged segment's samples (every 0.0375) hit: the steps stay. Without the wall they
+    merge into one segment."""
+    path = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.0], [0.3, 0.1]])
+    wall = _ThinWall(0.0370, 0.0380)
+    assert all(_edge_free(wall, a, b, 0.04) for a, b in zip(path, path[1:]))      # each step is free
+    assert not _edge_free(wall, path[0], path[3], 0.04)
+    np.testing.assert_array_equal(_drop_collinear(path, wall, 0.04), path)
+    np.testing.assert_array_equal(_drop_collinear(path, _ThinWall(5.0, 6.0), 0.04), path[[0, 3, 4]])
 
 
 def test_plans_with_the_fcl_checker_too(problem):
