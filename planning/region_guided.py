@@ -100,6 +100,7 @@ Departures from the paper, each for a reason:
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -313,6 +314,12 @@ def _free_steps(checker: CollisionChecker, origin: np.ndarray, target: np.ndarra
     return steps
 
 
+def _length(d: np.ndarray) -> float:
+    """Euclidean length of one vector: what ``np.linalg.norm(d)`` computes (sqrt of d·d), without its
+    Python-level dispatch; the planner takes thousands per plan."""
+    return math.sqrt(float(d.dot(d)))
+
+
 def _drop_collinear(path: np.ndarray, checker: CollisionChecker, resolution: float, tol: float = 1e-9) -> np.ndarray:
     """The path without vertices that lie on the straight segment between their neighbours (the greedy
     connect's intermediate vertices): the same motion, fewer waypoints for the smoother. A merged segment is
@@ -323,7 +330,7 @@ def _drop_collinear(path: np.ndarray, checker: CollisionChecker, resolution: flo
     for i in range(1, len(path)):
         if i < len(path) - 1:
             ab, bc = path[i] - path[keep[-1]], path[i + 1] - path[i]
-            if np.linalg.norm(ab) * np.linalg.norm(bc) - float(ab @ bc) <= tol:
+            if _length(ab) * _length(bc) - float(ab @ bc) <= tol:
                 continue                                   # on the line from the last kept vertex
         if i - keep[-1] > 1 and not _edge_free(checker, path[keep[-1]], path[i], resolution):
             keep.extend(range(keep[-1] + 1, i))            # the merged run collides: keep its steps
@@ -532,7 +539,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
         """From vertex a straight towards ``target`` in steps of ``bridge_step``, keeping every free step as a
         vertex; on arrival the last step joins vertex w (q_goal's new vertex when w < 0). Whether it arrived."""
         origin = rm.q[a].copy()
-        steps = max(1, int(np.ceil(float(np.linalg.norm(target - origin)) / c.bridge_step)))
+        steps = max(1, int(np.ceil(_length(target - origin) / c.bridge_step)))
         qs = origin + (target - origin) * (np.arange(1, steps + 1) / steps)[:, None]
         counters["edges_tried"] += 1
         free = _free_steps(checker, origin, target, steps, c.motion_resolution)
@@ -542,13 +549,13 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
         last = a
         for k in range(kept):
             u = rm.add(qs[k], tcp[k], int(regions[k]), -2)
-            rm.connect(last, u, float(np.linalg.norm(rm.q[last] - qs[k])))
+            rm.connect(last, u, _length(rm.q[last] - qs[k]))
             last = u
         if free < steps:
             return False
         if w < 0:
             w = rm.add(q_goal, p_goal, r_goal, -1)
-        rm.connect(last, w, float(np.linalg.norm(rm.q[last] - qs[-1])))
+        rm.connect(last, w, _length(rm.q[last] - qs[-1]))
         return True
 
     def bridge(v: int) -> int:
@@ -567,13 +574,13 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
 
     def try_goal(v: int) -> int:
         """RM.ispath (Alg. 1 line 14): q_goal joins the roadmap through a free edge from a near vertex."""
-        if np.linalg.norm(rm.q[v] - q_goal) > c.goal_radius:
+        if _length(rm.q[v] - q_goal) > c.goal_radius:
             return -1
         counters["edges_tried"] += 1
         if not _edge_free(checker, rm.q[v], q_goal, c.motion_resolution):
             return -1
         g = rm.add(q_goal, p_goal, r_goal, -1)
-        rm.connect(v, g, float(np.linalg.norm(rm.q[v] - q_goal)))
+        rm.connect(v, g, _length(rm.q[v] - q_goal))
         return g
 
     reached_cache: dict[int, tuple[tuple[int, int], np.ndarray]] = {}
@@ -626,7 +633,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
         members = np.flatnonzero(rm.component[:rm.size] == rm.component[root])
         near = int(members[np.argmin(np.linalg.norm(rm.q[members] - q_rand, axis=1))])
         d = q_rand - rm.q[near]
-        dist = float(np.linalg.norm(d))
+        dist = _length(d)
         if dist < c.alpha_min:
             return
         q = rm.q[near] + d * min(1.0, c.uniform_step / dist)
@@ -634,7 +641,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
             return
         p = fk_batch(chain, q[None], world_T_base)[0, :3, 3]
         v = rm.add(q, p, int(grid.locate(p)[0]), -3)
-        rm.connect(near, v, float(np.linalg.norm(q - rm.q[near])))
+        rm.connect(near, v, _length(q - rm.q[near]))
         if v_goal < 0:
             v_goal = try_goal(v)
         if c.bridge_step > 0 and not done():
@@ -644,7 +651,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
     # The straight line first: in an unobstructed scene there is nothing to guide.
     if _edge_free(checker, q_start, q_goal, c.motion_resolution):
         v_goal = rm.add(q_goal, p_goal, r_goal, -1)
-        rm.connect(v_start, v_goal, float(np.linalg.norm(q_goal - q_start)))
+        rm.connect(v_start, v_goal, _length(q_goal - q_start))
     elif c.roots == "start_goal":
         v_goal = rm.add(q_goal, p_goal, r_goal, -1)
     iterations = 0
@@ -707,7 +714,8 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
             dw = np.linalg.norm(rm.tcp[None, :rm.size] - pos[:, None], axis=2)
             if two_trees():
                 dw[rm.component[:rm.size][None] != rm.component[roots][:, None]] = np.inf
-            near = np.argsort(dw, axis=1)[:, :c.ik_seeds_near]
+            near = (np.argmin(dw, axis=1)[:, None] if c.ik_seeds_near == 1     # the same index, no sort
+                    else np.argsort(dw, axis=1)[:, :c.ik_seeds_near])
             if near.shape[1] < c.ik_seeds_near:
                 near = np.pad(near, ((0, 0), (0, c.ik_seeds_near - near.shape[1])), mode="edge")
             seeds = np.concatenate([rm.q[near], random_seeds(chosen, c.ik_seeds_random)], axis=1)
@@ -732,7 +740,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
                         distinct.append(s)
                 counters["distinct_solutions"] += len(distinct)
                 q_nearest = rm.q[near[b, 0]]
-                dq = [float(np.linalg.norm(s - q_nearest)) for s in distinct]
+                dq = [_length(s - q_nearest) for s in distinct]
                 best = int(np.argmin(dq))                                                           # line 14
                 if dq[best] < c.alpha_min:                                                          # line 15
                     counters["too_near"] += 1
@@ -743,7 +751,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
                         if checker.is_free(q_far) and _edge_free(checker, q_nearest, q_far, c.motion_resolution):
                             p = fk_batch(chain, q_far[None], world_T_base)[0, :3, 3]
                             v = rm.add(q_far, p, int(grid.locate(p[None])[0]), -4)
-                            rm.connect(int(near[b, 0]), v, float(np.linalg.norm(q_far - q_nearest)))
+                            rm.connect(int(near[b, 0]), v, _length(q_far - q_nearest))
                             counters["far_extended"] += 1
                             if v_goal < 0:
                                 v_goal = try_goal(v)
