@@ -624,10 +624,19 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
     def two_trees() -> bool:
         return c.roots == "start_goal" and v_goal >= 0 and not done()
 
+    def grow_from(v: int) -> None:
+        """After each new vertex: RM.ispath's edge to q_goal while the goal is not in the roadmap
+        (``roots="start"``), then the greedy connect towards the other tree."""
+        nonlocal v_goal
+        if v_goal < 0:
+            v_goal = try_goal(v)
+        if c.bridge_step > 0 and not done():
+            g = bridge(v)
+            v_goal = g if g >= 0 else v_goal
+
     def uniform_extend() -> None:
         """One unguided sample: a uniform random configuration, the nearest vertex (joint space) of one
         root's tree, a step of at most ``uniform_step`` towards it (RRT's extend), then the greedy connect."""
-        nonlocal v_goal
         root = v_goal if two_trees() and rng.random() < 0.5 else v_start
         q_rand = rng.uniform(arm.lower, arm.upper)
         members = np.flatnonzero(rm.component[:rm.size] == rm.component[root])
@@ -642,11 +651,7 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
         p = fk_batch(chain, q[None], world_T_base)[0, :3, 3]
         v = rm.add(q, p, int(grid.locate(p)[0]), -3)
         rm.connect(near, v, _length(q - rm.q[near]))
-        if v_goal < 0:
-            v_goal = try_goal(v)
-        if c.bridge_step > 0 and not done():
-            g = bridge(v)
-            v_goal = g if g >= 0 else v_goal
+        grow_from(v)
 
     # The straight line first: in an unobstructed scene there is nothing to guide.
     if _edge_free(checker, q_start, q_goal, c.motion_resolution):
@@ -753,21 +758,13 @@ def region_guided_search(arm: ArmModel, chain: Chain, checker: CollisionChecker,
                             v = rm.add(q_far, p, int(grid.locate(p[None])[0]), -4)
                             rm.connect(int(near[b, 0]), v, _length(q_far - q_nearest))
                             counters["far_extended"] += 1
-                            if v_goal < 0:
-                                v_goal = try_goal(v)
-                            if c.bridge_step > 0 and not done():
-                                g = bridge(v)
-                                v_goal = g if g >= 0 else v_goal
+                            grow_from(v)
                             if done():
                                 break
                 else:
                     q = distinct[best]
                     v = add_vertex(q, pos[b], int(grid.locate(pos[b])[0]), int(chosen[b]), int(near[b, 0]))
-                    if v_goal < 0:
-                        v_goal = try_goal(v)
-                    if c.bridge_step > 0 and not done():
-                        g = bridge(v)
-                        v_goal = g if g >= 0 else v_goal
+                    grow_from(v)
                     if done():
                         break
                 cov_gain, con_gain = len(covered) - prev_cov, float(conn.sum()) - prev_con
