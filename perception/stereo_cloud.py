@@ -1,7 +1,8 @@
 """Stereo pair → rectification → disparity (OpenCV SGBM + post-filter) → coloured cloud in ``world``.
 
 opencv-python-headless has no ``ximgproc`` (the WLS disparity filter is in opencv-contrib), so the
-post-filter is SGBM's own speckle filter plus a 3×3 median on the disparity; disparities of unlit
+post-filter is SGBM's own speckle filter plus a 3×3 median on the disparity, then the halo guard (the
+near side of depth edges, where matching fattens the nearer surface); disparities of unlit
 (background-dark) pixels are dropped since such pixels have no texture to match.
 """
 from __future__ import annotations
@@ -34,6 +35,15 @@ class StereoCloudConfig:
     speckle_range: int = 2
     disp12_max_diff: int = 1        # left-right consistency (px)
     median_ksize: int = 3           # 0 = no median post-filter
+    # The halo guard (issue #14): block matching fattens a near surface onto what lies behind it, so pixels
+    # within ``edge_guard_px`` of a disparity jump of ``edge_jump_px`` or more, on its near side, are dropped.
+    # ASSUMED values, chosen on seed 9001 (sweet pepper, randomised domain: guard 2–5 px, jumps 2–8 px) and
+    # measured on seed 6262: fruit IoU sweet pepper 0.867 → 0.884, tomato 0.601 → 0.810, cucumber 0.658 →
+    # 0.693; background labelled hard 3.5 → 2.0 %, 0.9 → 0.4 %, 3.6 → 1.9 %. Cost: the true edge pixels
+    # go too: a randomised frame keeps about 80 % of its crop points, and default-domain fruit IoU goes
+    # 0.900 → 0.896 (sweet pepper), 0.339 → 0.336 (cucumber). 0 = off.
+    edge_guard_px: int = 4
+    edge_jump_px: float = 2.0
     min_intensity: int = 30         # grey level below which a pixel is unlit background: no match
     depth_min_m: float = 0.2
     depth_max_m: float = 2.5
@@ -41,6 +51,10 @@ class StereoCloudConfig:
 
     def __post_init__(self):
         # OpenCV's medianBlur takes 16-bit disparities only with a 3 or 5 pixel aperture.
+        if not (isinstance(self.edge_guard_px, int) and 0 <= self.edge_guard_px <= 32):
+            raise ValueError(f"StereoCloudConfig.edge_guard_px: 0 (off) to 32 px, got {self.edge_guard_px!r}")
+        if not self.edge_jump_px > 0:
+            raise ValueError(f"StereoCloudConfig.edge_jump_px: must be > 0 px, got {self.edge_jump_px}")
         if self.median_ksize not in (0, 3, 5):
             raise ValueError(f"StereoCloudConfig.median_ksize: 0 (off), 3 or 5 (OpenCV's median of 16-bit "
                              f"disparities), got {self.median_ksize}")
@@ -80,6 +94,18 @@ def _rectification(frame: StereoFrame) -> _Rectification:
     return _Rectification(False, maps, r1.T, lc.fx, lc.fy, lc.cx, lc.cy, baseline)
 
 
+def _near_side_of_edges(disp16: np.ndarray, valid: np.ndarray, guard_px: int, jump_px: float) -> np.ndarray:
+    """Pixels within ``guard_px`` of a disparity jump of at least ``jump_px`` that lie on its near (high
+    disparity) side: where block matching fattens the nearer surface onto the farther one (the halo), a
+    pixel's match is not to be trusted. Invalid pixels take part in neither side."""
+    k = np.ones((2 * guard_px + 1, 2 * guard_px + 1), np.uint8)
+    d = disp16.astype(np.int32)
+    hi = cv2.dilate(np.where(valid, d, -(1 << 20)).astype(np.float32), k)
+    lo = cv2.erode(np.where(valid, d, 1 << 20).astype(np.float32), k)
+    edge = (hi - lo) >= 16.0 * jump_px
+    return valid & edge & (d > 0.5 * (hi + lo))
+
+
 class StereoCloud:
     """A reusable SGBM matcher (construction allocates; keep one per camera stream)."""
 
@@ -112,6 +138,8 @@ class StereoCloud:
             disp16 = cv2.medianBlur(disp16, c.median_ksize)
         disp = disp16.astype(np.float32) / 16.0
         valid = (disp16 >= 16 * c.min_disparity) & (grey_l >= c.min_intensity)
+        if c.edge_guard_px > 0:
+            valid &= ~_near_side_of_edges(disp16, valid, c.edge_guard_px, c.edge_jump_px)
         z = np.where(valid, rect.fx * rect.baseline / np.maximum(disp, 1e-3), 0.0)
         valid &= (z >= c.depth_min_m) & (z <= c.depth_max_m)
         pixel_index = np.flatnonzero(valid).astype(np.int64)

@@ -227,3 +227,38 @@ def test_pixels_without_a_return_become_free_beams_and_a_blind_frame_gives_none(
     assert rgbd_to_sensor_cloud(blind, config).cloud.free_beam_ends.shape == (0, 3)
     with pytest.raises(ValueError, match="no_return_free_m"):
         RgbdCloudConfig(no_return_free_m=-1.0)
+
+
+def test_halo_guard_drops_the_near_side_of_a_disparity_jump_only():
+    from harvest.perception.stereo_cloud import _near_side_of_edges
+
+    disp = np.full((20, 40), 10 * 16, np.int16)
+    disp[:, 20:] = 30 * 16                      # a near surface from column 20 on
+    valid = np.ones(disp.shape, bool)
+    valid[:, :3] = False                        # invalid pixels next to valid ones make no edge
+    near = _near_side_of_edges(disp, valid, 2, 2.0)
+    cols = np.flatnonzero(near.any(axis=0))
+    assert cols.tolist() == [20, 21]            # the near side, within 2 px of the jump; the far side kept
+    assert not _near_side_of_edges(disp, valid, 2, 25.0).any()    # a 20 px jump is below a 25 px threshold
+
+
+def test_halo_guard_keeps_background_off_the_crop_depth_in_a_randomised_frame():
+    """The randomised domain's background lies 1.2–2 m behind the row; block matching drags the pixels next
+    to the crop onto its depth. With the guard fewer background pixels get a return at the crop's range."""
+    from dataclasses import replace
+
+    from harvest.experiments.bench_perception import render_frame
+    from harvest.experiments.perception_setup import perception_setup
+    from harvest.perception.stereo_cloud import StereoCloudConfig
+
+    setup = perception_setup("sweet_pepper", "randomised", None, n_fruit=4)
+    frame = render_frame(setup.row, setup, np.random.default_rng([31, 0]), 0).stereo
+    out = {}
+    for guard in (0, StereoCloudConfig().edge_guard_px):
+        sc = StereoCloud(replace(StereoCloudConfig(), edge_guard_px=guard))(frame.frame)
+        bg = frame.true_background.reshape(-1)[sc.pixel_index]
+        rng_m = np.linalg.norm(sc.cloud.points - frame.frame.left_camera.world_T_camera[:3, 3], axis=1)
+        out[guard] = (int(np.count_nonzero(bg & (rng_m < 1.5))), int(np.count_nonzero(~bg)))
+    (halo_off, crop_off), (halo_on, crop_on) = out[0], out[StereoCloudConfig().edge_guard_px]
+    assert halo_off > 0 and halo_on < 0.75 * halo_off
+    assert crop_on > 0.7 * crop_off             # the true edge pixels go too (about a fifth here)
