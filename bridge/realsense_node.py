@@ -45,6 +45,8 @@ COLOUR_CHANNELS = {"rgb8": (0, 1, 2), "bgr8": (2, 1, 0), "rgba8": (0, 1, 2), "bg
 LIVE_WIDTH, LIVE_HEIGHT, LIVE_FPS = 640, 480, 30
 #: How long one wait for a frameset lasts before the reader checks for close and for the end of a recording.
 FRAME_WAIT_MS = 500
+#: After a recording's playback says it has ended, how long a frameset still in the SDK is waited for.
+END_DRAIN_MS = 1000
 #: A triggered capture waits this long for a frameset that arrived after the request.
 CAPTURE_WAIT_S = 2.0
 #: SDK timestamp domains that are the host clock (ms since the epoch).
@@ -296,10 +298,13 @@ class RealSenseCameraNode(RailCamera):
                 frames = self.stream.next()
                 arrival = time.time_ns()
                 if frames is None:
-                    if self.stream.ended():
+                    if not self.stream.ended():
+                        continue
+                    frames = self.stream.next(END_DRAIN_MS)   # the SDK's syncer may still hold the last one
+                    if frames is None:
                         self._finish(f"{name}: end of the recording after {self.frames_published} frames")
                         return
-                    continue
+                    arrival = time.time_ns()
                 if self.trigger:
                     with self._arrived:
                         self._latest = (arrival, frames)
