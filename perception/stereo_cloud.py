@@ -50,11 +50,11 @@ class StereoCloudConfig:
     mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY   # the fastest of OpenCV's SGBM modes
 
     def __post_init__(self):
-        # OpenCV's medianBlur takes 16-bit disparities only with a 3 or 5 pixel aperture.
         if not (isinstance(self.edge_guard_px, int) and 0 <= self.edge_guard_px <= 32):
             raise ValueError(f"StereoCloudConfig.edge_guard_px: 0 (off) to 32 px, got {self.edge_guard_px!r}")
         if not self.edge_jump_px > 0:
             raise ValueError(f"StereoCloudConfig.edge_jump_px: must be > 0 px, got {self.edge_jump_px}")
+        # OpenCV's medianBlur takes 16-bit disparities only with a 3 or 5 pixel aperture.
         if self.median_ksize not in (0, 3, 5):
             raise ValueError(f"StereoCloudConfig.median_ksize: 0 (off), 3 or 5 (OpenCV's median of 16-bit "
                              f"disparities), got {self.median_ksize}")
@@ -94,16 +94,19 @@ def _rectification(frame: StereoFrame) -> _Rectification:
     return _Rectification(False, maps, r1.T, lc.fx, lc.fy, lc.cx, lc.cy, baseline)
 
 
-def _near_side_of_edges(disp16: np.ndarray, valid: np.ndarray, guard_px: int, jump_px: float) -> np.ndarray:
-    """Pixels within ``guard_px`` of a disparity jump of at least ``jump_px`` that lie on its near (high
-    disparity) side: where block matching fattens the nearer surface onto the farther one (the halo), a
-    pixel's match is not to be trusted. Invalid pixels take part in neither side."""
+#: Beyond any disparity (px): what invalid pixels count as in the halo guard's window.
+_NO_DISPARITY = 1e6
+
+
+def _near_side_of_edges(disp: np.ndarray, valid: np.ndarray, guard_px: int, jump_px: float) -> np.ndarray:
+    """Pixels within ``guard_px`` of a disparity jump (``disp``, float32 px) of at least ``jump_px`` that lie on
+    its near (high disparity) side: where block matching fattens the nearer surface onto the farther one (the
+    halo), a pixel's match is not to be trusted. Invalid pixels take part in neither side."""
     k = np.ones((2 * guard_px + 1, 2 * guard_px + 1), np.uint8)
-    d = disp16.astype(np.int32)
-    hi = cv2.dilate(np.where(valid, d, -(1 << 20)).astype(np.float32), k)
-    lo = cv2.erode(np.where(valid, d, 1 << 20).astype(np.float32), k)
-    edge = (hi - lo) >= 16.0 * jump_px
-    return valid & edge & (d > 0.5 * (hi + lo))
+    far = np.float32(_NO_DISPARITY)   # finite, so a window of invalid pixels only gives no NaN
+    hi = cv2.dilate(np.where(valid, disp, -far), k)   # the window's nearest valid disparity
+    lo = cv2.erode(np.where(valid, disp, far), k)     # and its farthest
+    return valid & (hi - lo >= jump_px) & (disp > 0.5 * (hi + lo))
 
 
 class StereoCloud:
@@ -139,7 +142,7 @@ class StereoCloud:
         disp = disp16.astype(np.float32) / 16.0
         valid = (disp16 >= 16 * c.min_disparity) & (grey_l >= c.min_intensity)
         if c.edge_guard_px > 0:
-            valid &= ~_near_side_of_edges(disp16, valid, c.edge_guard_px, c.edge_jump_px)
+            valid &= ~_near_side_of_edges(disp, valid, c.edge_guard_px, c.edge_jump_px)
         z = np.where(valid, rect.fx * rect.baseline / np.maximum(disp, 1e-3), 0.0)
         valid &= (z >= c.depth_min_m) & (z <= c.depth_max_m)
         pixel_index = np.flatnonzero(valid).astype(np.int64)

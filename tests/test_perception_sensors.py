@@ -232,8 +232,8 @@ def test_pixels_without_a_return_become_free_beams_and_a_blind_frame_gives_none(
 def test_halo_guard_drops_the_near_side_of_a_disparity_jump_only():
     from harvest.perception.stereo_cloud import _near_side_of_edges
 
-    disp = np.full((20, 40), 10 * 16, np.int16)
-    disp[:, 20:] = 30 * 16                      # a near surface from column 20 on
+    disp = np.full((20, 40), 10.0, np.float32)
+    disp[:, 20:] = 30.0                         # a near surface from column 20 on
     valid = np.ones(disp.shape, bool)
     valid[:, :3] = False                        # invalid pixels next to valid ones make no edge
     near = _near_side_of_edges(disp, valid, 2, 2.0)
