@@ -15,10 +15,21 @@ vertex-only smoothing stops at the corners RRT paths leave), then divide and con
 vertices the partial shortcuts made redundant. Measured on ``experiments.problems`` seeds 0–5 (10 fruit
 each, fast checker), median JAIC raw → smoothed: RRT-Connect 0.42 → 0.97 (0.51 by 60 vertex shortcuts),
 TSRRT 0.61 → 0.96, region-guided 0.75 → 0.93, bi-RRT 0.78 → 0.98 (0.95 by divide and conquer alone); about
-3× the time of 60 vertex shortcuts (a median of ~15 ms per path on a loaded 2-core machine). Every smoother is deterministic for a given generator,
-checks every new edge at the final check's resolution or keeps it on the samples of an edge already
-checked (so a smoothed path passes the same dense check as the path it came from), and never returns a
-path longer than its input (joint-space length).
+3× the time of 60 vertex shortcuts (a median of ~15 ms per path on a loaded 2-core machine).
+
+When the path is still a detour (JAIC below ``DETOUR_JAIC``, Bac 2015 Table 5's 0.90), it then takes
+shortcuts through one random intermediate configuration (``via_shortcut``), and the three stages again.
+Straight shortcuts only cut the corners of the path they start from: a path that goes round an obstacle
+on its far side keeps doing so. OMPL RRT's paths in the Chen Fig. 6-style scene (seed 1618, 44 problems
+every planner solved): median JAIC 0.86 after the first three stages, and one path at 0.60 (0.68 even after 2000
+more partial shortcuts) where RRT-Connect's path on the same problem reached 0.98. With the via stage:
+0.93 (RRT-Connect 0.93 → 0.94, region-guided 0.92 → 0.94); median smoothing time RRT 11 → 18 ms,
+region-guided 8.6 → 9.0 ms. On seeds not used to choose it (`harvest bench planners --runs 20 --repeats 3
+--seed 3141`, and 2718) every planner's median is 0.92–0.99 on both scenes, RRT's 0.93–0.96.
+
+Every smoother is deterministic for a given generator, checks every new edge at the final check's
+resolution or keeps it on the samples of an edge already checked (so a smoothed path passes the same dense
+check as the path it came from), and never returns a path longer than its input (joint-space length).
 
 Departure from Bac 2015 §2.3.4: edges are checked every ``resolution`` per joint (rad / m), not at ten
 interpolated configurations per edge, so that long edges are checked as densely as short ones.
@@ -29,13 +40,14 @@ import numpy as np
 
 from harvest.planning.collision import CollisionChecker, interpolate_segment
 from harvest.planning.counting_checker import batches_natively
-from harvest.planning.path_metrics import path_length
+from harvest.planning.path_metrics import jaic, path_length
 
 __all__ = ["SMOOTHERS", "DEFAULT_SMOOTHER", "SegmentMemory", "segment_free_batched", "path_free_batched",
-           "shortcut", "divide_and_conquer", "divide_and_conquer_fixpoint", "partial_shortcut", "smooth_path"]
+           "shortcut", "divide_and_conquer", "divide_and_conquer_fixpoint", "partial_shortcut", "via_shortcut",
+           "smooth_path"]
 
 #: Names :func:`smooth_path` accepts.
-SMOOTHERS = ("shortcut", "divide_and_conquer", "partial_shortcut", "dc_partial_dc")
+SMOOTHERS = ("shortcut", "divide_and_conquer", "partial_shortcut", "via_shortcut", "dc_partial_dc")
 #: The smoother every planner uses unless told otherwise (see the module docstring for why).
 DEFAULT_SMOOTHER = "dc_partial_dc"
 
@@ -54,6 +66,13 @@ PARTIAL_SNAP_TO_VERTEX = 0.005
 #: after 5 failures in a row (OMPL's ``maxEmptySteps``) halved the checks on those problems but stalled in
 #: tight spaces where most shortcuts collide (tests' box world), and after 15 it saved nothing.
 DEFAULT_PARTIAL_RANGE_RATIO = 1.0
+#: The default smoother's detour test: a smoothed path whose JAIC (Bac 2015 Eq. 5) is below this gets the via
+#: stage. Bac 2015 Table 5: 0.91–0.94 after smoothing, the level the stack's paths are held to.
+DETOUR_JAIC = 0.90
+#: Spread of a via configuration around the midpoint of the two points it joins: σ per joint = this × their
+#: joint-space distance / √n. ASSUMPTION, chosen on seed 1618's Chen-scene RRT paths from 0.15–1.0 (RRT's
+#: median JAIC 0.92, 0.91, 0.93, 0.90 at 0.15, 0.35, 0.6, 1.0: flat; 0.5 sits in the middle).
+VIA_SPREAD = 0.5
 #: Safety bound on divide-and-conquer passes (each pass that changes the path removes >= 1 vertex, so the
 #: fixpoint comes within len(path) passes anyway).
 _MAX_PASSES = 1000
@@ -234,10 +253,57 @@ def partial_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random
     return path
 
 
+def via_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generator, resolution: float = 0.01,
+                 attempts: int = 60, spread: float = VIA_SPREAD,
+                 snap_to_vertex: float = PARTIAL_SNAP_TO_VERTEX) -> np.ndarray:
+    """Shortcuts through one intermediate configuration: ``attempts`` times pick two points along the path
+    uniformly by joint-space arc length (snapped as :func:`partial_shortcut`'s) and a via configuration
+    normally distributed round their midpoint (σ per joint ``spread`` × their distance / √n, clipped to
+    the box of the path's own configurations, so within the joint limits); when the two segments through
+    it are shorter than the sub-path between the points and both are free at ``resolution``, they replace
+    it. Never longer than the input."""
+    path = np.array(path, dtype=float)
+    if len(path) < 3:
+        return path
+    lo, hi = path.min(axis=0), path.max(axis=0)
+    root_n = np.sqrt(path.shape[1])
+    cum = None
+    for _ in range(attempts):
+        if len(path) < 3:
+            break
+        if cum is None:
+            cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        total = float(cum[-1])
+        if total <= 0:
+            break
+        s1, s2 = np.sort(rng.uniform(0.0, total, size=2))
+        _, a, p1 = _locate(path, cum, s1, snap_to_vertex * total, resolution)
+        b, _, p2 = _locate(path, cum, s2, snap_to_vertex * total, resolution)
+        a = a - 1 if p1 is not None else a      # the vertex kept before the cut
+        b = b + 1 if p2 is not None else b      # the vertex kept after it
+        if b - a < 2:
+            continue
+        q1 = path[a] if p1 is None else p1
+        q2 = path[b] if p2 is None else p2
+        sub = (cum[b] if p2 is None else s2) - (cum[a] if p1 is None else s1)
+        d = float(np.linalg.norm(q2 - q1))
+        via = np.clip(0.5 * (q1 + q2) + rng.normal(0.0, spread * max(d, resolution) / root_n, path.shape[1]), lo, hi)
+        if np.linalg.norm(via - q1) + np.linalg.norm(q2 - via) >= sub - 1e-9:
+            continue
+        if not (segment_free_batched(checker, q1, via, resolution)
+                and segment_free_batched(checker, via, q2, resolution)):
+            continue
+        cum = None
+        inner = [p for p in (p1,) if p is not None] + [via] + [p for p in (p2,) if p is not None]
+        path = np.vstack([path[:a + 1], *inner, path[b:]])
+    return path
+
+
 def smooth_path(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generator,
                 smoother: str = DEFAULT_SMOOTHER, resolution: float = 0.01, attempts: int = 60) -> np.ndarray:
     """``path`` (K, n) smoothed by the smoother named ``smoother`` (one of :data:`SMOOTHERS`); ``attempts``
-    bounds the random shortcuts ("shortcut", "partial_shortcut" and the partial stage of "dc_partial_dc").
+    bounds the random shortcuts ("shortcut", "partial_shortcut", "via_shortcut" and the partial and via stages of
+    "dc_partial_dc").
     Start and goal are kept exactly; the result is never longer than ``path``."""
     if smoother not in SMOOTHERS:
         raise ValueError(f"smooth_path.smoother: one of {SMOOTHERS}, got {smoother!r}")
@@ -254,10 +320,18 @@ def smooth_path(path: np.ndarray, checker: CollisionChecker, rng: np.random.Gene
         out = divide_and_conquer_fixpoint(path, checker, resolution)
     elif smoother == "partial_shortcut":
         out = partial_shortcut(path, checker, rng, resolution, attempts)
+    elif smoother == "via_shortcut":
+        out = via_shortcut(path, checker, rng, resolution, attempts)
     else:
         memory = SegmentMemory()
-        out = divide_and_conquer_fixpoint(path, checker, resolution, memory)
-        out = partial_shortcut(out, checker, rng, resolution, attempts, range_ratio=DEFAULT_PARTIAL_RANGE_RATIO)
-        out = divide_and_conquer_fixpoint(out, checker, resolution, memory)
+
+        def corners(p: np.ndarray) -> np.ndarray:
+            p = divide_and_conquer_fixpoint(p, checker, resolution, memory)
+            p = partial_shortcut(p, checker, rng, resolution, attempts, range_ratio=DEFAULT_PARTIAL_RANGE_RATIO)
+            return divide_and_conquer_fixpoint(p, checker, resolution, memory)
+
+        out = corners(path)
+        if jaic(out) < DETOUR_JAIC:           # still a detour: pass the obstacle on its near side, then corners
+            out = corners(via_shortcut(out, checker, rng, resolution, attempts))
     # Float round-off of interpolated points could in principle add an ulp of length; never hand back more.
     return out if path_length(out) <= path_length(path) + 1e-9 else path

@@ -16,6 +16,7 @@ from harvest.planning.smoothing import (
     path_free_batched,
     segment_free_batched,
     smooth_path,
+    via_shortcut,
 )
 
 RES = 0.01
@@ -183,6 +184,27 @@ def test_partial_shortcuts_cut_the_corners_vertex_only_smoothing_keeps():
     assert edges_free(checker, partial)
     default = smooth_path(path, checker, np.random.default_rng(0), DEFAULT_SMOOTHER, attempts=60)
     assert jaic(default) > jaic(dc) + 0.05 and edges_free(checker, default)
+
+
+def test_via_shortcuts_pass_an_obstacle_on_its_near_side_where_straight_shortcuts_cannot():
+    """A path round the long side of a box keeps going round it under straight shortcuts (every segment
+    between two of its points passes below the box or through it); a shortcut through a via configuration
+    can go over the top, the short way. Every edge stays free and the path only gets shorter."""
+    checker = BatchedBoxWorld(lo=[0.4, -1.0], hi=[0.6, 0.0])
+    start, goal = np.array([0.0, 0.3]), np.array([1.0, -0.3])
+    assert not checker.segment_free(start, goal, RES)
+    under = np.array([start, [0.3, -1.1], [0.7, -1.1], goal])
+    assert edges_free(checker, under)
+    straight = partial_shortcut(under, checker, np.random.default_rng(0), RES, attempts=2000, range_ratio=1.0)
+    assert straight[:, 1].min() < -1.0                      # still under the box
+    via = via_shortcut(under, checker, np.random.default_rng(0), RES, attempts=200)
+    assert via[:, 1].min() > -1.0 and path_length(via) < 0.8 * path_length(straight)   # over it, much shorter
+    assert edges_free(checker, via)
+    np.testing.assert_array_equal(via[[0, -1]], under[[0, -1]])
+    assert np.all(via >= under.min(axis=0)) and np.all(via <= under.max(axis=0))       # within the path's box
+    # The default smoother takes the via stage for such a detour (its JAIC is below 0.90).
+    default = smooth_path(under, checker, np.random.default_rng(0), attempts=200)
+    assert jaic(default) > jaic(straight) and path_length(default) < 0.8 * path_length(straight)
 
 
 def test_partial_shortcut_stops_after_max_empty_failures():
