@@ -29,6 +29,10 @@ def kernel_array(x, dtype=np.float64) -> np.ndarray:
     """``x`` as a C-contiguous, writeable array of ``dtype`` (copied only when it is not one). numba compiles
     one specialisation per array type, and a read-only array (every message's) is another type: without
     this, a kernel warmed up on writeable arrays compiles again, for seconds, on the first read-only one."""
+    if type(x) is np.ndarray and x.dtype == dtype:      # the common case, without np.require's ~5 µs
+        f = x.flags
+        if f.c_contiguous and f.writeable and f.aligned:
+            return x
     return np.require(x, dtype, ["C_CONTIGUOUS", "WRITEABLE", "ALIGNED"])
 
 

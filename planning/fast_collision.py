@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import cached_property
 
 import numpy as np
 
@@ -78,7 +79,7 @@ class FastArm:
     box_half: np.ndarray       # (B, 3) half edges of the link boxes
     node_half: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) half edges of node boxes
 
-    @property
+    @cached_property
     def box_bound(self) -> np.ndarray:
         """(B,) half diagonals: the radius of each link box's circumscribed sphere (m)."""
         return np.linalg.norm(self.box_half, axis=1)
@@ -121,9 +122,16 @@ def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_base
     ch = fast_arm.chain
     if qs.shape[1] != ch.nq:
         raise ValueError(f"check_many: configurations need {ch.nq} joints, got {qs.shape[1]}")
-    mounts = kernel_array(np.broadcast_to(np.asarray(world_T_bases, float), (m, 4, 4)))
-    skip = (np.full(m, -1, np.int64) if skip_fruit is None
-            else kernel_array(np.broadcast_to(np.asarray(skip_fruit, np.int64), (m,)), np.int64))
+    mounts = world_T_bases
+    if not (type(mounts) is np.ndarray and mounts.shape == (m, 4, 4)):
+        mounts = np.broadcast_to(np.asarray(world_T_bases, float), (m, 4, 4))
+    mounts = kernel_array(mounts)
+    if skip_fruit is None:
+        skip = np.full(m, -1, np.int64)
+    elif type(skip_fruit) is np.ndarray and skip_fruit.shape == (m,):
+        skip = kernel_array(skip_fruit, np.int64)
+    else:
+        skip = kernel_array(np.broadcast_to(np.asarray(skip_fruit, np.int64), (m,)), np.int64)
     kind = np.empty(m, np.int8)
     a = np.empty(m, np.int64)
     b = np.empty(m, np.int64)
@@ -160,11 +168,21 @@ class FastChecker(CollisionChecker):
         self.fast_arm = fast_arm if fast_arm is not None else FastArm.build(arm, self.config.octree)
         self.fast_scene = fast_scene if fast_scene is not None else FastScene.from_scene(scene, self.config.grid_cell_m)
         self.n_checks = 0
+        self._mounts = np.zeros((0, 4, 4))          # the mount and the fruit to skip, one row per configuration,
+        self._skips = np.zeros(0, np.int64)         # built once and sliced (a planner calls this ~10⁴ times)
+
+    def _rows(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        if m > len(self._mounts):
+            cap = max(m, 2 * len(self._mounts), 64)
+            self._mounts = np.ascontiguousarray(np.broadcast_to(self.world_T_base, (cap, 4, 4)))
+            self._skips = np.full(cap, self.skip_fruit, np.int64)
+        return self._mounts[:m], self._skips[:m]
 
     def _run(self, qs: np.ndarray):
         qs = np.atleast_2d(np.asarray(qs, float))
         self.n_checks += len(qs)
-        return check_many(self.fast_arm, self.fast_scene, qs, self.world_T_base, self.skip_fruit,
+        mounts, skips = self._rows(len(qs))
+        return check_many(self.fast_arm, self.fast_scene, qs, mounts, skips,
                           self.config.self_collision, self.config.self_budget)
 
     def is_free(self, q: np.ndarray) -> bool:
