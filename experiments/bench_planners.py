@@ -54,6 +54,9 @@ PLANNERS = ("region_guided", "rrt_connect", "rrt", "tsrrt", "kpiece", "bi_rrt")
 BASELINE = "rrt_connect"
 SCENES = ("row", "chen")
 _SCENE_IDS = {"row": 0, "chen": 1}
+#: A failed planning whose search ran at least this share of the time-out counts as cut by the wall clock
+#: (the search checks the clock between samples or iterations, so it stops a little past it, never much before).
+WALL_CLOCK_CAP_SHARE = 0.98
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,9 +166,11 @@ def _planner_call(name: str, timeout_s: float, smoother: str | None, granularity
     return (lambda arm, ch, s, g, seed: plan_rrt_connect(arm, ch, s, g, seed, cfg)), cfg.smoother
 
 
-def plan_once(plan, problem, seed: int) -> dict:
+def plan_once(plan, problem, seed: int, timeout_s: float | None = None) -> dict:
     """One planning of ``problem`` by ``plan`` (from :func:`_planner_call`) with the bench's final dense FCL
-    check: a record of success, timers (s), checks and path quality."""
+    check: a record of success, timers (s), checks and path quality. ``capped``: the planning failed after
+    its search ran the whole ``timeout_s``, i.e. the wall clock, not the planner's budget, ended it (a result
+    that a busier machine can change)."""
     from harvest.planning.collision import DENSE_CHECK_RESOLUTION
     from harvest.planning.path_metrics import tcp_path_length
     from harvest.planning.types import PlanStatus
@@ -178,7 +183,9 @@ def plan_once(plan, problem, seed: int) -> dict:
            "solve_s": res.solve_time_s, "smooth_s": res.smoothing_time_s, "check_s": res.check_time_s,
            "checks": res.collision_checks or problem.checker.n_checks - checks0, "fcl_checks": 0,
            "jaic_raw": res.jaic_raw, "jaic": res.jaic, "tcp": None, "epsilon": res.epsilon,
-           "fcl_rejected": False, "truth_rejected": False}
+           "fcl_rejected": False, "truth_rejected": False,
+           "capped": bool(timeout_s is not None and res.status is not PlanStatus.SUCCESS
+                          and res.solve_time_s >= WALL_CLOCK_CAP_SHARE * timeout_s)}
     if res.status is PlanStatus.SUCCESS:
         t1 = time.perf_counter()
         free = problem.fcl.path_free(res.path, DENSE_CHECK_RESOLUTION)
@@ -240,9 +247,9 @@ def _run_scene(scene: str, config: BenchConfig, progress) -> dict:
             straight_free += inst.straight_line_free
             seed = _plan_seed(config.seed, scene, i, k)
             for name, (plan, _) in calls.items():
-                records[name].append(plan_once(plan, inst.problem, seed))
+                records[name].append(plan_once(plan, inst.problem, seed, config.timeout_s))
             if ablation_call is not None:
-                ablation.append(plan_once(ablation_call[0], inst.problem, seed))
+                ablation.append(plan_once(ablation_call[0], inst.problem, seed, config.timeout_s))
             clusters.append(i if len(plist) > 1 else k)   # one problem (the Chen scene): its plannings
             progress(scene, i + 1, len(plist), k + 1, repeats)
     perturbable = plist[0].perturb is not None and config.perturbation.enabled
@@ -287,6 +294,7 @@ def _summarise(records: dict[str, list[dict]], clusters: np.ndarray, config: Ben
             "own_successes": _quality(own),
             "failures": dict(Counter(r["status"] for r in rs if r["status"] != "success")),
             "fcl_rejected": sum(r["fcl_rejected"] for r in rs),
+            "wall_clock_cap_hits": sum(r.get("capped", False) for r in rs),
         }
         entry["jaic"] = entry["jaic_smoothed"]          # the pre-#13 key: JAIC after smoothing
         if config.map_source != "truth":
@@ -454,7 +462,7 @@ def _print_scene(name: str, s: dict) -> None:
         print(f"  {n:14s} {r['successes']:4d} solved  EE path {_f(o['tcp_path_m']['median'], '.2f', ' m'):>7s}  "
               f"JAIC raw {_f(o['jaic_raw']['median'], '.2f'):>4s}  JAIC {_f(o['jaic_smoothed']['median'], '.2f'):>4s}  "
               f"checks {_f(o['checks']['median'], '.0f'):>6s}  failures {json.dumps(r['failures'])}, "
-              f"{r['fcl_rejected']} rejected by FCL")
+              f"{r['fcl_rejected']} rejected by FCL, {r['wall_clock_cap_hits']} cut by the wall-clock time-out")
     ab = s.get("ablation")
     if ab is not None:
         if "success" not in ab:

@@ -36,6 +36,7 @@ def _check_planner_block(block: dict, names) -> None:
             assert r["tcp_path_m"]["median"] > 0 and r["checks"]["median"] >= 1
         if r["successes"]:
             assert r["fcl_check_s"]["median"] > 0 and r["smoothing_time_s"]["median"] >= 0
+        assert 0 <= r["wall_clock_cap_hits"] <= r["plans"] - r["successes"]
     for name, pair in block["paired"].items():
         ratio = pair.get("tcp_path_ratio_vs_rrt_connect")
         if ratio is None:
@@ -77,6 +78,21 @@ def test_bench_planners_chen_scene_pairs(capsys):
     assert res["paired"]["bi_rrt"]["tcp_path_ratio_vs_rrt_connect"]["n"] == res["common_successes"]
     assert res["perturbation"]["radius_m"] == pytest.approx(0.1)
     assert "ablation" not in res
+
+
+def test_a_planning_cut_by_the_wall_clock_is_counted_and_one_that_spent_its_budget_is_not():
+    from harvest.experiments.bench_planners import _planner_call, plan_once
+    from harvest.planning.region_guided import RegionGuidedConfig, plan_region_guided
+
+    problem = next(iter(problems(3, 1)))
+    assert not problem.checker.segment_free(problem.start, problem.goal, 0.01)     # needs a search
+    rrt, _ = _planner_call("rrt", 0.001, None)
+    cut = plan_once(rrt, problem, 5, timeout_s=0.001)
+    assert not cut["ok"] and cut["status"] == "timeout" and cut["capped"]
+    one_sample = RegionGuidedConfig(max_iterations=1, timeout_s=5.0)
+    spent = plan_once(lambda arm, ch, s, g, seed: plan_region_guided(arm, ch, s, g, np.random.default_rng(seed),
+                                                                     one_sample), problem, 5, timeout_s=5.0)
+    assert not spent["ok"] and spent["status"] == "timeout" and not spent["capped"]
 
 
 @pytest.mark.parametrize("args", [["--runs", "0"], ["--repeats", "0"], ["--planners", "rrt_connect,nope"],
