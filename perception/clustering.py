@@ -1,9 +1,8 @@
 """Density clustering of points, shared by segmentation (per frame) and mapping (on the fused cloud)."""
 from __future__ import annotations
 
+import numba
 import numpy as np
-
-from harvest.perception.open3d_loader import o3d
 
 
 def voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:
@@ -13,30 +12,196 @@ def voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:
     return (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
 
 
+def voxel_index(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Voxels of the points with these keys (N,) int64, numbered in the order of their first point:
+    (each point's voxel (N,) int64, each voxel's first point (M,) int64, points per voxel (M,) int64).
+
+    One pass with a hash table of the keys (no sort: consecutive points of a frame, in pixel order, mostly
+    share a voxel, which costs one comparison). Key order, where it matters (the cluster numbers of
+    ``voxel_dbscan``), is restored on the few clusters instead of the many voxels.
+    """
+    return _hash_voxels(np.ascontiguousarray(keys, np.int64))
+
+
+@numba.njit(cache=True)
+def _hash_voxels(keys):
+    n = keys.shape[0]
+    bits = 4
+    while (1 << bits) < 2 * n:
+        bits += 1
+    mask = (1 << bits) - 1
+    shift = np.uint64(64 - bits)
+    golden = np.uint64(0x9E3779B97F4A7C15)     # Fibonacci hashing
+    table = np.full(1 << bits, -1, np.int64)   # slot → voxel
+    first = np.empty(n, np.int64)
+    inverse = np.empty(n, np.int64)
+    counts = np.zeros(n, np.int64)
+    m = 0
+    for i in range(n):
+        k = keys[i]
+        if i > 0 and k == keys[i - 1]:
+            v = inverse[i - 1]
+        else:
+            h = np.int64((np.uint64(k) * golden) >> shift)
+            while table[h] >= 0 and keys[first[table[h]]] != k:
+                h = (h + 1) & mask
+            if table[h] < 0:
+                table[h] = m
+                first[m] = i
+                m += 1
+            v = table[h]
+        inverse[i] = v
+        counts[v] += 1
+    return inverse, first[:m].copy(), counts[:m].copy()
+
+
+_FIELD = (1 << 21) - 1   # one packed voxel index
+
+
+@numba.njit(cache=True)
+def packed_voxel_keys(points, cell):
+    """``voxel_keys(points, cell)`` (the same integers) and the per-axis minimum voxel index (3,) subtracted
+    before packing, in two passes without temporaries."""
+    n = points.shape[0]
+    idx = np.empty((n, 3), np.int64)
+    low = np.empty(3, np.int64)
+    for j in range(3):
+        low[j] = np.iinfo(np.int64).max
+    for i in range(n):
+        for j in range(3):
+            idx[i, j] = np.int64(np.floor(points[i, j] / cell))
+            low[j] = min(low[j], idx[i, j])
+    keys = np.empty(n, np.int64)
+    for i in range(n):
+        keys[i] = ((idx[i, 0] - low[0]) << 42) | ((idx[i, 1] - low[1]) << 21) | (idx[i, 2] - low[2])
+    return keys, low
+
+
 def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """Cluster ids (N,) int32 with -1 for noise, ordered by cluster size (largest = 0).
 
     DBSCAN runs on occupied voxels of edge eps/2 rather than on raw points: a dense stem seen
     edge-on would otherwise make every neighbourhood hold thousands of points (quadratic time).
     A voxel cluster survives when it holds at least ``min_points`` raw points.
+
+    The voxel DBSCAN has every voxel a core point (one point is enough, itself), so its clusters are
+    the connected components of "voxel centres closer than eps", found here on the grid
+    (``_grid_components``: union-find, neighbours from a hash table of the voxel keys) with the very
+    numbers and cluster order of Open3D's ``cluster_dbscan`` on the centres, which this replaces (several
+    times faster: no k-d tree, no per-point neighbour sets).
     """
     n = len(points)
     if n < min_points or n == 0:
         return np.full(n, -1, np.int32)
     cell = 0.5 * eps
-    keys = voxel_keys(points, cell)
-    _, first, inverse, counts = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    centres = (np.floor(points[first] / cell) + 0.5) * cell
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres.astype(np.float64)))
-    cell_ids = np.asarray(pcd.cluster_dbscan(eps=eps, min_points=1, print_progress=False), np.int32)
-    valid = cell_ids >= 0
-    if not valid.any():
-        return np.full(n, -1, np.int32)
-    sizes = np.bincount(cell_ids[valid], weights=counts[valid]).astype(np.int64)
+    if points.dtype == np.float64:
+        keys, low = packed_voxel_keys(points, cell)
+    else:   # e.g. float32 points: floor(points / cell) in their own precision, as numpy computes it
+        idx = np.floor(points / cell).astype(np.int64)
+        low = idx.min(axis=0)
+        idx -= low
+        keys = (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
+    inverse, first, counts = voxel_index(keys)
+    voxel_keys_ = keys[first]
+    index = np.stack([(voxel_keys_ >> 42) & _FIELD, (voxel_keys_ >> 21) & _FIELD, voxel_keys_ & _FIELD], axis=1)
+    if points.dtype == np.float64:
+        centres = ((index + low).astype(np.float64) + 0.5) * cell      # (floor(p / cell) + 0.5)·cell, exactly
+    else:
+        centres = ((np.floor(points[first] / cell) + 0.5) * cell).astype(np.float64)
+    cell_ids = _grid_components(index, centres, eps)
+    sizes = np.bincount(cell_ids, weights=counts).astype(np.int64)
     order = np.argsort(-sizes, kind="stable")
     remap = np.full(len(sizes), -1, np.int32)
     big = sizes[order] >= min_points
     remap[order[big]] = np.arange(int(big.sum()), dtype=np.int32)
-    cell_ids = np.where(valid, remap[np.maximum(cell_ids, 0)], -1)
-    return cell_ids[inverse].astype(np.int32)
+    return remap[cell_ids][inverse].astype(np.int32)
+
+
+#: Grid offsets (in voxels of edge eps/2) between voxels whose centres may lie within eps: |offset|² ≤ 4,
+#: one of each ± pair. |offset|² ≤ 3 is always within (≤ 0.87 eps), ≥ 5 never (≥ 1.12 eps); the six
+#: axis offsets of 2 voxels are exactly eps apart and decided on the centres as Open3D does.
+_HALF_OFFSETS = tuple(o for o in ((a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3))
+                      if 0 < o[0] ** 2 + o[1] ** 2 + o[2] ** 2 <= 4 and o > (0, 0, 0))
+_PAD = 2   # grid indices shifted by this, so that no offset borrows from the next packed field
+
+
+_DELTAS = np.array([(o[0] << 42) + (o[1] << 21) + o[2] for o in _HALF_OFFSETS], np.int64)
+#: for each offset, the axis of a 2-voxel step (its pairs are exactly eps apart), else -1
+_EXACT_AXIS = np.array([int(np.flatnonzero(o)[0]) if 2 in o or -2 in o else -1 for o in _HALF_OFFSETS], np.int64)
+
+
+def _grid_components(index: np.ndarray, centres: np.ndarray, eps: float) -> np.ndarray:
+    """Connected components (M,) int32 of voxels with grid indices ``index`` (M, 3) ≥ 0 and centres (M, 3),
+    joined where their centres are less than ``eps`` apart; numbered in the order of their smallest voxel
+    key, as Open3D's DBSCAN numbers the clusters of voxels given in key order. Borderline pairs are decided as Open3D's k-d tree
+    (nanoflann) does: squared distance strictly below eps², the one non-zero coordinate difference
+    squared in float64."""
+    shifted = index + _PAD
+    keys = (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
+    return _components(keys, np.ascontiguousarray(centres, np.float64), float(eps), _DELTAS, _EXACT_AXIS)
+
+
+@numba.njit(cache=True)
+def _components(keys, centres, eps, deltas, exact_axis):
+    """Union-find over the voxels (a hash table of their keys finds each neighbour), then each component
+    numbered in the order of its smallest key (as Open3D numbers clusters of voxels given in key order)."""
+    m = len(keys)
+    bits = 4
+    while (1 << bits) < 2 * m:
+        bits += 1
+    mask = (1 << bits) - 1
+    shift = np.uint64(64 - bits)
+    golden = np.uint64(0x9E3779B97F4A7C15)     # Fibonacci hashing
+    slot_key = np.full(1 << bits, -1, np.int64)  # keys are ≥ 0: -1 marks an empty slot
+    slot_voxel = np.empty(1 << bits, np.int64)
+    for i in range(m):
+        h = np.int64((np.uint64(keys[i]) * golden) >> shift)
+        while slot_key[h] >= 0:
+            h = (h + 1) & mask
+        slot_key[h] = keys[i]
+        slot_voxel[h] = i
+    parent = np.arange(m)
+    limit = eps * eps
+    for i in range(m):
+        for o in range(len(deltas)):
+            q = keys[i] + deltas[o]
+            h = np.int64((np.uint64(q) * golden) >> shift)
+            j = -1
+            while slot_key[h] >= 0:
+                if slot_key[h] == q:
+                    j = slot_voxel[h]
+                    break
+                h = (h + 1) & mask
+            if j < 0:
+                continue
+            axis = exact_axis[o]
+            if axis >= 0:
+                d = centres[i, axis] - centres[j, axis]
+                if not d * d < limit:
+                    continue
+            a, b = i, j                             # union, path halving
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+    smallest = np.full(m, np.iinfo(np.int64).max)   # per root: its component's smallest key
+    root = np.empty(m, np.int64)
+    for i in range(m):
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        root[i] = r
+        smallest[r] = min(smallest[r], keys[i])
+    roots = np.flatnonzero(parent == np.arange(m))
+    number = np.empty(m, np.int32)
+    order = np.argsort(smallest[roots])
+    for k in range(len(order)):
+        number[roots[order[k]]] = k
+    labels = np.empty(m, np.int32)
+    for i in range(m):
+        labels[i] = number[root[i]]
+    return labels

@@ -26,13 +26,14 @@ import logging
 from dataclasses import dataclass, replace
 
 import cv2
+import numba
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from harvest.perception.clustering import voxel_dbscan
-from harvest.perception.geometry_fits import SphereFit, fit_circle_xy, ransac_line, ransac_sphere
+from harvest.perception.geometry_fits import SphereFit, eigh3, ransac_line, ransac_sphere, solve_small
 from harvest.perception.types import Label, LabelledCloud
 
 log = logging.getLogger(__name__)
@@ -148,18 +149,35 @@ class ColourSegmenter:
         labels[beyond_range(cloud, self.config.max_range_m)] = Label.OTHER
         return self.group(cloud, labels)
 
-    def group(self, cloud: LabelledCloud, labels: np.ndarray, fruit_hint: np.ndarray | None = None) -> LabelledCloud:
+    def group(self, cloud: LabelledCloud, labels: np.ndarray, fruit_hint: np.ndarray | None = None,
+              fruit_clusters: np.ndarray | None = None) -> LabelledCloud:
         """Steps 2–4 on per-point class labels (N uint8): stem axes, wires, fruit instances; what else is done
         to fruit clusters is the config's (``green_fruit_search``: green fruit share the leaves' colour, but
         a ball or a thick vertical rod is not a blade; ``fruit_shape_checks``; ``absorb_leaf_in_fruit``).
         ``fruit_hint`` (N bool, a classifier's "could be fruit"): LEAF clusters with fewer than
-        ``green_fruit_hint_min`` of their points hinted are not searched (leaves, most of them: time)."""
+        ``green_fruit_hint_min`` of their points hinted are not searched (leaves, most of them: time).
+        ``fruit_clusters`` (one int per FRUIT point, in index order): their ``voxel_dbscan`` cluster ids at
+        ``fruit_cluster_eps_m`` and ``fruit_min_points``, when the caller already has them (time)."""
+        # Only the points of a class these steps look at (OTHER points stay as they are): the rest of the
+        # cloud, the background beyond the workspace gate among it, costs nothing.
+        work = np.flatnonzero(labels != Label.OTHER)
+        sub_labels, sub_instances = self._group(cloud.points[work].astype(np.float64), labels[work],
+                                                None if fruit_hint is None else fruit_hint[work], fruit_clusters,
+                                                cloud.sensor_origin)
+        labels = labels.copy()
+        labels[work] = sub_labels
+        instances = np.full(len(cloud), -1, np.int32)
+        instances[work] = sub_instances
+        return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin,
+                             cloud.free_beam_ends)
+
+    def _group(self, pts: np.ndarray, labels: np.ndarray, fruit_hint: np.ndarray | None,
+               fruit_clusters: np.ndarray | None, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``group`` on points (N, 3) float64 with their labels: (labels, instances), both (N,)."""
         c = self.config
         rng = np.random.default_rng(c.seed)
         labels = labels.copy()
-        instances = np.full(len(cloud), -1, np.int32)
-        pts = cloud.points.astype(np.float64)
-        origin = cloud.sensor_origin
+        instances = np.full(len(pts), -1, np.int32)
 
         # --- stems: horizontal clusters, RANSAC near-vertical axis each
         stem_idx = np.flatnonzero(labels == Label.STEM)
@@ -169,8 +187,7 @@ class ColourSegmenter:
             flat[:, 2] = 0.0
             ids = voxel_dbscan(flat, c.stem_cluster_eps_m, c.stem_min_points)
             labels[stem_idx[ids < 0]] = Label.LEAF
-            for k in range(int(ids.max()) + 1 if len(ids) else 0):
-                members = stem_idx[ids == k]
+            for members in _members(stem_idx, ids):
                 fit = ransac_line(pts[members], rng, c.stem_inlier_m)
                 if fit is None or np.ptp(pts[members[fit.inliers], 2]) < c.stem_min_height_m:
                     # Too short or crooked to be a stem: a stub or a blade of stem colour.
@@ -202,30 +219,33 @@ class ColourSegmenter:
             idx = np.flatnonzero(labels == label)
             if not len(idx):
                 continue
-            ids = voxel_dbscan(pts[idx], c.fruit_cluster_eps_m, c.fruit_min_points)
+            if label == Label.FRUIT and fruit_clusters is not None and len(fruit_clusters) == len(idx):
+                ids = fruit_clusters
+            else:
+                ids = voxel_dbscan(pts[idx], c.fruit_cluster_eps_m, c.fruit_min_points)
             if certain:
                 labels[idx[ids < 0]] = Label.OTHER   # specks too small to be fruit
-            for k in range(int(ids.max()) + 1 if len(ids) else 0):
-                members = idx[ids == k]
+            for members in _members(idx, ids):
                 if not certain and fruit_hint is not None and fruit_hint[members].mean() < c.green_fruit_hint_min:
                     continue
-                if certain and c.fruit_shape_checks and _flat_blade(pts[members], c):
+                p = pts[members]
+                shape_checks = certain and c.fruit_shape_checks
+                if shape_checks and _flat_blade(p, c):
                     labels[members] = Label.LEAF    # a classifier's FRUIT that is a flat blade: a leaf
                     continue
-                whole = _vertical_cylinder(pts[members], np.ones(len(members), bool), origin, c) \
-                    if c.fruit_shape_checks and certain else None
+                whole = _vertical_cylinder(p, np.ones(len(members), bool), origin, c) if shape_checks else None
                 if whole is not None:     # an elongated fruit (cucumber): one instance, not a chain of balls
-                    found = [(SphereFit(pts[members].mean(axis=0), 0.0, whole), whole)]
+                    found = [(SphereFit(p.mean(axis=0), 0.0, whole), whole)]
                 else:
-                    found = list(self._fruit_in_cluster(pts[members], origin, rng, certain))
+                    found = list(self._fruit_in_cluster(p, origin, rng, certain))
                 if certain:
                     # Warm points are fruit whatever the fits say: unclaimed ones join the nearest sphere.
                     if not found:
-                        found = [(SphereFit(pts[members].mean(axis=0), 0.0, np.ones(len(members), bool)),
+                        found = [(SphereFit(p.mean(axis=0), 0.0, np.ones(len(members), bool)),
                                   np.ones(len(members), bool))]
                     claimed = np.any([sel for _, sel in found], axis=0)
                     if not claimed.all():
-                        d = np.stack([np.linalg.norm(pts[members] - sph.centre, axis=1) for sph, _ in found], 1)
+                        d = np.stack([np.linalg.norm(p - sph.centre, axis=1) for sph, _ in found], 1)
                         owner = np.argmin(d, axis=1)
                         for j, (_, sel) in enumerate(found):
                             sel |= ~claimed & (owner == j)
@@ -256,8 +276,7 @@ class ColourSegmenter:
             fruit_id = _merge_rod_pieces(pts, pieces, fruit_id, c)
         for piece, fid in zip(pieces, fruit_id):
             instances[piece] = fid
-        return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin,
-                             cloud.free_beam_ends)
+        return labels, instances
 
     def _fruit_in_cluster(self, points: np.ndarray, origin: np.ndarray, rng: np.random.Generator,
                           certain: bool):
@@ -293,6 +312,15 @@ class ColourSegmenter:
             yield sph, sel
 
 
+def _members(index: np.ndarray, ids: np.ndarray) -> list[np.ndarray]:
+    """``[index[ids == k] for k in range(ids.max() + 1)]`` (noise, -1, left out) by one stable sort."""
+    if not len(ids) or ids.max() < 0:
+        return []
+    order = np.argsort(ids, kind="stable")
+    bounds = np.searchsorted(ids[order], np.arange(int(ids.max()) + 2))
+    return [index[order[bounds[k]:bounds[k + 1]]] for k in range(len(bounds) - 1)]
+
+
 def beyond_range(cloud: LabelledCloud, max_range_m: float) -> np.ndarray:
     """Mask of the points farther than ``max_range_m`` from the sensor: the next row, the floor, the frame.
 
@@ -303,8 +331,45 @@ def beyond_range(cloud: LabelledCloud, max_range_m: float) -> np.ndarray:
     """
     if len(cloud) == 0:
         return np.zeros(0, bool)
-    rel = cloud.points.astype(np.float64) - cloud.sensor_origin
-    return np.einsum("ij,ij->i", rel, rel) > max_range_m ** 2
+    return _beyond(np.ascontiguousarray(cloud.points, np.float32), _origin(cloud), float(max_range_m) ** 2)
+
+
+def within_range(cloud: LabelledCloud, max_range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points not ``beyond_range``: their indices (K,) int64, points (K, 3) float64 and colours (K, 3)
+    uint8, gathered in the same pass."""
+    return _within(np.ascontiguousarray(cloud.points, np.float32), np.ascontiguousarray(cloud.colours, np.uint8),
+                   _origin(cloud), float(max_range_m) ** 2)
+
+
+def _origin(cloud: LabelledCloud) -> np.ndarray:
+    """The sensor origin as the compiled kernels take it (one C-contiguous float64 type: one compilation)."""
+    return np.ascontiguousarray(cloud.sensor_origin, np.float64)
+
+
+@numba.njit(cache=True)
+def _within(points, colours, origin, limit):
+    near = ~_beyond(points, origin, limit)
+    index = np.flatnonzero(near)
+    out = np.empty((index.shape[0], 3))
+    col = np.empty((index.shape[0], 3), np.uint8)
+    for k in range(index.shape[0]):
+        for j in range(3):
+            out[k, j] = points[index[k], j]
+            col[k, j] = colours[index[k], j]
+    return index, out, col
+
+
+@numba.njit(cache=True)
+def _beyond(points, origin, limit):
+    """Squared distance from ``origin`` (float64) above ``limit``, per point: its terms summed as
+    ``np.einsum("ij,ij->i", rel, rel)`` sums them (x² + z², then + y²), so the same decisions bit for bit."""
+    out = np.empty(points.shape[0], np.bool_)
+    for i in range(points.shape[0]):
+        a = np.float64(points[i, 0]) - origin[0]
+        b = np.float64(points[i, 1]) - origin[1]
+        c = np.float64(points[i, 2]) - origin[2]
+        out[i] = (a * a + c * c) + b * b > limit
+    return out
 
 
 def _near_axis_laterally(points: np.ndarray, fit, origin: np.ndarray, lateral_tol: float,
@@ -319,41 +384,147 @@ def _near_axis_laterally(points: np.ndarray, fit, origin: np.ndarray, lateral_to
     return (np.abs(rel @ side) <= lateral_tol) & (np.abs(rel @ view) <= depth_tol)
 
 
+#: ``_vertical_cylinder``'s fixed choices (ASSUMPTIONS, as they were): the principal axis within ~26° of
+#: vertical; the cross-section taken over the middle 40 % of the rod's height between its 2 % and 98 %
+#: quantiles (an elongated fruit tapers towards its ends; the tails are stray points); at least 20 points in it
+#: for a circle fit.
+ROD_MIN_AXIS_Z = 0.9
+ROD_HEIGHT_QUANTILES = (0.02, 0.98)
+ROD_BAND_HALF_WIDTH = 0.2
+ROD_MIN_BAND_POINTS = 20
+
+
 def _vertical_cylinder(points: np.ndarray, free: np.ndarray, origin: np.ndarray,
                        c: ColourSegmenterConfig) -> np.ndarray | None:
     """Mask of the free points forming the visible half of a near-vertical cylinder (an elongated fruit).
 
     Elongated along a near-vertical principal axis, curved across it (horizontal Kåsa circle fit with a
     radius in ``elongated_radius_range_m``, small residual, much better than a plane), centre behind
-    the surface as seen from ``origin``.
+    the surface as seen from ``origin``. One compiled pass (``_rod_kernel``); the circle fit by its 3×3
+    normal equations on centred points, the same least-squares circle as ``fit_circle_xy``'s SVD solve.
     """
-    q = points[free]
-    if len(q) < c.green_fruit_min_inliers:
+    if np.count_nonzero(free) < c.green_fruit_min_inliers:
         return None
-    centroid = q.mean(axis=0)
-    evals, evecs = np.linalg.eigh(np.cov((q - centroid).T, bias=True))    # ascending: principal axis last
-    spread = np.sqrt(np.maximum(evals, 0.0))
-    if abs(evecs[2, 2]) < 0.9 or spread[2] < c.elongated_min_aspect * spread[1]:
-        return None
-    # Cross-section at mid-length only: an elongated fruit tapers towards its ends.
-    z_lo, z_hi = np.percentile(q[:, 2], [2, 98])
-    band = np.abs(q[:, 2] - 0.5 * (z_lo + z_hi)) <= 0.2 * (z_hi - z_lo)
-    if band.sum() < 20:
-        return None
-    xy = q[band, :2]
-    centre, radius = fit_circle_xy(xy)
-    lo, hi = c.elongated_radius_range_m
-    if not lo <= radius <= hi:
-        return None
-    residual = float(np.sqrt(np.mean((np.linalg.norm(xy - centre, axis=1) - radius) ** 2)))
-    # RMS distance from the best line through the cross-section: its covariance's smaller eigenvalue
-    # (a full SVD of the N×2 points would build an N×N matrix).
-    plane_rms = float(np.sqrt(max(np.linalg.eigvalsh(np.cov(xy.T, bias=True))[0], 0.0)))
-    behind = (centre - centroid[:2]) @ (centroid[:2] - origin[:2]) > 0
-    if not behind or residual > c.green_fruit_max_residual_m or plane_rms < c.green_fruit_min_plane_to_sphere * residual:
-        return None
-    near = np.linalg.norm(points[:, :2] - centre, axis=1) <= radius + c.fruit_absorb_margin_m
-    return free & near
+    found, mask = _rod_kernel(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(free, np.bool_),
+                              np.ascontiguousarray(origin, np.float64), float(c.elongated_min_aspect),
+                              float(c.elongated_radius_range_m[0]), float(c.elongated_radius_range_m[1]),
+                              float(c.green_fruit_max_residual_m), float(c.green_fruit_min_plane_to_sphere),
+                              float(c.fruit_absorb_margin_m), ROD_MIN_AXIS_Z, ROD_HEIGHT_QUANTILES[0],
+                              ROD_HEIGHT_QUANTILES[1], ROD_BAND_HALF_WIDTH, ROD_MIN_BAND_POINTS)
+    return mask if found else None
+
+
+@numba.njit(cache=True)
+def _quantile(values, q):
+    """``np.percentile(values, 100 q)`` (numpy's default linear method, its arithmetic) by a partial sort."""
+    n = values.shape[0]
+    virtual = (n - 1) * q
+    if virtual >= n - 1:
+        return values.max()
+    lo = int(np.floor(virtual))
+    part = values.copy()
+    b = _select(part, lo + 1)                    # the sorted value at lo + 1; the smaller ones before it
+    a = part[:lo + 1].max()                      # ... and at lo
+    gamma = virtual - lo
+    diff = b - a
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+
+
+@numba.njit(cache=True)
+def _select(a, k):
+    """Quickselect: reorder ``a`` in place so that a[k] is its k-th smallest value, the ones before it no
+    larger (middle pivots: deterministic)."""
+    lo, hi = 0, a.shape[0] - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@numba.njit(cache=True)
+def _rod_kernel(points, free, origin, min_aspect, r_lo, r_hi, max_residual, min_plane_to_sphere, margin,
+                min_axis_z, q_lo, q_hi, band_half_width, min_band_points):
+    idx = np.flatnonzero(free)
+    n = idx.shape[0]
+    mask = np.zeros(points.shape[0], np.bool_)
+    centroid = np.zeros(3)
+    for i in idx:
+        centroid += points[i]
+    centroid /= n
+    cov = np.zeros((3, 3))
+    for i in idx:
+        r = points[i] - centroid
+        for j in range(3):
+            for k in range(3):
+                cov[j, k] += r[j] * r[k]
+    cov /= n
+    evals, evecs = eigh3(cov)               # ascending: principal axis last
+    if abs(evecs[2, 2]) < min_axis_z or np.sqrt(max(evals[2], 0.0)) < min_aspect * np.sqrt(max(evals[1], 0.0)):
+        return False, mask
+    z = points[idx, 2]
+    z_lo, z_hi = _quantile(z, q_lo), _quantile(z, q_hi)
+    mid, half = 0.5 * (z_lo + z_hi), band_half_width * (z_hi - z_lo)
+    band = idx[np.abs(points[idx, 2] - mid) <= half]
+    m = band.shape[0]
+    if m < min_band_points:
+        return False, mask
+    mx, my = 0.0, 0.0
+    for i in band:
+        mx += points[i, 0]
+        my += points[i, 1]
+    mx /= m
+    my /= m
+    ata = np.zeros((3, 3))
+    atb = np.zeros(3)
+    sxx, sxy, syy = 0.0, 0.0, 0.0
+    for i in band:
+        u, v = points[i, 0] - mx, points[i, 1] - my
+        row = (2 * u, 2 * v, 1.0)
+        rhs = u * u + v * v
+        for j in range(3):
+            atb[j] += row[j] * rhs
+            for k in range(3):
+                ata[j, k] += row[j] * row[k]
+        sxx += u * u
+        sxy += u * v
+        syy += v * v
+    solved, sol, _ = solve_small(ata, atb)
+    if not solved:
+        return False, mask                   # the cross-section's points on one line: no circle
+    radius = np.sqrt(max(sol[2] + sol[0] * sol[0] + sol[1] * sol[1], 0.0))
+    if not r_lo <= radius <= r_hi:
+        return False, mask
+    cx, cy = sol[0] + mx, sol[1] + my
+    sq = 0.0
+    for i in band:
+        e = np.sqrt((points[i, 0] - cx) ** 2 + (points[i, 1] - cy) ** 2) - radius
+        sq += e * e
+    residual = np.sqrt(sq / m)
+    # RMS distance from the best line through the cross-section: its covariance's smaller eigenvalue.
+    a, b, d = sxx / m, sxy / m, syy / m
+    plane_rms = np.sqrt(max(0.5 * (a + d) - np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0))
+    behind = (cx - centroid[0]) * (centroid[0] - origin[0]) + (cy - centroid[1]) * (centroid[1] - origin[1]) > 0
+    if not behind or residual > max_residual or plane_rms < min_plane_to_sphere * residual:
+        return False, mask
+    reach = radius + margin
+    for i in idx:
+        mask[i] = np.sqrt((points[i, 0] - cx) ** 2 + (points[i, 1] - cy) ** 2) <= reach
+    return True, mask
 
 
 def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, c: ColourSegmenterConfig) -> bool:
@@ -429,26 +600,65 @@ def _merge_rod_pieces(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[
     if len(ids) < 2:
         return fruit_id
     n = int(ids.max()) + 1
-    members = [np.concatenate([pieces[k] for k in np.flatnonzero(ids == f)]) for f in range(n)]
-    xy = np.array([pts[m, :2].mean(axis=0) for m in members])
-    half = np.array([np.percentile(np.linalg.norm(pts[m, :2] - xy[f], axis=1), 90) for f, m in enumerate(members)])
-    z = np.array([(pts[m, 2].min(), pts[m, 2].max()) for m in members])
-    thin = half <= c.elongated_radius_range_m[1]
-    same = np.zeros((n, n), bool)
-    for a in range(n):
-        for b in range(a + 1, n):
-            if not (thin[a] and thin[b]) or np.linalg.norm(xy[a] - xy[b]) > c.rod_merge_xy_m:
-                continue
-            gap = max(z[a, 0], z[b, 0]) - min(z[a, 1], z[b, 1])
-            height = max(z[a, 1], z[b, 1]) - min(z[a, 0], z[b, 0])
-            if gap <= c.rod_merge_gap_m and height >= c.elongated_min_aspect * 2.0 * max(half[a], half[b]):
-                same[a, b] = same[b, a] = True
+    # Each instance's points, its pieces in order, one after the other (``start`` (n + 1,) bounds them).
+    order = np.argsort(ids, kind="stable")
+    members = np.concatenate([pieces[k] for k in order]).astype(np.int64)
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(ids, weights=[len(p) for p in pieces], minlength=n).astype(np.int64), out=start[1:])
+    same = _rod_pairs(np.ascontiguousarray(pts, np.float64), members, start, float(c.elongated_radius_range_m[1]),
+                      float(c.rod_merge_xy_m), float(c.rod_merge_gap_m), float(c.elongated_min_aspect),
+                      ROD_HALF_WIDTH_QUANTILE)
     if not same.any():
         return fruit_id
     _, group = connected_components(csr_matrix(same), directed=False)
     merged = group[ids]
     order = {v: i for i, v in enumerate(dict.fromkeys(merged.tolist()))}
     return [order[v] for v in merged.tolist()]
+
+
+#: ``_merge_rod_pieces``: an instance's horizontal half-width is this quantile of its points' distances from
+#: its axis (ASSUMPTION, as it was: the outer 10 % are edge and stray points).
+ROD_HALF_WIDTH_QUANTILE = 0.9
+
+
+@numba.njit(cache=True)
+def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, half_quantile):
+    """(n, n) bool: the instances (points ``members[start[f]:start[f + 1]]``) that are pieces of one rod, as
+    ``_merge_rod_pieces`` says; numpy's mean, percentile and norm replaced by plain sums (the same values
+    to the last bits or so)."""
+    n = start.shape[0] - 1
+    xy = np.full((n, 2), np.nan)
+    half = np.full(n, np.nan)
+    z = np.full((n, 2), np.nan)
+    for f in range(n):
+        idx = members[start[f]:start[f + 1]]
+        m = idx.shape[0]
+        if m == 0:
+            continue
+        sx, sy = 0.0, 0.0
+        lo, hi = np.inf, -np.inf
+        for i in idx:
+            sx += pts[i, 0]
+            sy += pts[i, 1]
+            lo, hi = min(lo, pts[i, 2]), max(hi, pts[i, 2])
+        xy[f, 0], xy[f, 1] = sx / m, sy / m
+        z[f, 0], z[f, 1] = lo, hi
+        dist = np.empty(m)
+        for k in range(m):
+            dist[k] = np.sqrt((pts[idx[k], 0] - xy[f, 0]) ** 2 + (pts[idx[k], 1] - xy[f, 1]) ** 2)
+        half[f] = _quantile(dist, half_quantile)
+    same = np.zeros((n, n), np.bool_)
+    for a in range(n):
+        for b in range(a + 1, n):
+            if not (half[a] <= max_half and half[b] <= max_half):
+                continue
+            if np.sqrt((xy[a, 0] - xy[b, 0]) ** 2 + (xy[a, 1] - xy[b, 1]) ** 2) > max_xy:
+                continue
+            gap = max(z[a, 0], z[b, 0]) - min(z[a, 1], z[b, 1])
+            height = max(z[a, 1], z[b, 1]) - min(z[a, 0], z[b, 0])
+            if gap <= max_gap and height >= min_aspect * 2.0 * max(half[a], half[b]):
+                same[a, b] = same[b, a] = True
+    return same
 
 
 def _elongation(points: np.ndarray) -> float:

@@ -14,6 +14,18 @@ network thinks could hold fruit are still searched for a ball or a vertical rod 
 taken for a leaf), a FRUIT cluster shaped as a vertical rod is one cucumber, and rod pieces cut apart by
 a leaf are joined. Leaf points are not absorbed into fruit balls (the network has told them apart).
 
+Issue 14's 50 ms RGB-D frame on one core. Every step but one gives the same numbers as before, faster
+(features, scores, smoothing and clusters bit for bit; see the functions). The one DEPARTURE, a
+principled approximation: the network scores every ``network_stride``-th point of each fine voxel (15 mm,
+in pixel order) and the points between take the score of the scored point before them in their voxel;
+a voxel whose scored points disagree on the class, or where one is a stem or a wire (thin classes a
+voxel's few scored points may miss), is scored in full, so class boundaries keep their resolution. About
+half the points are scored. Measured on 36 frames of the tuning seeds: 99.98–99.995 % of the labels are
+those of scoring every point (0.003–0.02 % of the points change to or from a hard class); on the bench's
+report seeds the RGB-D IoUs move by −0.001..+0.021 and fruit precision by one false positive either way
+(the green-fruit search's RANSAC is sensitive to a few changed points). ``network_stride=1`` scores every
+point and reproduces the former labels bit for bit; stereo keeps it (no frame-time target there).
+
 Deterministic: onnxruntime's CPU kernels on one thread, then the colour segmenter's seeded RANSAC.
 """
 from __future__ import annotations
@@ -23,11 +35,12 @@ import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from harvest.perception.clustering import voxel_dbscan
-from harvest.perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig, beyond_range
-from harvest.perception.point_features import PointFeatureConfig, feature_names, point_features_and_voxels
+from harvest.perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig, within_range
+from harvest.perception.point_features import PointFeatureConfig, feature_names, feature_tables
 from harvest.perception.types import Label, LabelledCloud
 
 log = logging.getLogger(__name__)
@@ -66,12 +79,29 @@ class LearnedSegmenterConfig:
     min_fruit_points: int = 150          # a FRUIT cluster smaller than this is a speck. ASSUMPTION: the smallest
     #                                      fruit (a 5 cm tomato) half visible at 1.05 m (a back fruit) covers
     #                                      π·2.5²/2 cm² over (1.05 m / 460 px)² ≈ 190 px, one point each
+    network_stride: int = 4              # the network scores every this-many-th point of each fine voxel (in
+    #                                      pixel order), the others take the score of the scored one before them
+    #                                      in their voxel (issue 14's 50 ms frame: the network and the per-point
+    #                                      features were half of it); 1 = every point, the exact labels
+    refine_mixed_voxels: bool = True     # a fine voxel whose scored points disagree on the best class is scored
+    #                                      in full: class boundaries keep the full resolution
+    thin_classes: tuple[int, ...] = (int(Label.STEM), int(Label.WIRE))   # ... and one where a scored point is
+    #                                      of these: a stem is about one fine voxel wide, a wire a few mm, so a
+    #                                      voxel's other points may be of another class its few scored ones missed
+
+    def __post_init__(self):
+        stride = self.network_stride
+        if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
+            raise ValueError(f"LearnedSegmenterConfig.network_stride: must be an integer >= 1, got "
+                             f"{self.network_stride!r}")
 
     @classmethod
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
-        # No green-fruit search on stereo: its noisy leaves pass for balls more often than not.
+        # No green-fruit search on stereo: its noisy leaves pass for balls more often than not. Every point
+        # scored (network_stride 1): stereo has no frame-time target, so its labels stay exactly as they were.
         return cls(grouping=replace(ColourSegmenterConfig.for_stereo(), **LEARNED_GROUPING_CHANGES,
-                                    green_fruit_search=False), stereo=True, **overrides)
+                                    green_fruit_search=False), stereo=True,
+                   **{"network_stride": 1, **overrides})
 
 
 class LearnedSegmenter:
@@ -86,6 +116,10 @@ class LearnedSegmenter:
         self._session = _session(path, config.threads)
         self._input = self._session.get_inputs()[0].name
         self._scores = [self._session.get_outputs()[-1].name]    # the class scores only: the label is argmax
+        # The graph's input scaler in numpy, the rest in onnxruntime (same float32 results, a third of the time).
+        self._scaler = _split_input_scaler(path.read_bytes(), self._input, self._scores[0])
+        if self._scaler is not None:
+            self._session = _session(self._scaler[0], config.threads, path)
         self._grouping = ColourSegmenter(config.grouping)
 
     def classify(self, cloud: LabelledCloud) -> np.ndarray:
@@ -94,37 +128,156 @@ class LearnedSegmenter:
         OTHER."""
         return self._classify(cloud)[0]
 
-    def _classify(self, cloud: LabelledCloud) -> tuple[np.ndarray, np.ndarray]:
-        """``classify`` and the points whose fruit score is at least ``fruit_hint_score`` (N bool)."""
+    def _classify(self, cloud: LabelledCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``classify``, the points whose fruit score is at least ``fruit_hint_score`` (N bool), and the
+        cluster id of each FRUIT point in index order (what the grouping's FRUIT clustering would find
+        again: the specks are gone, whole clusters of the same DBSCAN), or None if that does not hold."""
         c = self.config
         labels = np.full(len(cloud), int(Label.OTHER), np.uint8)
         hint = np.zeros(len(cloud), bool)
-        near = np.flatnonzero(~beyond_range(cloud, c.grouping.max_range_m))
+        near, pts, colours = within_range(cloud, c.grouping.max_range_m)     # pts float64
         if not len(near):
-            return labels, hint
-        pts = cloud.points[near]
-        x, voxel = point_features_and_voxels(pts, cloud.colours[near], cloud.sensor_origin, self.features, c.stereo)
-        scores = np.asarray(self._session.run(self._scores, {self._input: x})[0], np.float64)
+            return labels, hint, np.zeros(0, np.int32)
+        tables = feature_tables(pts, colours, cloud.sensor_origin, self.features, c.stereo)
+        voxel, counts = tables.fine, tables.fine_counts
+        scores = self._strided_scores(tables) if c.network_stride > 1 else self._scores_of(tables.rows())
         if c.smoothing > 0:
-            counts = np.bincount(voxel).astype(np.float64)
-            mean = np.stack([np.bincount(voxel, weights=scores[:, j]) for j in range(scores.shape[1])], 1)
-            scores = (1.0 - c.smoothing) * scores + c.smoothing * (mean / counts[:, None])[voxel]
-        best = self.classes[np.argmax(scores, axis=1)]
+            scores = _smooth_scores(scores, voxel, counts, float(c.smoothing))
+        best = self.classes[_argmax_rows(scores)]
         fruit = np.flatnonzero(best == Label.FRUIT)
+        clusters = np.zeros(0, np.int32)
         if len(fruit):
-            ids = voxel_dbscan(pts[fruit].astype(np.float64), c.grouping.fruit_cluster_eps_m, c.min_fruit_points)
+            ids = voxel_dbscan(pts[fruit], c.grouping.fruit_cluster_eps_m, c.min_fruit_points)
+            clusters = ids[ids >= 0]
             speck = fruit[ids < 0]
             if len(speck):
                 other = scores[speck].copy()
                 other[:, self.classes == Label.FRUIT] = -np.inf
                 best[speck] = self.classes[np.argmax(other, axis=1)]
         labels[near] = best
-        hint[near] = scores[:, self.classes == Label.FRUIT][:, 0] >= c.fruit_hint_score
-        return labels, hint
+        hint[near] = scores[:, int(np.flatnonzero(self.classes == Label.FRUIT)[0])] >= c.fruit_hint_score
+        # The grouping's own clustering (min fruit_min_points) would split off nothing more only when
+        # its minimum is no larger than the speck size here.
+        return labels, hint, (clusters if c.grouping.fruit_min_points <= c.min_fruit_points else None)
+
+    def _strided_scores(self, tables) -> np.ndarray:
+        """Class scores (N, classes) of every point from the network run on every ``network_stride``-th point
+        of each fine voxel, and on every point of a voxel whose scored points disagree (with
+        ``refine_mixed_voxels``); an unscored point takes its voxel's scored point before it."""
+        c = self.config
+        voxel, counts = tables.fine, tables.fine_counts
+        n, m = len(voxel), len(counts)
+        scored, source = stride_sample(voxel, counts, c.network_stride)
+        scores = np.empty((n, len(self.classes)), np.float64)
+        first = np.flatnonzero(scored)
+        part = self._scores_of(tables.rows(first))
+        _put_rows(scores, first, part)
+        if c.refine_mixed_voxels:
+            best = _argmax_rows(part)
+            votes = np.bincount(voxel[first] * len(self.classes) + best,
+                                minlength=m * len(self.classes)).reshape(m, len(self.classes))
+            mixed = np.count_nonzero(votes, axis=1) > 1
+            thin = np.isin(self.classes, np.asarray(c.thin_classes, np.uint8))
+            if thin.any():
+                mixed |= votes[:, thin].any(axis=1)
+            more = np.flatnonzero(mixed[voxel] & ~scored)
+            if len(more):
+                _put_rows(scores, more, self._scores_of(tables.rows(more)))
+                scored[more] = True
+        _copy_unscored(scores, scored, source)
+        return scores
+
+    def _scores_of(self, x: np.ndarray) -> np.ndarray:
+        """Class scores (N, classes) float64 of features ``x`` (N, F) float32 (scaled in place when the
+        scaler runs here)."""
+        if self._scaler is not None:
+            _, offset, scale = self._scaler
+            np.subtract(x, offset, out=x)
+            np.multiply(x, scale, out=x)
+        return np.asarray(self._session.run(self._scores, {self._input: x})[0], np.float64)
 
     def segment(self, cloud: LabelledCloud) -> LabelledCloud:
-        labels, hint = self._classify(cloud)
-        return self._grouping.group(cloud, labels, fruit_hint=hint)
+        labels, hint, clusters = self._classify(cloud)
+        return self._grouping.group(cloud, labels, fruit_hint=hint, fruit_clusters=clusters)
+
+
+@numba.njit(cache=True)
+def _smooth_scores(scores, voxel, counts, weight):
+    """``(1 − weight)·scores + weight·(mean score of the point's fine voxel)`` (N, C): the voxel sums added
+    in point order, as ``np.bincount`` adds them, and the same float64 operations, so the same numbers."""
+    n, k = scores.shape
+    sums = np.zeros((counts.shape[0], k))
+    for i in range(n):
+        for j in range(k):
+            sums[voxel[i], j] += scores[i, j]
+    keep = 1.0 - weight
+    out = np.empty((n, k))
+    for i in range(n):
+        v = voxel[i]
+        for j in range(k):
+            out[i, j] = keep * scores[i, j] + weight * (sums[v, j] / counts[v])
+    return out
+
+
+@numba.njit(cache=True)
+def _put_rows(out, index, rows):
+    """``out[index] = rows`` in one pass."""
+    for r in range(index.shape[0]):
+        for j in range(rows.shape[1]):
+            out[index[r], j] = rows[r, j]
+
+
+@numba.njit(cache=True)
+def _copy_unscored(scores, scored, source):
+    """``scores[i] = scores[source[i]]`` for every unscored point i (its source is a scored point)."""
+    for i in range(scores.shape[0]):
+        if not scored[i]:
+            for j in range(scores.shape[1]):
+                scores[i, j] = scores[source[i], j]
+
+
+@numba.njit(cache=True)
+def _argmax_rows(a):
+    """``np.argmax(a, axis=1)`` (the first maximum; the first NaN if any) without numpy's per-row overhead
+    on a handful of columns."""
+    n, k = a.shape
+    out = np.zeros(n, np.int64)
+    for i in range(n):
+        best = a[i, 0]
+        if np.isnan(best):
+            continue
+        for j in range(1, k):
+            x = a[i, j]
+            if np.isnan(x):
+                out[i] = j
+                break
+            if x > best:
+                best = x
+                out[i] = j
+    return out
+
+
+def stride_sample(voxel: np.ndarray, counts: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Which points (N bool) are every ``stride``-th of their voxel in index order (the first of each voxel
+    always), and for each point the index (N,) of the nearest such point at or before it in its voxel.
+    ``voxel`` (N,) holds voxel ids 0..M-1, ``counts`` (M,) the points of each."""
+    return _stride_sample(np.asarray(voxel, np.int64), len(counts), int(stride))
+
+
+@numba.njit(cache=True)
+def _stride_sample(voxel, m, stride):
+    seen = np.zeros(m, np.int64)          # points of each voxel so far
+    last = np.zeros(m, np.int64)          # its latest scored point
+    scored = np.zeros(voxel.shape[0], np.bool_)
+    source = np.empty(voxel.shape[0], np.int64)
+    for i in range(voxel.shape[0]):
+        v = voxel[i]
+        if seen[v] % stride == 0:
+            scored[i] = True
+            last[v] = i
+        source[i] = last[v]
+        seen[v] += 1
+    return scored, source
 
 
 def load_card(model_path: Path) -> dict:
@@ -155,7 +308,144 @@ def load_card(model_path: Path) -> dict:
     return card
 
 
-def _session(path: Path, threads: int):
+def _split_input_scaler(model: bytes, graph_input: str, output: str):
+    """(model bytes without its input scaler, offset (F,) float32, scale (F,) float32), or None when the graph
+    does not start with one.
+
+    skl2onnx puts the standard scaler first as an ``ai.onnx.ml`` Scaler, ``(x - offset) * scale`` in float32
+    (onnxruntime's kernel takes a modulo per element: half the network's time), then a Cast to float. The
+    same two float32 operations in numpy give the same numbers, so the graph is cut after them, and pruned
+    to ``output`` (the label nodes after the scores are not needed). Edited at the protobuf wire level: the
+    ``onnx`` package is a training dependency only. Field numbers are onnx.proto's (ModelProto.graph 7;
+    GraphProto node 1, input 11, output 12; NodeProto input 1, output 2, op_type 4, attribute 5, domain 7;
+    AttributeProto name 1, i 3, floats 7; ValueInfoProto name 1).
+    """
+    try:
+        model_fields = _pb_fields(model)
+        graph_at = [k for k, (f, wt, _) in enumerate(model_fields) if f == 7 and wt == 2]
+        if len(graph_at) != 1:
+            return None
+        graph = _pb_fields(model_fields[graph_at[0]][2])
+        nodes = [(k, _pb_fields(v)) for k, (f, _, v) in enumerate(graph) if f == 1]
+        if not nodes:
+            return None
+
+        def strings(fields, number):
+            return [v.decode() for f, wt, v in fields if f == number and wt == 2]
+
+        def attributes(fields):
+            out = {}
+            for f, wt, v in fields:
+                if f == 5 and wt == 2:
+                    a = _pb_fields(v)
+                    out[strings(a, 1)[0]] = a
+            return out
+
+        first = nodes[0][1]
+        if strings(first, 4) != ["Scaler"] or strings(first, 7) != ["ai.onnx.ml"] or strings(first, 1) != [graph_input]:
+            return None
+        attrs = attributes(first)
+        offset, scale = (_pb_floats(attrs.get(name, [])) for name in ("offset", "scale"))
+        alias = set(strings(first, 2))
+        drop = {nodes[0][0]}
+        for k, fields in nodes[1:]:
+            to = [v for f, wt, v in attributes(fields).get("to", []) if f == 3 and wt == 0]
+            if strings(fields, 4) == ["Cast"] and to == [1] and set(strings(fields, 1)) <= alias:   # 1 = FLOAT
+                alias |= set(strings(fields, 2))
+                drop.add(k)
+        kept = [(k, fields) for k, fields in nodes if k not in drop]
+        needed, keep = {output}, set()
+        for k, fields in reversed(kept):           # nodes come in topological order: prune backwards
+            if needed & set(strings(fields, 2)):
+                keep.add(k)
+                needed |= set(strings(fields, 1))
+        out_graph = []
+        for k, (f, wt, v) in enumerate(graph):
+            if f == 1:
+                if k not in keep:
+                    continue
+                fields = [(ff, w, (graph_input.encode() if ff == 1 and w == 2 and vv.decode() in alias else vv))
+                          for ff, w, vv in _pb_fields(v)]
+                v = _pb_encode(fields)
+            elif f == 12 and strings(_pb_fields(v), 1) != [output]:
+                continue
+            out_graph.append((f, wt, v))
+        model_fields[graph_at[0]] = (7, 2, _pb_encode(out_graph))
+    except (IndexError, KeyError, UnicodeDecodeError, ValueError):
+        return None
+    if not len(offset) or len(offset) != len(scale):
+        return None
+    return _pb_encode(model_fields), np.asarray(offset, np.float32), np.asarray(scale, np.float32)
+
+
+def _pb_varint(buf: bytes, i: int) -> tuple[int, int]:
+    shift = value = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, i
+        shift += 7
+
+
+def _pb_fields(buf: bytes) -> list[tuple[int, int, object]]:
+    """A protobuf message as (field number, wire type, int or raw bytes) in order."""
+    out, i = [], 0
+    while i < len(buf):
+        key, i = _pb_varint(buf, i)
+        number, wt = key >> 3, key & 7
+        if wt == 0:
+            value, i = _pb_varint(buf, i)
+        elif wt in (1, 5):
+            size = 8 if wt == 1 else 4
+            value, i = buf[i:i + size], i + size
+        elif wt == 2:
+            size, i = _pb_varint(buf, i)
+            value, i = buf[i:i + size], i + size
+        else:
+            raise ValueError(f"protobuf wire type {wt}")
+        if i > len(buf):
+            raise ValueError("truncated protobuf")
+        out.append((number, wt, value))
+    return out
+
+
+def _pb_encode_varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, value = value & 0x7F, value >> 7
+        out.append(b | 0x80 if value else b)
+        if not value:
+            return bytes(out)
+
+
+def _pb_encode(fields) -> bytes:
+    out = bytearray()
+    for number, wt, value in fields:
+        out += _pb_encode_varint((number << 3) | wt)
+        if wt == 0:
+            out += _pb_encode_varint(value)
+        elif wt == 2:
+            out += _pb_encode_varint(len(value)) + value
+        else:
+            out += value
+    return bytes(out)
+
+
+def _pb_floats(attribute) -> list[float]:
+    """AttributeProto.floats (field 7), packed or not."""
+    out = []
+    for f, wt, v in attribute:
+        if f == 7 and wt == 5:
+            out.append(np.frombuffer(v, "<f4")[0])
+        elif f == 7 and wt == 2:
+            out.extend(np.frombuffer(v, "<f4").tolist())
+    return out
+
+
+def _session(source: Path | bytes, threads: int, path: Path | None = None):
+    """An onnxruntime session of the model file (or bytes of ``path``'s model) on ``threads`` threads."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
@@ -164,6 +454,66 @@ def _session(path: Path, threads: int):
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.log_severity_level = 3
     try:
-        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(source if isinstance(source, bytes) else str(source), options, providers=["CPUExecutionProvider"])
     except Exception as exc:   # onnxruntime raises its own types for unreadable models
-        raise ModelError(f"segmenter model {path}: onnxruntime cannot load it ({exc})") from None
+        raise ModelError(f"segmenter model {path or source}: onnxruntime cannot load it ({exc})") from None
+
+
+def warm_up() -> float:
+    """Compile every compiled (numba) kernel of the segmentation paths, or load them from numba's cache next
+    to their modules, on a small synthetic scene; returns the seconds it took.
+
+    From a cold cache the kernels take about 25 s to compile, which would otherwise fall on the first frame
+    of a session (or the first test); ``planning.warmup`` does the same for the planning kernels.
+    """
+    import time
+
+    from harvest.core.header import Header
+    from harvest.perception.clustering import voxel_dbscan as dbscan
+    from harvest.perception.colour_segmenter import beyond_range
+    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.types import CameraModel, RgbdFrame
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    pose = np.eye(4)
+    pose[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]      # looking along +y
+    pose[:3, 3] = [0.0, -0.3, 0.9]
+    cam = CameraModel(Header(0, "camera"), 32, 24, 26.0, 26.0, 15.5, 11.5, pose)
+    frame = RgbdFrame(Header(0, "camera"), cam, rng.integers(0, 256, (24, 32, 3), dtype=np.uint8),
+                      rng.uniform(0.5, 2.0, (24, 32)).astype(np.float32))
+    rgbd_to_sensor_cloud(frame)
+    # A scene of every kind of cluster the grouping looks at: two stems with a wire, a vertical rod in two
+    # pieces (a cucumber), a ball, a flat blade, and leaf points hinted as fruit.
+    parts, labels = [], []
+
+    def add(points, label):
+        parts.append(points)
+        labels.append(np.full(len(points), int(label), np.uint8))
+
+    for x in (-0.1, 0.25):
+        z = rng.uniform(0.5, 1.3, 1500)
+        a = rng.uniform(np.pi, 2 * np.pi, 1500)
+        add(np.column_stack([x + 0.006 * np.cos(a), 0.6 + 0.006 * np.sin(a), z]), Label.STEM)
+        add(np.column_stack([x + 0.009 * np.cos(4 * z), 0.6 - 0.009 * np.abs(np.sin(4 * z)), z]), Label.WIRE)
+    for z0, z1 in ((0.7, 0.82), (0.88, 1.0)):
+        z = rng.uniform(z0, z1, 1200)
+        a = rng.uniform(np.pi, 2 * np.pi, 1200)
+        add(np.column_stack([0.05 + 0.02 * np.cos(a), 0.6 + 0.02 * np.sin(a), z]), Label.FRUIT)
+    v = rng.normal(size=(3000, 3))
+    v = v[v[:, 1] < 0][:1200] / np.linalg.norm(v[v[:, 1] < 0][:1200], axis=1, keepdims=True)
+    add(np.array([0.15, 0.6, 0.7]) + 0.04 * v, Label.FRUIT)
+    add(np.column_stack([rng.uniform(-0.3, -0.2, 800), np.full(800, 0.62), rng.uniform(0.9, 1.0, 800)]), Label.FRUIT)
+    add(np.array([0.15, 0.55, 1.1]) + 0.04 * v[:600], Label.LEAF)
+    points = np.concatenate(parts).astype(np.float32)
+    labels = np.concatenate(labels)
+    colours = rng.integers(0, 256, (len(points), 3), dtype=np.uint8)
+    cloud = LabelledCloud(Header(0, "world"), points, colours, labels, np.full(len(points), -1, np.int32),
+                          pose[:3, 3].copy())
+    for config in (LearnedSegmenterConfig(), LearnedSegmenterConfig.for_stereo()):
+        segmenter = LearnedSegmenter(config)
+        segmenter.segment(cloud)
+        segmenter._grouping.group(cloud, labels, fruit_hint=labels == Label.LEAF)
+    dbscan(points.astype(np.float64), 0.012, 10)
+    beyond_range(cloud, 1.0)
+    return time.perf_counter() - t0

@@ -13,17 +13,20 @@ Shape: each voxel's covariance at the two scales gives the eigenvalue features o
 and scattering, plus the verticality of the main axis and of the normal. At the fine scale
 (``fine_cell_m``) a stem or a wire is a line, a blade a plane; at the coarse one (``coarse_cell_m``,
 about a fruit's radius) a fruit is a ball, a cucumber a thick vertical rod, a leaf a sheet: this is
-what separates green fruit from leaves when colour cannot. Binning is one sort per scale (no
-neighbour search), so a frame's 40k near points cost about 20 ms.
+what separates green fruit from leaves when colour cannot. Binning is one hashed pass per scale (no
+sort, no neighbour search) and the sums per voxel one compiled pass (numba): a cucumber frame's 65k near
+points cost about 6 ms, a third of it LAPACK's 3×3 eigen solver; the rows of any subset of the points are
+then assembled on demand (issue 14: the learned segmenter scores only some of them).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
-from harvest.perception.clustering import voxel_keys
+from harvest.perception.clustering import packed_voxel_keys, voxel_index
 
 #: Column names of ``point_features``' output, in order (the model file records them and is refused
 #: when they differ). Colour columns: each channel over the frame's median of that channel, hue (unit
@@ -62,32 +65,132 @@ def point_features(points: np.ndarray, colours: np.ndarray, origin: np.ndarray,
     """(N, F) float32 features of ``feature_names(config)`` for points (N, 3) with colours (N, 3) uint8 RGB
     seen from ``origin`` (3,); ``stereo`` says which sensor made them (stereo depth is noisier and has
     halos at depth edges, so the shape columns mean less: the network learns how much less)."""
-    return point_features_and_voxels(points, colours, origin, config, stereo)[0]
+    return feature_tables(points, colours, origin, config, stereo).rows()
 
 
-def point_features_and_voxels(points: np.ndarray, colours: np.ndarray, origin: np.ndarray,
-                              config: PointFeatureConfig = PointFeatureConfig(),
-                              stereo: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """``point_features`` and each point's fine voxel index (N,) int64, for smoothing per voxel after."""
-    n = len(points)
-    names = feature_names(config)
-    if n == 0:
-        return np.zeros((0, len(names)), np.float32), np.zeros(0, np.int64)
-    pts = np.asarray(points, np.float64)
-    rgb = np.asarray(colours, np.float32)
-    median = np.maximum(np.median(rgb, axis=0), 1.0)
-    view = pts - np.asarray(origin, np.float64)
-    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-9)
-    columns = [np.full((n, 1), 1.0 if stereo else 0.0, np.float32), _colour_features(rgb, median)]
-    fine = None
-    for cell in (config.fine_cell_m, config.coarse_cell_m):
-        shape, inverse, counts = _shape_features(pts, view, cell, config.min_voxel_points)
-        mean_rgb = np.stack([np.bincount(inverse, weights=rgb[:, j]) for j in range(3)], axis=1) / counts[:, None]
-        columns += [_colour_features(mean_rgb.astype(np.float32), median)[inverse], shape]
-        fine = inverse if fine is None else fine
-    out = np.concatenate(columns, axis=1).astype(np.float32)
-    assert out.shape[1] == len(names)
-    return out, fine
+class FeatureTables:
+    """What the features of a cloud's points are made of: per voxel of each scale its colour and shape
+    columns, per point its voxels; ``rows`` assembles the features of any subset of the points, each row
+    the same numbers as in the whole cloud's (a classifier need not pay per point for points it skips).
+
+    Per-point colour columns by lookup tables over the 256 values of each channel (the same float32
+    operations as on each point, done once per value); voxels by one pass with a hash table of their keys
+    (``clustering.voxel_index``). Bit for bit the features of the plain numpy definition (the tests compare).
+    """
+
+    def __init__(self, points: np.ndarray, colours: np.ndarray, origin: np.ndarray, config: PointFeatureConfig,
+                 stereo: bool):
+        self.n_columns = len(feature_names(config))
+        self.points = np.ascontiguousarray(points, np.float64)
+        self.colours = np.ascontiguousarray(colours, np.uint8)
+        self.origin = np.ascontiguousarray(origin, np.float64)
+        self.stereo = stereo
+        #: per scale: (voxel per point (N,), voxel table (M, 14) float32, voxel normal (M, 3), shape valid (M,))
+        self.scales = []
+        self.fine, self.fine_counts = np.zeros(0, np.int64), np.zeros(0, np.float64)
+        if not len(self.points):
+            return
+        self.median = _channel_medians(self.colours)
+        for cell in (config.fine_cell_m, config.coarse_cell_m):
+            inverse, counts = _voxels(self.points, cell)
+            sums, products, colour_sums = _voxel_moments(self.points, cell, inverse, len(counts), self.colours)
+            shape, normal, ok = _shape_features(sums, products, counts, config.min_voxel_points)
+            mean_rgb = colour_sums / counts[:, None]
+            table = np.concatenate([_colour_features(mean_rgb.astype(np.float32), self.median), shape], axis=1)
+            self.scales.append((inverse, table, normal, ok))
+            if len(self.scales) == 1:
+                self.fine, self.fine_counts = inverse, counts
+
+    def rows(self, index: np.ndarray | None = None) -> np.ndarray:
+        """(K, F) float32 features of the points ``index`` (K,) (all points when None), assembled in one pass
+        (``_assemble_rows``)."""
+        index = np.arange(len(self.points)) if index is None else np.asarray(index, np.int64)
+        out = np.empty((len(index), self.n_columns), np.float32)
+        if not len(index) or not self.scales:
+            return out
+        assert 1 + len(COLOUR_FEATURES) + sum(t.shape[1] for _, t, _, _ in self.scales) == self.n_columns
+        hsv = cv2.cvtColor(self.colours[index].reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
+        (inv1, table1, normal1, ok1), (inv2, table2, normal2, ok2) = self.scales
+        _assemble_rows(out, index, self.points, self.origin, np.float32(1.0 if self.stereo else 0.0), self.colours,
+                       hsv, _colour_lut(self.median), inv1, table1, normal1, ok1, inv2, table2, normal2, ok2,
+                       1 + len(COLOUR_FEATURES), len(COLOUR_FEATURES) + SHAPE_FEATURES.index("normal_view"),
+                       MIN_VIEW_NORM_M)
+        return out
+
+
+def _colour_lut(median: np.ndarray) -> np.ndarray:
+    """(256, 7) float32: for each 0..255 value, the point colour columns it gives (RGB over the medians for
+    each channel's value, hue cosine and sine for a hue, saturation and value over 255): the float32
+    operations ``_colour_features`` does on each point, done once per value."""
+    levels = np.arange(256, dtype=np.float32)
+    angle = levels * (np.pi / 90.0)           # OpenCV hue is 0..180
+    lut = np.empty((256, 7), np.float32)
+    lut[:, :3] = levels[:, None] / median
+    lut[:, 3] = np.cos(angle)
+    lut[:, 4] = np.sin(angle)
+    lut[:, 5] = lut[:, 6] = levels / 255.0
+    return lut
+
+
+#: A point this close to the sensor has no view direction (its normal_view column is then 0·normal).
+MIN_VIEW_NORM_M = 1e-9
+
+
+@numba.njit(cache=True)
+def _assemble_rows(out, index, points, origin, stereo, colours, hsv, lut, inv1, table1, normal1, ok1, inv2, table2,
+                   normal2, ok2, first_scale_at, normal_view_at, min_norm):
+    """Fill ``out`` (K, F): the stereo flag (column 0), the point's colour columns from ``lut`` (1–7, in
+    ``COLOUR_FEATURES`` order), then from ``first_scale_at`` per scale its voxel's table row, with the
+    normal against the point's unit view ray at ``normal_view_at`` within it (0 where the voxel has no
+    covariance). The float64 operations and their order are numpy's on whole columns (a row's three-term
+    sums left to right, as ``np.add.reduce`` takes them), so the numbers are too."""
+    width = table1.shape[1]
+    view = np.empty(3)
+    for r in range(index.shape[0]):
+        i = index[r]
+        for j in range(3):
+            view[j] = points[i, j] - origin[j]
+        norm = np.sqrt(view[0] * view[0] + view[1] * view[1] + view[2] * view[2])
+        norm = max(norm, min_norm)
+        for j in range(3):
+            view[j] = view[j] / norm
+        out[r, 0] = stereo
+        for j in range(3):                           # r, g, b over the medians; hue cos, sin; sat; val
+            out[r, 1 + j] = lut[colours[i, j], j]
+        out[r, 4] = lut[hsv[r, 0], 3]
+        out[r, 5] = lut[hsv[r, 0], 4]
+        out[r, 6] = lut[hsv[r, 1], 5]
+        out[r, 7] = lut[hsv[r, 2], 6]
+        for scale in range(2):
+            col = first_scale_at + scale * width
+            inverse, table, normal, ok = (inv1, table1, normal1, ok1) if scale == 0 else (inv2, table2, normal2, ok2)
+            v = inverse[i]
+            for j in range(width):
+                out[r, col + j] = table[v, j]
+            if ok[v]:
+                dot = normal[v, 0] * view[0] + normal[v, 1] * view[1] + normal[v, 2] * view[2]
+                out[r, col + normal_view_at] = np.float32(abs(dot))
+            else:
+                out[r, col + normal_view_at] = np.float32(0.0)
+
+
+def feature_tables(points: np.ndarray, colours: np.ndarray, origin: np.ndarray,
+                   config: PointFeatureConfig = PointFeatureConfig(), stereo: bool = False) -> FeatureTables:
+    """The ``FeatureTables`` of points (N, 3) with colours (N, 3) uint8 seen from ``origin``."""
+    return FeatureTables(points, colours, origin, config, stereo)
+
+
+def _channel_medians(colours: np.ndarray) -> np.ndarray:
+    """Each channel's median (3,) float32, at least 1: ``np.median`` of the uint8 values, from their
+    histogram (the mean of the two middle values for an even count, as ``np.median`` takes it)."""
+    n = len(colours)
+    out = np.empty(3, np.float32)
+    for j in range(3):
+        cum = np.cumsum(np.bincount(colours[:, j], minlength=256))
+        lo = int(np.searchsorted(cum, (n - 1) // 2, side="right"))   # value of the sorted element (n-1)//2
+        hi = int(np.searchsorted(cum, n // 2, side="right"))         # ... and of element n//2
+        out[j] = np.float32(lo) if lo == hi else np.mean(np.array([lo, hi], np.float32))
+    return np.maximum(out, np.float32(1.0))
 
 
 def _colour_features(rgb: np.ndarray, median: np.ndarray) -> np.ndarray:
@@ -98,34 +201,70 @@ def _colour_features(rgb: np.ndarray, median: np.ndarray) -> np.ndarray:
     return np.column_stack([rgb / median, np.cos(angle), np.sin(angle), hsv[:, 1] / 255.0, hsv[:, 2] / 255.0])
 
 
-def _shape_features(pts: np.ndarray, view: np.ndarray, cell: float, min_points: int):
-    """Eigenvalue features of each point's voxel (N, 7), the voxel index per point (N,), points per voxel."""
-    keys = voxel_keys(pts, cell)
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+def _voxels(pts: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's voxel index (N,) int64 (voxels in the order of their first point: the features do not
+    depend on how voxels are numbered) and the points per voxel (float64)."""
+    inverse, _, counts = voxel_index(packed_voxel_keys(pts, cell)[0])
+    return inverse, counts.astype(np.float64)
+
+
+@numba.njit(cache=True)
+def _voxel_moments(pts, cell, inverse, m, colours):
+    """Per voxel the sums (M, 3) of its points' within-voxel coordinates ``p − floor(p / cell)·cell`` (small
+    numbers, no cancellation), of their products (M, 6: xx, xy, xz, yy, yz, zz) and of their colours
+    (M, 3), in one pass.
+
+    The very sums of ``np.bincount(inverse, weights=...)`` per column: each voxel's terms added one by one
+    in point order, each term computed with the same float64 operations (numba contracts no multiply-add
+    without fastmath), so the features are bit for bit those of the bincounts this replaces.
+    """
+    sums = np.zeros((m, 3))
+    products = np.zeros((m, 6))
+    colour_sums = np.zeros((m, 3))
+    local = np.empty(3)
+    for i in range(pts.shape[0]):
+        v = inverse[i]
+        for j in range(3):
+            local[j] = pts[i, j] - np.floor(pts[i, j] / cell) * cell
+            sums[v, j] += local[j]
+            colour_sums[v, j] += np.float64(colours[i, j])
+        k = 0
+        for a in range(3):
+            for b in range(a, 3):
+                products[v, k] += local[a] * local[b]
+                k += 1
+    return sums, products, colour_sums
+
+
+def _shape_features(sums: np.ndarray, products: np.ndarray, counts: np.ndarray,
+                    min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eigenvalue features of each voxel (M, 7) float32 (``normal_view`` 0 there: it is per point), each
+    voxel's normal (smallest eigenvector, (M, 3)) and whether it has enough points for a covariance (M,),
+    from ``_voxel_moments``' sums and the points per voxel."""
     m = len(counts)
-    local = pts - np.floor(pts / cell) * cell     # within-voxel coordinates: small numbers, no cancellation
-    sums = np.stack([np.bincount(inverse, weights=local[:, j], minlength=m) for j in range(3)], axis=1)
     mean = sums / counts[:, None]
     cov = np.empty((m, 3, 3))
+    k = 0
     for a in range(3):
         for b in range(a, 3):
-            s = np.bincount(inverse, weights=local[:, a] * local[:, b], minlength=m) / counts
+            s = products[:, k] / counts
             cov[:, a, b] = cov[:, b, a] = s - mean[:, a] * mean[:, b]
-    evals, evecs = np.linalg.eigh(cov)            # ascending
+            k += 1
+    ok = counts >= min_points
+    # Only the voxels with a covariance: the others' eigen features are 0 and their normal unused (each
+    # matrix is its own LAPACK call, so the rest come out the same). LAPACK's dsyevd is ~2 µs a 3×3 matrix,
+    # a third of the feature time; a Jacobi solver would take a tenth of it, but differs in the last bits.
+    evals, evecs = np.linalg.eigh(cov[ok])        # ascending
     evals = np.maximum(evals, 0.0)
     l3, l2, l1 = evals[:, 0], evals[:, 1], evals[:, 2]
     denom = np.maximum(l1, 1e-12)
     feats = np.zeros((m, len(SHAPE_FEATURES)))
-    ok = counts >= min_points
-    feats[:, 0] = (l1 - l2) / denom
-    feats[:, 1] = (l2 - l3) / denom
-    feats[:, 2] = l3 / denom
-    feats[:, 3] = np.abs(evecs[:, 2, 2])          # main axis · z
-    feats[:, 4] = np.abs(evecs[:, 2, 0])          # normal · z
-    feats[~ok, :5] = 0.0
+    feats[ok, 0] = (l1 - l2) / denom
+    feats[ok, 1] = (l2 - l3) / denom
+    feats[ok, 2] = l3 / denom
+    feats[ok, 3] = np.abs(evecs[:, 2, 2])         # main axis · z
+    feats[ok, 4] = np.abs(evecs[:, 2, 0])         # normal · z
     feats[:, 6] = np.log(counts)
-    out = feats[inverse]
-    normal = evecs[:, :, 0][inverse]
-    out[:, 5] = np.where(ok[inverse], np.abs(np.sum(normal * view, axis=1)), 0.0)
-    return out.astype(np.float32), inverse, counts.astype(np.float64)
+    normal = np.zeros((m, 3))
+    normal[ok] = evecs[:, :, 0]
+    return feats.astype(np.float32), normal, ok

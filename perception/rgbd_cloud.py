@@ -1,13 +1,13 @@
-"""RGB-D frame → coloured point cloud in the world frame, by Open3D back-projection."""
+"""RGB-D frame → coloured point cloud in the world frame, by pinhole back-projection of the valid pixels."""
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from harvest.core.header import Header, InvalidMessage
-from harvest.perception.open3d_loader import o3d
 from harvest.perception.types import Label, LabelledCloud, RgbdFrame, SensorCloud
 
 log = logging.getLogger(__name__)
@@ -72,7 +72,8 @@ def rgbd_to_sensor_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudCo
     if not isinstance(frame, RgbdFrame):
         raise InvalidMessage("RgbdFrame", "frame", f"expected an RgbdFrame, got {type(frame).__name__}")
     cam = frame.camera
-    in_range = (frame.depth >= config.depth_min_m) & (frame.depth <= config.depth_max_m)
+    # depth > 0 as well: a zero depth is no return even with depth_min_m = 0 (it is no point at the lens).
+    in_range = (frame.depth > 0) & (frame.depth >= config.depth_min_m) & (frame.depth <= config.depth_max_m)
     pixel_index = np.flatnonzero(in_range).astype(np.int64)
     if len(pixel_index) == 0:
         reason = f"no valid depth in {frame.depth.size} pixels (range {config.depth_min_m}–{config.depth_max_m} m)"
@@ -80,23 +81,47 @@ def rgbd_to_sensor_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudCo
         # No free beams either: a frame without a single return is a blind sensor (a covered lens, a
         # fault), not proof of open space.
         return SensorCloud(empty_cloud(frame.header.stamp_ns, cam.world_T_camera[:3, 3]), pixel_index, reason)
-    depth = np.where(in_range, frame.depth, 0.0).astype(np.float32)
-    # Open3D's legacy back-projection: deterministic and in row-major pixel order (the tensor API's
-    # parallel version returns points in a different order on every call, which would break replay).
-    rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-        o3d.geometry.Image(np.ascontiguousarray(frame.colour)), o3d.geometry.Image(depth),
-        depth_scale=1.0, depth_trunc=config.depth_max_m + 1.0, convert_rgb_to_intensity=False)
-    intrinsic = o3d.camera.PinholeCameraIntrinsic(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
-    pcd = o3d.geometry.PointCloud.create_from_rgbd_image(rgbd, intrinsic, np.linalg.inv(cam.world_T_camera))
-    points = np.asarray(pcd.points, dtype=np.float32).reshape(-1, 3)
-    colours = np.rint(np.asarray(pcd.colors).reshape(-1, 3) * 255.0).astype(np.uint8)
+    points, colours = back_project(frame, pixel_index)
     n = len(points)
-    if n != len(pixel_index):   # pragma: no cover - Open3D keeps exactly the depth > 0 pixels
-        raise RuntimeError(f"Open3D back-projected {n} points for {len(pixel_index)} valid pixels")
     cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, colours,
                           np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
                           cam.world_T_camera[:3, 3].copy(), free_beam_ends(frame, config))
     return SensorCloud(cloud, pixel_index)
+
+
+def back_project(frame: RgbdFrame, pixel_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points (K, 3) float32 and colours (K, 3) uint8 of the pixels ``pixel_index`` (row-major) of
+    ``frame``.
+
+    The pinhole back-projection x = (u − cx)·z/fx, y = (v − cy)·z/fy in float64, then ``world_T_camera``,
+    rounded to float32: the same points as Open3D's legacy ``PointCloud.create_from_rgbd_image`` (which
+    this replaces, with its RGBD image: a third of the time), bit for bit on every one of 3.6 M points of
+    36 randomised frames checked (its float64 arithmetic may order the pose product differently, a last-bit
+    difference that survives the rounding to float32 about once in 10⁹ coordinates).
+    """
+    cam = frame.camera
+    return _back_project(frame.depth.reshape(-1), frame.colour.reshape(-1, 3), np.asarray(pixel_index, np.int64),
+                         cam.width, float(cam.cx), float(cam.cy), float(cam.fx), float(cam.fy),
+                         np.ascontiguousarray(cam.world_T_camera, np.float64))
+
+
+@numba.njit(cache=True)
+def _back_project(depth, colour, pixel_index, width, cx, cy, fx, fy, t):
+    """One pass over the valid pixels: each pose row's products added left to right, as numpy adds its
+    columns ``t[r,0]·x + t[r,1]·y + t[r,2]·z + t[r,3]``."""
+    n = pixel_index.shape[0]
+    points = np.empty((n, 3), np.float32)
+    colours = np.empty((n, 3), np.uint8)
+    for k in range(n):
+        i = pixel_index[k]
+        v, u = i // width, i % width
+        z = np.float64(depth[i])
+        x = (u - cx) * z / fx
+        y = (v - cy) * z / fy
+        for r in range(3):
+            points[k, r] = np.float32(t[r, 0] * x + t[r, 1] * y + t[r, 2] * z + t[r, 3])
+            colours[k, r] = colour[i, r]
+    return points, colours
 
 
 def rgbd_to_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudConfig()) -> LabelledCloud:

@@ -1,6 +1,6 @@
 """Compile the numba kernels once (they are cached on disk next to their modules), so the first goal
-search or plan of a session does not pay tens of seconds of JIT compilation. Run by ``./dev`` after
-installing: ``python -m harvest.planning.warmup``."""
+search, plan or segmented frame of a session does not pay tens of seconds of JIT compilation. Run by
+``./dev`` after installing: ``python -m harvest.planning.warmup``."""
 from __future__ import annotations
 
 import time
@@ -36,6 +36,9 @@ def warm_up() -> float:
     position_ik_towards(checker.fast_arm.chain, home, fruit.centre, home, iterations=2, tolerance_m=0.01,
                         null_space_gain=0.3, max_move=0.5)
     _warm_up_fusion()
+    from harvest.perception.learned_segmenter import warm_up as warm_up_segmentation
+
+    warm_up_segmentation()      # the segmentation paths' kernels (cloud, features, clustering, fits)
     return time.perf_counter() - t0
 
 

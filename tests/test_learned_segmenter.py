@@ -2,6 +2,7 @@
 errors for unusable models, and `harvest train segmenter` end to end on a tiny budget."""
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 
@@ -136,3 +137,134 @@ def test_sessions_recorded_before_the_choice_replay_with_the_colour_rules():
     assert session_pipeline_config(old)[0].segmenter == "colour"
     new = {CONFIG_METADATA_NAME: {"pipeline": json.dumps({"robot": "r1", "segmenter": "learned"})}}
     assert session_pipeline_config(new)[0].segmenter == "learned"
+
+
+# --- issue 14's frame time: the same features and scores by faster means, and the strided network
+
+@functools.lru_cache(maxsize=1)
+def _tomato_frame():
+    return _render("tomato", seed=783)["rgbd"]     # a small frame with fruit, stems, wires and leaves
+
+
+def _plain_point_features(points, colours, origin, config=PointFeatureConfig()):
+    """The features by their definition (numpy only, as ``point_features`` computed them before issue 14)."""
+    import cv2
+
+    from harvest.perception.clustering import voxel_keys
+
+    def colour(rgb, median):
+        hsv = cv2.cvtColor(np.clip(rgb, 0, 255).astype(np.uint8).reshape(-1, 1, 3), cv2.COLOR_RGB2HSV)
+        hsv = hsv.reshape(-1, 3).astype(np.float32)
+        angle = hsv[:, 0] * (np.pi / 90.0)
+        return np.column_stack([rgb / median, np.cos(angle), np.sin(angle), hsv[:, 1] / 255.0, hsv[:, 2] / 255.0])
+
+    pts = np.asarray(points, np.float64)
+    rgb = np.asarray(colours, np.float32)
+    median = np.maximum(np.median(rgb, axis=0), 1.0)
+    view = pts - origin
+    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-9)
+    columns = [np.zeros((len(pts), 1), np.float32), colour(rgb, median)]
+    for cell in (config.fine_cell_m, config.coarse_cell_m):
+        _, inverse, counts = np.unique(voxel_keys(pts, cell), return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        m = len(counts)
+        local = pts - np.floor(pts / cell) * cell
+        mean = np.stack([np.bincount(inverse, weights=local[:, j], minlength=m) for j in range(3)], axis=1) / counts[:, None]
+        cov = np.empty((m, 3, 3))
+        for a in range(3):
+            for b in range(a, 3):
+                s = np.bincount(inverse, weights=local[:, a] * local[:, b], minlength=m) / counts
+                cov[:, a, b] = cov[:, b, a] = s - mean[:, a] * mean[:, b]
+        evals, evecs = np.linalg.eigh(cov)
+        evals = np.maximum(evals, 0.0)
+        l3, l2, l1 = evals[:, 0], evals[:, 1], evals[:, 2]
+        denom = np.maximum(l1, 1e-12)
+        ok = counts >= config.min_voxel_points
+        feats = np.zeros((m, 7))
+        feats[:, 0], feats[:, 1], feats[:, 2] = (l1 - l2) / denom, (l2 - l3) / denom, l3 / denom
+        feats[:, 3], feats[:, 4] = np.abs(evecs[:, 2, 2]), np.abs(evecs[:, 2, 0])
+        feats[~ok, :5] = 0.0
+        feats[:, 6] = np.log(counts)
+        shape = feats[inverse]
+        shape[:, 5] = np.where(ok[inverse], np.abs(np.sum(evecs[:, :, 0][inverse] * view, axis=1)), 0.0)
+        mean_rgb = np.stack([np.bincount(inverse, weights=rgb[:, j]) for j in range(3)], axis=1) / counts[:, None]
+        columns += [colour(mean_rgb.astype(np.float32), median)[inverse], shape.astype(np.float32)]
+    return np.concatenate(columns, axis=1).astype(np.float32)
+
+
+def test_point_features_are_bit_for_bit_their_plain_definition_and_rows_of_a_subset_the_same():
+    from harvest.perception.point_features import feature_tables
+
+    cloud, _ = _tomato_frame()
+    near = np.linalg.norm(cloud.points - cloud.sensor_origin, axis=1) <= 1.5
+    args = (cloud.points[near], cloud.colours[near], cloud.sensor_origin)
+    x = point_features(*args)
+    assert x.dtype == np.float32 and np.array_equal(x, _plain_point_features(*args))
+    some = np.random.default_rng(0).choice(len(x), 500, replace=False)
+    assert np.array_equal(feature_tables(*args).rows(some), x[some])
+
+
+def test_the_input_scaler_run_in_numpy_gives_the_whole_models_very_scores():
+    from harvest.perception.learned_segmenter import _session, _split_input_scaler
+
+    seg = LearnedSegmenter()
+    assert seg._scaler is not None              # the shipped model starts with skl2onnx's Scaler
+    cloud, _ = _tomato_frame()
+    x = point_features(cloud.points[:3000], cloud.colours[:3000], cloud.sensor_origin)
+    whole = _session(DEFAULT_MODEL, 1).run(["probabilities"], {"features": x})[0]
+    assert np.array_equal(seg._scores_of(x.copy()), whole.astype(np.float64))
+    assert _split_input_scaler(b"not a model", "features", "probabilities") is None
+    assert _split_input_scaler(seg._scaler[0], "features", "probabilities") is None     # no scaler left in it
+
+
+def test_stride_sample_scores_every_kth_point_of_a_voxel_and_points_the_others_at_one_before_them():
+    from harvest.perception.learned_segmenter import stride_sample
+
+    voxel = np.random.default_rng(3).integers(0, 7, 400)
+    scored, source = stride_sample(voxel, np.bincount(voxel, minlength=7), 3)
+    for v in range(7):
+        members = np.flatnonzero(voxel == v)
+        assert np.array_equal(np.flatnonzero(scored[members]), np.arange(0, len(members), 3))
+        assert np.array_equal(source[members], members[np.arange(len(members)) // 3 * 3])
+
+
+def test_the_strided_network_labels_almost_every_point_as_scoring_every_point_does():
+    cloud, truth = _tomato_frame()
+    exact = LearnedSegmenter(LearnedSegmenterConfig(network_stride=1)).segment(cloud)
+    fast = LearnedSegmenter().segment(cloud)
+    assert LearnedSegmenterConfig().network_stride > 1
+    assert np.mean(fast.labels == exact.labels) > 0.995
+    for c in (Label.FRUIT, Label.STEM, Label.WIRE):
+        a, b = fast.labels == c, exact.labels == c
+        assert np.count_nonzero(a & b) >= 0.97 * np.count_nonzero(a | b)
+    fruit = (exact.labels == Label.FRUIT) | (truth == Label.FRUIT)
+    assert np.mean(fast.labels[fruit] == truth[fruit]) > 0.8
+    with pytest.raises(ValueError, match="network_stride"):
+        LearnedSegmenterConfig(network_stride=0)
+
+
+def test_warm_up_compiles_every_kernel_a_frame_needs():
+    import numba
+
+    from harvest.perception import (
+        clustering,
+        colour_segmenter,
+        geometry_fits,
+        learned_segmenter,
+        point_features,
+        rgbd_cloud,
+    )
+
+    def compiled():
+        return {(module.__name__, name): len(obj.signatures)
+                for module in (clustering, colour_segmenter, geometry_fits, learned_segmenter, point_features,
+                               rgbd_cloud)
+                for name, obj in vars(module).items()
+                if isinstance(obj, numba.core.registry.CPUDispatcher) and obj.__module__ == module.__name__}
+
+    assert learned_segmenter.warm_up() > 0
+    before = compiled()
+    clouds = _render("cucumber", seed=784)
+    LearnedSegmenter().segment(clouds["rgbd"][0])
+    LearnedSegmenter(LearnedSegmenterConfig.for_stereo()).segment(clouds["stereo"][0])
+    assert compiled() == before          # nothing left to compile for a real frame of either sensor

@@ -199,3 +199,118 @@ def test_a_short_stem_coloured_stub_is_a_hard_unexplained_obstacle_not_a_leaf(rn
     assert (out.labels[pm] == Label.STEM).mean() > 0.95
     assert (out.labels[pd] == Label.OTHER).mean() + (out.labels[pd] == Label.STEM).mean() > 0.95
     assert (out.labels[pd] == Label.LEAF).mean() < 0.05
+
+
+# --- the compiled and grid versions of the segmentation steps against their plain definitions (issue 14)
+
+def _open3d_voxel_dbscan(points, eps, min_points):
+    """``voxel_dbscan`` as it was: Open3D's DBSCAN on the voxel centres, clusters renumbered by size."""
+    from harvest.perception.clustering import voxel_keys
+    from harvest.perception.open3d_loader import o3d
+
+    cell = 0.5 * eps
+    _, first, inverse, counts = np.unique(voxel_keys(points, cell), return_index=True, return_inverse=True,
+                                          return_counts=True)
+    centres = (np.floor(points[first] / cell) + 0.5) * cell
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres.astype(np.float64)))
+    ids = np.asarray(pcd.cluster_dbscan(eps=eps, min_points=1, print_progress=False), np.int32)
+    sizes = np.bincount(ids, weights=counts).astype(np.int64)
+    order = np.argsort(-sizes, kind="stable")
+    remap = np.full(len(sizes), -1, np.int32)
+    big = sizes[order] >= min_points
+    remap[order[big]] = np.arange(int(big.sum()), dtype=np.int32)
+    return remap[ids][inverse.reshape(-1)]
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_voxel_dbscan_gives_open3ds_clusters_in_open3ds_order(case):
+    from harvest.perception.clustering import voxel_dbscan
+
+    rng = np.random.default_rng(case)
+    eps = (0.012, 0.02, 0.01)[case % 3]
+    blobs = rng.uniform(-0.2, 0.4, (int(rng.integers(4, 12)), 3))      # blobs of various sizes, and noise
+    pts = np.concatenate([b + rng.normal(0.0, rng.uniform(0.005, 0.03), (int(rng.integers(20, 600)), 3))
+                          for b in blobs] + [rng.uniform(-0.2, 0.4, (100, 3))])
+    if case % 2:     # on the voxel grid: neighbours exactly eps apart, the borderline case
+        pts = np.round(pts / (0.5 * eps)) * (0.5 * eps)
+    if case % 4 == 3:
+        pts = pts.astype(np.float32)
+    min_points = int(rng.integers(1, 40))
+    got = voxel_dbscan(pts, eps, min_points)
+    assert got.dtype == np.int32 and got.max() >= 1      # several clusters, so that their order is tested
+    assert np.array_equal(got, _open3d_voxel_dbscan(pts, eps, min_points))
+
+
+def test_beyond_range_is_the_float64_distance_test(rng):
+    from harvest.perception.colour_segmenter import beyond_range
+
+    pts = rng.uniform(-2.0, 2.0, (20000, 3)).astype(np.float32)
+    cloud = LabelledCloud(Header(0, "world"), pts, np.zeros((len(pts), 3), np.uint8), np.zeros(len(pts), np.uint8),
+                          np.full(len(pts), -1, np.int32), ORIGIN.copy())
+    rel = pts.astype(np.float64) - ORIGIN
+    assert np.array_equal(beyond_range(cloud, 1.5), np.einsum("ij,ij->i", rel, rel) > 1.5 ** 2)
+
+
+def test_back_projection_gives_open3ds_points(rng):
+    from harvest.perception.open3d_loader import o3d
+    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.types import CameraModel, RgbdFrame
+
+    h, w = 48, 64
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])   # looking along +y
+    pose[:3, 3] = [0.3, -0.4, 0.9]
+    cam = CameraModel(Header(0, "camera"), w, h, 52.5, 52.0, 31.7, 24.2, pose)
+    depth = rng.uniform(0.3, 2.0, (h, w)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.2] = 0.0
+    colour = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    sc = rgbd_to_sensor_cloud(RgbdFrame(Header(5, "camera"), cam, colour, depth))
+    keep = np.where((depth >= 0.2) & (depth <= 2.5), depth, 0.0).astype(np.float32)
+    rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(colour), o3d.geometry.Image(keep), depth_scale=1.0, depth_trunc=3.5,
+        convert_rgb_to_intensity=False)
+    pcd = o3d.geometry.PointCloud.create_from_rgbd_image(
+        rgbd, o3d.camera.PinholeCameraIntrinsic(w, h, cam.fx, cam.fy, cam.cx, cam.cy), np.linalg.inv(pose))
+    assert np.array_equal(sc.cloud.points, np.asarray(pcd.points, np.float32))
+    assert np.array_equal(sc.cloud.colours, np.rint(np.asarray(pcd.colors) * 255.0).astype(np.uint8))
+    assert np.array_equal(sc.pixel_index, np.flatnonzero(keep > 0))
+
+
+def _rod(rng, x, y, radius=0.02, z=(0.7, 1.0), n=2500, noise=0.0008):
+    """The half of a vertical cylinder (a cucumber) facing the sensor at ORIGIN."""
+    zz = rng.uniform(*z, n)
+    ang = rng.uniform(np.pi, 2 * np.pi, n)
+    r = radius + rng.normal(0.0, noise, n)
+    return np.column_stack([x + r * np.cos(ang), y + r * np.sin(ang), zz])
+
+
+def test_a_classifiers_fruit_rod_cut_by_a_leaf_is_one_fruit_and_a_fruit_coloured_blade_a_leaf(rng):
+    from harvest.perception.learned_segmenter import LEARNED_GROUPING
+
+    rod = _rod(rng, 0.0, 0.6)
+    lower, upper = rod[rod[:, 2] < 0.82], rod[rod[:, 2] > 0.88]      # a leaf hides 6 cm of it
+    blade = _disc(rng, np.array([0.25, 0.6, 0.9]), [0.1, -1.0, 0.2], 0.05)
+    parts = [(lower, RED_RGB), (upper, RED_RGB), (blade, RED_RGB)]
+    cloud = _cloud(parts)
+    labels = np.full(len(cloud), int(Label.FRUIT), np.uint8)          # what a classifier said
+    out = ColourSegmenter(LEARNED_GROUPING).group(cloud, labels)
+    sl, su, sb = _spans(parts)
+    rod_ids = out.instances[sl.start:su.stop]
+    assert np.all(out.labels[sl.start:su.stop] == Label.FRUIT) and (rod_ids == rod_ids[0]).mean() > 0.98
+    assert rod_ids[0] >= 0
+    assert (out.labels[sb] == Label.LEAF).mean() > 0.95
+
+
+def test_the_rod_check_wants_a_vertical_curved_surface(rng):
+    from harvest.perception.colour_segmenter import ColourSegmenterConfig, _vertical_cylinder
+
+    c = ColourSegmenterConfig()
+    rod = _rod(rng, 0.0, 0.6)
+    everything = np.ones(len(rod), bool)
+    sel = _vertical_cylinder(rod, everything, ORIGIN, c)
+    assert sel is not None and sel.mean() > 0.98
+    assert _vertical_cylinder(rod, rod[:, 2] > 0.95, ORIGIN, c) is None          # too short to be elongated
+    lying = rod[:, [2, 1, 0]] - [0.85, 0.0, 0.85]                                 # the same rod, horizontal
+    assert _vertical_cylinder(lying, everything, ORIGIN, c) is None
+    flat = np.column_stack([rod[:, 0], np.full(len(rod), 0.6), rod[:, 2]])       # a flat strip: no curvature
+    assert _vertical_cylinder(flat, everything, ORIGIN, c) is None
