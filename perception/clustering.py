@@ -23,16 +23,29 @@ def voxel_index(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return _hash_voxels(np.ascontiguousarray(keys, np.int64))
 
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)     # Fibonacci hashing's multiplier (2⁶⁴ / φ)
+
+
 @numba.njit(cache=True)
-def _hash_voxels(keys):
-    n = keys.shape[0]
+def _table(n):
+    """(slots, mask, shift) of an open-addressing table for n keys: a power of two, at most half full."""
     bits = 4
     while (1 << bits) < 2 * n:
         bits += 1
-    mask = (1 << bits) - 1
-    shift = np.uint64(64 - bits)
-    golden = np.uint64(0x9E3779B97F4A7C15)     # Fibonacci hashing
-    table = np.full(1 << bits, -1, np.int64)   # slot → voxel
+    return 1 << bits, (1 << bits) - 1, np.uint64(64 - bits)
+
+
+@numba.njit(cache=True)
+def _home(key, shift):
+    """The key's first slot (Fibonacci hashing: the top bits of key × 2⁶⁴/φ)."""
+    return np.int64((np.uint64(key) * _GOLDEN) >> shift)
+
+
+@numba.njit(cache=True)
+def _hash_voxels(keys):
+    n = keys.shape[0]
+    slots, mask, shift = _table(n)
+    table = np.full(slots, -1, np.int64)       # slot → voxel
     first = np.empty(n, np.int64)
     inverse = np.empty(n, np.int64)
     counts = np.zeros(n, np.int64)
@@ -42,7 +55,7 @@ def _hash_voxels(keys):
         if i > 0 and k == keys[i - 1]:
             v = inverse[i - 1]
         else:
-            h = np.int64((np.uint64(k) * golden) >> shift)
+            h = _home(k, shift)
             while table[h] >= 0 and keys[first[table[h]]] != k:
                 h = (h + 1) & mask
             if table[h] < 0:
@@ -146,16 +159,11 @@ def _components(keys, centres, eps, deltas, exact_axis):
     """Union-find over the voxels (a hash table of their keys finds each neighbour), then each component
     numbered in the order of its smallest key (as Open3D numbers clusters of voxels given in key order)."""
     m = len(keys)
-    bits = 4
-    while (1 << bits) < 2 * m:
-        bits += 1
-    mask = (1 << bits) - 1
-    shift = np.uint64(64 - bits)
-    golden = np.uint64(0x9E3779B97F4A7C15)     # Fibonacci hashing
-    slot_key = np.full(1 << bits, -1, np.int64)  # keys are ≥ 0: -1 marks an empty slot
-    slot_voxel = np.empty(1 << bits, np.int64)
+    slots, mask, shift = _table(m)
+    slot_key = np.full(slots, -1, np.int64)    # keys are ≥ 0: -1 marks an empty slot
+    slot_voxel = np.empty(slots, np.int64)
     for i in range(m):
-        h = np.int64((np.uint64(keys[i]) * golden) >> shift)
+        h = _home(keys[i], shift)
         while slot_key[h] >= 0:
             h = (h + 1) & mask
         slot_key[h] = keys[i]
@@ -165,7 +173,7 @@ def _components(keys, centres, eps, deltas, exact_axis):
     for i in range(m):
         for o in range(len(deltas)):
             q = keys[i] + deltas[o]
-            h = np.int64((np.uint64(q) * golden) >> shift)
+            h = _home(q, shift)
             j = -1
             while slot_key[h] >= 0:
                 if slot_key[h] == q:
