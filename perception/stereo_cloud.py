@@ -2,7 +2,8 @@
 
 opencv-python-headless has no ``ximgproc`` (the WLS disparity filter is in opencv-contrib), so the
 post-filter is SGBM's own speckle filter plus a 3×3 median on the disparity, then the halo guard (the
-near side of depth edges, where matching fattens the nearer surface); disparities of unlit
+near side of depth edges, where matching fattens the nearer surface; the lit pixels SGBM left unmatched, mostly
+occlusions, count as the far side); disparities of unlit
 (background-dark) pixels are dropped since such pixels have no texture to match.
 """
 from __future__ import annotations
@@ -44,6 +45,14 @@ class StereoCloudConfig:
     # 0.900 → 0.896 (sweet pepper), 0.339 → 0.336 (cucumber). 0 = off.
     edge_guard_px: int = 4
     edge_jump_px: float = 2.0
+    # Lit pixels SGBM left unmatched (its left-right check fails where the right camera cannot see the
+    # point, i.e. beside a near surface on its far side; its uniqueness test fails along horizontally
+    # uniform structures such as pipes and the floor's edge) count as the far side of the halo guard, as
+    # disparity 0. Without it, a near surface fattened onto such pixels showed no jump: measured on seed
+    # 2626 (8 randomised frames, chosen there), background labelled hard 2.84 → 0.76 % (sweet pepper),
+    # 0.33 → 0.14 % (tomato), 1.61 → 0.31 % (cucumber); fruit IoU 0.739 → 0.801, 0.645 → 0.715,
+    # 0.748 → 0.761; 7–12 % fewer fruit points. False = such pixels take part in neither side.
+    unmatched_is_far: bool = True
     min_intensity: int = 30         # grey level below which a pixel is unlit background: no match
     depth_min_m: float = 0.2
     depth_max_m: float = 2.5
@@ -98,14 +107,19 @@ def _rectification(frame: StereoFrame) -> _Rectification:
 _NO_DISPARITY = 1e6
 
 
-def _near_side_of_edges(disp: np.ndarray, valid: np.ndarray, guard_px: int, jump_px: float) -> np.ndarray:
+def _near_side_of_edges(disp: np.ndarray, valid: np.ndarray, guard_px: int, jump_px: float,
+                        far_side: np.ndarray | None = None) -> np.ndarray:
     """Pixels within ``guard_px`` of a disparity jump (``disp``, float32 px) of at least ``jump_px`` that lie on
     its near (high disparity) side: where block matching fattens the nearer surface onto the farther one (the
-    halo), a pixel's match is not to be trusted. Invalid pixels take part in neither side."""
+    halo), a pixel's match is not to be trusted. Invalid pixels take part in neither side, except those in
+    ``far_side`` (bool, optional), which count as disparity 0 (the farthest)."""
     k = np.ones((2 * guard_px + 1, 2 * guard_px + 1), np.uint8)
     far = np.float32(_NO_DISPARITY)   # finite, so a window of invalid pixels only gives no NaN
     hi = cv2.dilate(np.where(valid, disp, -far), k)   # the window's nearest valid disparity
-    lo = cv2.erode(np.where(valid, disp, far), k)     # and its farthest
+    farthest = np.where(valid, disp, far)
+    if far_side is not None:
+        farthest = np.where(~valid & far_side, np.float32(0.0), farthest)
+    lo = cv2.erode(farthest, k)                       # and its farthest
     return valid & (hi - lo >= jump_px) & (disp > 0.5 * (hi + lo))
 
 
@@ -140,9 +154,11 @@ class StereoCloud:
         if c.median_ksize:
             disp16 = cv2.medianBlur(disp16, c.median_ksize)
         disp = disp16.astype(np.float32) / 16.0
-        valid = (disp16 >= 16 * c.min_disparity) & (grey_l >= c.min_intensity)
+        lit = grey_l >= c.min_intensity
+        valid = (disp16 >= 16 * c.min_disparity) & lit
         if c.edge_guard_px > 0:
-            valid &= ~_near_side_of_edges(disp, valid, c.edge_guard_px, c.edge_jump_px)
+            valid &= ~_near_side_of_edges(disp, valid, c.edge_guard_px, c.edge_jump_px,
+                                          lit if c.unmatched_is_far else None)
         z = np.where(valid, rect.fx * rect.baseline / np.maximum(disp, 1e-3), 0.0)
         valid &= (z >= c.depth_min_m) & (z <= c.depth_max_m)
         pixel_index = np.flatnonzero(valid).astype(np.int64)

@@ -242,6 +242,22 @@ def test_halo_guard_drops_the_near_side_of_a_disparity_jump_only():
     assert not _near_side_of_edges(disp, valid, 2, 25.0).any()    # a 20 px jump is below a 25 px threshold
 
 
+def test_halo_guard_sees_a_jump_onto_pixels_sgbm_left_unmatched_when_told_they_are_far():
+    """A near surface fattened up to an occlusion (lit pixels SGBM rejected, no valid far pixel in reach):
+    no jump between valid pixels, but with the unmatched pixels as the far side its edge is found."""
+    from harvest.perception.stereo_cloud import _near_side_of_edges
+
+    disp = np.full((20, 40), 30.0, np.float32)
+    valid = np.ones(disp.shape, bool)
+    valid[:, :12] = False                       # unmatched (an occlusion), then the near surface
+    lit = np.ones(disp.shape, bool)
+    assert not _near_side_of_edges(disp, valid, 2, 2.0).any()
+    near = _near_side_of_edges(disp, valid, 2, 2.0, lit)
+    assert np.flatnonzero(near.any(axis=0)).tolist() == [12, 13]
+    dark = np.zeros(disp.shape, bool)           # unlit pixels are unknown, not far: no edge
+    assert not _near_side_of_edges(disp, valid, 2, 2.0, dark).any()
+
+
 def test_halo_guard_keeps_background_off_the_crop_depth_in_a_randomised_frame():
     """The randomised domain's background lies 1.2–2 m behind the row; block matching drags the pixels next
     to the crop onto its depth. With the guard fewer background pixels get a return at the crop's range."""
@@ -254,11 +270,14 @@ def test_halo_guard_keeps_background_off_the_crop_depth_in_a_randomised_frame():
     setup = perception_setup("sweet_pepper", "randomised", None, n_fruit=4)
     frame = render_frame(setup.row, setup, np.random.default_rng([31, 0]), 0).stereo
     out = {}
-    for guard in (0, StereoCloudConfig().edge_guard_px):
-        sc = StereoCloud(replace(StereoCloudConfig(), edge_guard_px=guard))(frame.frame)
+    guard = StereoCloudConfig().edge_guard_px
+    for key, changes in (("off", {"edge_guard_px": 0}), ("valid_only", {"unmatched_is_far": False}), ("on", {})):
+        sc = StereoCloud(replace(StereoCloudConfig(), **changes))(frame.frame)
         bg = frame.true_background.reshape(-1)[sc.pixel_index]
         rng_m = np.linalg.norm(sc.cloud.points - frame.frame.left_camera.world_T_camera[:3, 3], axis=1)
-        out[guard] = (int(np.count_nonzero(bg & (rng_m < 1.5))), int(np.count_nonzero(~bg)))
-    (halo_off, crop_off), (halo_on, crop_on) = out[0], out[StereoCloudConfig().edge_guard_px]
-    assert halo_off > 0 and halo_on < 0.75 * halo_off
-    assert crop_on > 0.7 * crop_off             # the true edge pixels go too (about a fifth here)
+        out[key] = (int(np.count_nonzero(bg & (rng_m < 1.5))), int(np.count_nonzero(~bg)))
+    (halo_off, crop_off), (halo_valid, _), (halo_on, crop_on) = out["off"], out["valid_only"], out["on"]
+    assert guard > 0 and halo_off > 0
+    assert halo_valid < 0.75 * halo_off          # jumps between matched pixels only (here 2359 → 1461)
+    assert halo_on < 0.5 * halo_valid            # and onto the pixels SGBM left unmatched (→ 411)
+    assert crop_on > 0.6 * crop_off              # the true edge pixels go too (about a third here)
