@@ -20,6 +20,9 @@ approaches to side fruit blocked about as often as oblique approaches round the 
 hard obstacles 2–26 cm in front of the stem line at side fruit. Which ones Bac's row had is not in the
 paper: it gives each fruit's side, height and stem offset only as statistics, not the 3-D layout of its
 165 fruit and 60 stems (Fig. 4), nor the fruit's depth relative to the stem line or fruit-to-fruit spacing.
+The nearest single knob is the depth of the goal pose (``configs/study/grasp_3cm_deep.yaml``): it brings
+left+right to 63–78 % but back to 6–17 %, since it makes the box pass the stem before it makes side
+fruit's frontal approaches fail.
 """
 from __future__ import annotations
 
