@@ -296,7 +296,6 @@ class RealSenseCameraNode(RailCamera):
             self.stream.resume()
             while not self._stop.is_set():
                 frames = self.stream.next()
-                arrival = time.time_ns()
                 if frames is None:
                     if not self.stream.ended():
                         continue
@@ -304,7 +303,7 @@ class RealSenseCameraNode(RailCamera):
                     if frames is None:
                         self._finish(f"{name}: end of the recording after {self.frames_published} frames")
                         return
-                    arrival = time.time_ns()
+                arrival = time.time_ns()
                 if self.trigger:
                     with self._arrived:
                         self._latest = (arrival, frames)

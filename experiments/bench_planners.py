@@ -294,7 +294,7 @@ def _summarise(records: dict[str, list[dict]], clusters: np.ndarray, config: Ben
             "own_successes": _quality(own),
             "failures": dict(Counter(r["status"] for r in rs if r["status"] != "success")),
             "fcl_rejected": sum(r["fcl_rejected"] for r in rs),
-            "wall_clock_cap_hits": sum(r.get("capped", False) for r in rs),
+            "wall_clock_cap_hits": sum(r["capped"] for r in rs),
         }
         entry["jaic"] = entry["jaic_smoothed"]          # the pre-#13 key: JAIC after smoothing
         if config.map_source != "truth":

@@ -68,13 +68,9 @@ def _hash_voxels(keys):
     return inverse, first[:m].copy(), counts[:m].copy()
 
 
-_FIELD = (1 << 21) - 1   # one packed voxel index
-
-
 @numba.njit(cache=True)
 def packed_voxel_keys(points, cell):
-    """``voxel_keys(points, cell)`` (the same integers) and the per-axis minimum voxel index (3,) subtracted
-    before packing, in two passes without temporaries."""
+    """``voxel_keys(points, cell)`` (the same integers) in two passes without temporaries."""
     n = points.shape[0]
     idx = np.empty((n, 3), np.int64)
     low = np.empty(3, np.int64)
@@ -87,7 +83,7 @@ def packed_voxel_keys(points, cell):
     keys = np.empty(n, np.int64)
     for i in range(n):
         keys[i] = ((idx[i, 0] - low[0]) << 42) | ((idx[i, 1] - low[1]) << 21) | (idx[i, 2] - low[2])
-    return keys, low
+    return keys
 
 
 def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
@@ -99,7 +95,7 @@ def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
 
     The voxel DBSCAN has every voxel a core point (one point is enough, itself), so its clusters are
     the connected components of "voxel centres closer than eps", found here on the grid
-    (``_grid_components``: union-find, neighbours from a hash table of the voxel keys) with the very
+    (``_components``: union-find, neighbours from a hash table of the voxel keys) with the very
     numbers and cluster order of Open3D's ``cluster_dbscan`` on the centres, which this replaces (several
     times faster: no k-d tree, no per-point neighbour sets).
     """
@@ -107,21 +103,11 @@ def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     if n < min_points or n == 0:
         return np.full(n, -1, np.int32)
     cell = 0.5 * eps
-    if points.dtype == np.float64:
-        keys, low = packed_voxel_keys(points, cell)
-    else:   # e.g. float32 points: floor(points / cell) in their own precision, as numpy computes it
-        idx = np.floor(points / cell).astype(np.int64)
-        low = idx.min(axis=0)
-        idx -= low
-        keys = (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
+    # float32 points: floor(points / cell) in their own precision, as numpy computes it
+    keys = packed_voxel_keys(points, cell) if points.dtype == np.float64 else voxel_keys(points, cell)
     inverse, first, counts = voxel_index(keys)
-    voxel_keys_ = keys[first]
-    index = np.stack([(voxel_keys_ >> 42) & _FIELD, (voxel_keys_ >> 21) & _FIELD, voxel_keys_ & _FIELD], axis=1)
-    if points.dtype == np.float64:
-        centres = ((index + low).astype(np.float64) + 0.5) * cell      # (floor(p / cell) + 0.5)·cell, exactly
-    else:
-        centres = ((np.floor(points[first] / cell) + 0.5) * cell).astype(np.float64)
-    cell_ids = _grid_components(index, centres, eps)
+    centres = np.ascontiguousarray(((np.floor(points[first] / cell) + 0.5) * cell).astype(np.float64))
+    cell_ids = _components(keys[first] + _PAD_KEY, centres, float(eps), _DELTAS, _EXACT_AXIS)
     sizes = np.bincount(cell_ids, weights=counts).astype(np.int64)
     order = np.argsort(-sizes, kind="stable")
     remap = np.full(len(sizes), -1, np.int32)
@@ -136,6 +122,7 @@ def voxel_dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
 _HALF_OFFSETS = tuple(o for o in ((a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3))
                       if 0 < o[0] ** 2 + o[1] ** 2 + o[2] ** 2 <= 4 and o > (0, 0, 0))
 _PAD = 2   # grid indices shifted by this, so that no offset borrows from the next packed field
+_PAD_KEY = (_PAD << 42) | (_PAD << 21) | _PAD   # the same shift on packed keys
 
 
 _DELTAS = np.array([(o[0] << 42) + (o[1] << 21) + o[2] for o in _HALF_OFFSETS], np.int64)
@@ -143,21 +130,12 @@ _DELTAS = np.array([(o[0] << 42) + (o[1] << 21) + o[2] for o in _HALF_OFFSETS], 
 _EXACT_AXIS = np.array([int(np.flatnonzero(o)[0]) if 2 in o or -2 in o else -1 for o in _HALF_OFFSETS], np.int64)
 
 
-def _grid_components(index: np.ndarray, centres: np.ndarray, eps: float) -> np.ndarray:
-    """Connected components (M,) int32 of voxels with grid indices ``index`` (M, 3) ≥ 0 and centres (M, 3),
-    joined where their centres are less than ``eps`` apart; numbered in the order of their smallest voxel
-    key, as Open3D's DBSCAN numbers the clusters of voxels given in key order. Borderline pairs are decided as Open3D's k-d tree
-    (nanoflann) does: squared distance strictly below eps², the one non-zero coordinate difference
-    squared in float64."""
-    shifted = index + _PAD
-    keys = (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
-    return _components(keys, np.ascontiguousarray(centres, np.float64), float(eps), _DELTAS, _EXACT_AXIS)
-
-
 @numba.njit(cache=True)
 def _components(keys, centres, eps, deltas, exact_axis):
-    """Union-find over the voxels (a hash table of their keys finds each neighbour), then each component
-    numbered in the order of its smallest key (as Open3D numbers clusters of voxels given in key order)."""
+    """Union-find over the voxels (a hash table of their keys, each padded by ``_PAD_KEY``, finds each
+    neighbour), then each component numbered in the order of its smallest key (as Open3D numbers clusters
+    of voxels given in key order). Borderline pairs are decided as Open3D's k-d tree (nanoflann) does:
+    squared distance strictly below eps², the one non-zero coordinate difference squared in float64."""
     m = len(keys)
     slots, mask, shift = _table(m)
     slot_key = np.full(slots, -1, np.int64)    # keys are ≥ 0: -1 marks an empty slot

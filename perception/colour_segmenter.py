@@ -132,8 +132,7 @@ class ColourSegmenter:
         if len(idx) < c.stub_min_points:
             return out
         ids = voxel_dbscan(pts[idx], c.stub_cluster_eps_m, c.stub_min_points)
-        for k in range(int(ids.max()) + 1 if len(ids) else 0):
-            sel = ids == k
+        for sel in _members(np.arange(len(idx)), ids):
             if _elongation(pts[idx[sel]]) >= c.stub_elongation_min:
                 out[sel] = Label.OTHER
         return out
@@ -176,7 +175,7 @@ class ColourSegmenter:
         """``group`` on points (N, 3) float64 with their labels: (labels, instances), both (N,)."""
         c = self.config
         rng = np.random.default_rng(c.seed)
-        labels = labels.copy()
+        # ``labels`` is the caller's own copy (``group`` passes ``labels[work]``): changed in place.
         instances = np.full(len(pts), -1, np.int32)
 
         # --- stems: horizontal clusters, RANSAC near-vertical axis each
@@ -479,7 +478,7 @@ def _rod_kernel(points, free, origin, min_aspect, r_lo, r_hi, max_residual, min_
     z = points[idx, 2]
     z_lo, z_hi = _quantile(z, q_lo), _quantile(z, q_hi)
     mid, half = 0.5 * (z_lo + z_hi), band_half_width * (z_hi - z_lo)
-    band = idx[np.abs(points[idx, 2] - mid) <= half]
+    band = idx[np.abs(z - mid) <= half]
     m = band.shape[0]
     if m < min_band_points:
         return False, mask

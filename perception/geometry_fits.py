@@ -117,33 +117,6 @@ def _ransac_line_kernel(points, sub, first, second, tol, min_dz, min_axis_z):
     return d[2] >= min_axis_z, p, d, inliers
 
 
-def _line_from(points: np.ndarray, p: np.ndarray, d: np.ndarray, tol: float) -> LineFit:
-    d = d / np.linalg.norm(d)
-    if d[2] < 0:
-        d = -d
-    rel = points - p
-    dist = np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)
-    return LineFit(p, d, dist <= tol)
-
-
-def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic least-squares sphere: |p|² = 2 c·p + k, r² = k + |c|².
-
-    Solved by the 4×4 normal equations on points centred at their mean (well conditioned, and ~10×
-    cheaper than an SVD-based lstsq on thousands of points).
-    """
-    mean = points.mean(axis=0)
-    q = points - mean
-    a = np.column_stack([2 * q, np.ones(len(q))])
-    b = np.einsum("ij,ij->i", q, q)
-    try:
-        sol = np.linalg.solve(a.T @ a, a.T @ b)
-    except np.linalg.LinAlgError:
-        sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    c = sol[:3]
-    return c + mean, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
-
-
 def ransac_sphere(points: np.ndarray, rng: np.random.Generator, radius_range: tuple[float, float],
                   tolerance: float, *, hypotheses: int = 40, sample: int = 350,
                   neighbourhood: float = 0.05) -> SphereFit | None:
@@ -248,7 +221,8 @@ def solve_small(a, b):
 
 @numba.njit(cache=True)
 def _sphere_lsq(points, mask):
-    """``fit_sphere_lsq`` of the masked points: (ok, centre, radius)."""
+    """Algebraic least-squares sphere of the masked points, |p|² = 2 c·p + k, r² = k + |c|², by the 4×4
+    normal equations on points centred at their mean: (ok, centre, radius)."""
     count = 0
     mean = np.zeros(3)
     for i in range(points.shape[0]):
@@ -342,11 +316,6 @@ def _ransac_sphere_kernel(points, sub, seeds, keys, r_min, r_max, tol, neighbour
         c, r = c2, r2
     _sphere_inliers(points, c, r, tol, inliers)
     return True, c, r, inliers
-
-
-def _dist(points: np.ndarray, c: np.ndarray) -> np.ndarray:
-    d = points - c
-    return np.sqrt(np.einsum("ij,ij->i", d, d))
 
 
 def fit_circle_xy(xy: np.ndarray) -> tuple[np.ndarray, float]:

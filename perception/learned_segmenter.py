@@ -469,7 +469,6 @@ def warm_up() -> float:
     import time
 
     from harvest.core.header import Header
-    from harvest.perception.clustering import voxel_dbscan as dbscan
     from harvest.perception.colour_segmenter import beyond_range
     from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
     from harvest.perception.types import CameraModel, RgbdFrame
@@ -514,6 +513,6 @@ def warm_up() -> float:
         segmenter = LearnedSegmenter(config)
         segmenter.segment(cloud)
         segmenter._grouping.group(cloud, labels, fruit_hint=labels == Label.LEAF)
-    dbscan(points.astype(np.float64), 0.012, 10)
+    voxel_dbscan(points.astype(np.float64), 0.012, 10)
     beyond_range(cloud, 1.0)
     return time.perf_counter() - t0

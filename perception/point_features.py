@@ -204,7 +204,7 @@ def _colour_features(rgb: np.ndarray, median: np.ndarray) -> np.ndarray:
 def _voxels(pts: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
     """Each point's voxel index (N,) int64 (voxels in the order of their first point: the features do not
     depend on how voxels are numbered) and the points per voxel (float64)."""
-    inverse, _, counts = voxel_index(packed_voxel_keys(pts, cell)[0])
+    inverse, _, counts = voxel_index(packed_voxel_keys(pts, cell))
     return inverse, counts.astype(np.float64)
 
 

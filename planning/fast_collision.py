@@ -27,7 +27,7 @@ import numpy as np
 from harvest.mapping.collision_scene import CollisionScene, ObstacleId
 from harvest.perception.types import Label
 from harvest.planning.arm_model import ArmModel
-from harvest.planning.chain import Chain, chain_of, kernel_array
+from harvest.planning.chain import Chain, chain_of, kernel_array, mounts_of
 from harvest.planning.collision import CollisionChecker, CollisionReport, EnvironmentContact, SelfContact
 from harvest.planning.fast_kernels import _check_kernel
 from harvest.planning.fast_scene import DEFAULT_GRID_CELL_M, FastScene
@@ -122,16 +122,12 @@ def check_many(fast_arm: FastArm, scene: FastScene, qs: np.ndarray, world_T_base
     ch = fast_arm.chain
     if qs.shape[1] != ch.nq:
         raise ValueError(f"check_many: configurations need {ch.nq} joints, got {qs.shape[1]}")
-    mounts = world_T_bases
-    if not (type(mounts) is np.ndarray and mounts.shape == (m, 4, 4)):
-        mounts = np.broadcast_to(np.asarray(world_T_bases, float), (m, 4, 4))
-    mounts = kernel_array(mounts)
+    mounts = mounts_of(world_T_bases, m)
     if skip_fruit is None:
         skip = np.full(m, -1, np.int64)
-    elif type(skip_fruit) is np.ndarray and skip_fruit.shape == (m,):
-        skip = kernel_array(skip_fruit, np.int64)
     else:
-        skip = kernel_array(np.broadcast_to(np.asarray(skip_fruit, np.int64), (m,)), np.int64)
+        s = np.asarray(skip_fruit, np.int64)
+        skip = kernel_array(s if s.shape == (m,) else np.broadcast_to(s, (m,)), np.int64)
     kind = np.empty(m, np.int8)
     a = np.empty(m, np.int64)
     b = np.empty(m, np.int64)

@@ -229,28 +229,45 @@ def partial_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random
             break
         empty += 1
         if cum is None:             # arc length along the path, recomputed only when the path changed
-            cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+            cum = _arc_lengths(path)
         total = float(cum[-1])
         if total <= 0:
             break
         s1 = rng.uniform(0.0, total)
         s2 = rng.uniform(max(0.0, s1 - range_ratio * total), min(total, s1 + range_ratio * total))
-        s1, s2 = min(s1, s2), max(s1, s2)
-        _, a, p1 = _locate(path, cum, s1, snap_to_vertex * total, resolution)
-        b, _, p2 = _locate(path, cum, s2, snap_to_vertex * total, resolution)
-        a = a - 1 if p1 is not None else a      # the vertex kept before the cut
-        b = b + 1 if p2 is not None else b      # the vertex kept after it
-        if b - a < 2:                           # no vertex between the points: already straight
+        cut = _cut(path, cum, min(s1, s2), max(s1, s2), snap_to_vertex * total, resolution)
+        if cut is None:                         # no vertex between the points: already straight
             continue
-        q1 = path[a] if p1 is None else p1
-        q2 = path[b] if p2 is None else p2
+        a, b, p1, p2, q1, q2 = cut
         if not segment_free_batched(checker, q1, q2, resolution):
             continue
         empty = 0
         cum = None
-        inner = [p for p in (p1, p2) if p is not None]
-        path = np.vstack([path[:a + 1], *inner, path[b:]]) if inner else np.vstack([path[:a + 1], path[b:]])
+        path = _splice(path, a, b, (p1, p2))
     return path
+
+
+def _arc_lengths(path: np.ndarray) -> np.ndarray:
+    """(K,) joint-space arc length from the path's start to each vertex."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+
+
+def _cut(path: np.ndarray, cum: np.ndarray, s1: float, s2: float, snap: float, resolution: float):
+    """The stretch between arc lengths ``s1`` <= ``s2`` (points within ``snap`` of a vertex snap to it):
+    (a, b, p1, p2, q1, q2) with ``a``/``b`` the vertices kept before/after it, ``p1``/``p2`` the new points
+    (None when snapped) and ``q1``/``q2`` the stretch's ends; None when no vertex lies between them."""
+    _, a, p1 = _locate(path, cum, s1, snap, resolution)
+    b, _, p2 = _locate(path, cum, s2, snap, resolution)
+    a = a - 1 if p1 is not None else a      # the vertex kept before the cut
+    b = b + 1 if p2 is not None else b      # the vertex kept after it
+    if b - a < 2:
+        return None
+    return a, b, p1, p2, (path[a] if p1 is None else p1), (path[b] if p2 is None else p2)
+
+
+def _splice(path: np.ndarray, a: int, b: int, inner) -> np.ndarray:
+    """``path`` with the vertices strictly between ``a`` and ``b`` replaced by ``inner`` (None entries left out)."""
+    return np.vstack([path[:a + 1], *[p for p in inner if p is not None], path[b:]])
 
 
 def via_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Generator, resolution: float = 0.01,
@@ -268,23 +285,17 @@ def via_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Gen
     lo, hi = path.min(axis=0), path.max(axis=0)
     root_n = np.sqrt(path.shape[1])
     cum = None
-    for _ in range(attempts):
-        if len(path) < 3:
-            break
+    for _ in range(attempts):   # a splice keeps the vertices at both ends and the via: never below 3
         if cum is None:
-            cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+            cum = _arc_lengths(path)
         total = float(cum[-1])
         if total <= 0:
             break
         s1, s2 = np.sort(rng.uniform(0.0, total, size=2))
-        _, a, p1 = _locate(path, cum, s1, snap_to_vertex * total, resolution)
-        b, _, p2 = _locate(path, cum, s2, snap_to_vertex * total, resolution)
-        a = a - 1 if p1 is not None else a      # the vertex kept before the cut
-        b = b + 1 if p2 is not None else b      # the vertex kept after it
-        if b - a < 2:
+        cut = _cut(path, cum, s1, s2, snap_to_vertex * total, resolution)
+        if cut is None:
             continue
-        q1 = path[a] if p1 is None else p1
-        q2 = path[b] if p2 is None else p2
+        a, b, p1, p2, q1, q2 = cut
         sub = (cum[b] if p2 is None else s2) - (cum[a] if p1 is None else s1)
         d = float(np.linalg.norm(q2 - q1))
         via = np.clip(0.5 * (q1 + q2) + rng.normal(0.0, spread * max(d, resolution) / root_n, path.shape[1]), lo, hi)
@@ -294,8 +305,7 @@ def via_shortcut(path: np.ndarray, checker: CollisionChecker, rng: np.random.Gen
                 and segment_free_batched(checker, via, q2, resolution)):
             continue
         cum = None
-        inner = [p for p in (p1,) if p is not None] + [via] + [p for p in (p2,) if p is not None]
-        path = np.vstack([path[:a + 1], *inner, path[b:]])
+        path = _splice(path, a, b, (p1, via, p2))
     return path
 
 
