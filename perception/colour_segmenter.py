@@ -71,6 +71,10 @@ class ColourSegmenterConfig:
     flat_max_rms_m: float = 0.0025          # ... this (the RGB-D depth noise at 1 m is ~1.7 mm) are leaves
     rod_merge_xy_m: float = 0.02            # pieces of one elongated fruit: horizontal centres this close ...
     rod_merge_gap_m: float = 0.12           # ... and this far apart in height at most (an occluding leaf's width)
+    # ... and one of the two elongated itself (height / width, width = 2 × the 0.9-quantile half-width).
+    # ASSUMPTION, from the RGB-D frames of seed 4545: a tomato's visible part is 0.9–1.3, a cucumber piece that
+    # others join 2.1 or more; without it two tomatoes hanging one above the other became one fruit.
+    rod_piece_min_aspect: float = 1.6
     green_fruit_max_residual_m: float = 0.004   # RMS off the sphere: a ball fits well, crossed blades not
     green_fruit_hint_min: float = 0.05     # with a classifier's hint: share of a leaf cluster's points it must
     #                                        think could be fruit before the cluster is searched (ASSUMPTION)
@@ -593,8 +597,9 @@ def _merge_rod_pieces(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[
     """Fruit instances that are pieces of one elongated fruit cut by an occluding leaf (a cucumber seen
     in two or three parts) become one: both thin (horizontal half-width within the elongated radius
     range), on one vertical axis (horizontal centres within ``rod_merge_xy_m``), less than
-    ``rod_merge_gap_m`` apart in height, and together elongated (height ≥ ``elongated_min_aspect`` ×
-    width). Two round fruit hanging one above the other are too wide to pass."""
+    ``rod_merge_gap_m`` apart in height, together elongated (height ≥ ``elongated_min_aspect`` × width)
+    and one of them elongated itself (``rod_piece_min_aspect``): two round fruit hanging one above the other
+    are not pieces of a rod, even when small enough to pass the width test (tomatoes)."""
     ids = np.asarray(fruit_id, np.int64)
     if len(ids) < 2:
         return fruit_id
@@ -606,7 +611,7 @@ def _merge_rod_pieces(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[
     np.cumsum(np.bincount(ids, weights=[len(p) for p in pieces], minlength=n).astype(np.int64), out=start[1:])
     same = _rod_pairs(np.ascontiguousarray(pts, np.float64), members, start, float(c.elongated_radius_range_m[1]),
                       float(c.rod_merge_xy_m), float(c.rod_merge_gap_m), float(c.elongated_min_aspect),
-                      ROD_HALF_WIDTH_QUANTILE)
+                      float(c.rod_piece_min_aspect), ROD_HALF_WIDTH_QUANTILE)
     if not same.any():
         return fruit_id
     _, group = connected_components(csr_matrix(same), directed=False)
@@ -621,7 +626,7 @@ ROD_HALF_WIDTH_QUANTILE = 0.9
 
 
 @numba.njit(cache=True)
-def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, half_quantile):
+def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, min_piece_aspect, half_quantile):
     """(n, n) bool: the instances (points ``members[start[f]:start[f + 1]]``) that are pieces of one rod, as
     ``_merge_rod_pieces`` says; numpy's mean, percentile and norm replaced by plain sums (the same values
     to the last bits or so)."""
@@ -655,7 +660,8 @@ def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, half_
                 continue
             gap = max(z[a, 0], z[b, 0]) - min(z[a, 1], z[b, 1])
             height = max(z[a, 1], z[b, 1]) - min(z[a, 0], z[b, 0])
-            if gap <= max_gap and height >= min_aspect * 2.0 * max(half[a], half[b]):
+            own = max((z[a, 1] - z[a, 0]) / (2.0 * max(half[a], 1e-9)), (z[b, 1] - z[b, 0]) / (2.0 * max(half[b], 1e-9)))
+            if gap <= max_gap and height >= min_aspect * 2.0 * max(half[a], half[b]) and own >= min_piece_aspect:
                 same[a, b] = same[b, a] = True
     return same
 

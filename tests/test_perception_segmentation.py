@@ -301,6 +301,23 @@ def test_a_classifiers_fruit_rod_cut_by_a_leaf_is_one_fruit_and_a_fruit_coloured
     assert (out.labels[sb] == Label.LEAF).mean() > 0.95
 
 
+def test_two_small_round_fruit_one_above_the_other_stay_two_fruit(rng):
+    """Two tomatoes on one stem, 4 cm apart, are thin enough for the rod merge's width test and together
+    tall enough for its aspect test; neither is elongated itself, so they stay two fruit (seen merged on
+    seed 4545 before the piece test)."""
+    from harvest.perception.learned_segmenter import LEARNED_GROUPING
+
+    lower = _cap(rng, np.array([0.0, 0.6, 0.80]), 0.027)
+    upper = _cap(rng, np.array([0.0, 0.6, 0.91]), 0.027)
+    parts = [(lower, RED_RGB), (upper, RED_RGB)]
+    cloud = _cloud(parts)
+    out = ColourSegmenter(LEARNED_GROUPING).group(cloud, np.full(len(cloud), int(Label.FRUIT), np.uint8))
+    sl, su = _spans(parts)
+    ids_l, ids_u = out.instances[sl], out.instances[su]
+    assert (ids_l == ids_l[0]).mean() > 0.95 and (ids_u == ids_u[0]).mean() > 0.95
+    assert ids_l[0] >= 0 and ids_u[0] >= 0 and ids_l[0] != ids_u[0]
+
+
 def test_the_rod_check_wants_a_vertical_curved_surface(rng):
     from harvest.perception.colour_segmenter import ColourSegmenterConfig, _vertical_cylinder
 
