@@ -33,7 +33,14 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from harvest.perception.clustering import voxel_dbscan
-from harvest.perception.geometry_fits import SphereFit, eigh3, ransac_line, ransac_sphere, solve_small
+from harvest.perception.geometry_fits import (
+    SphereFit,
+    eigh3,
+    ransac_line,
+    ransac_sphere,
+    solve_small,
+    sphere_lsq,
+)
 from harvest.perception.types import Label, LabelledCloud
 
 log = logging.getLogger(__name__)
@@ -61,6 +68,8 @@ class ColourSegmenterConfig:
     green_fruit_search: bool = True        # LEAF clusters are searched for balls and rods (green fruit)
     fruit_shape_checks: bool = False       # FRUIT clusters from a classifier: a rod is one fruit (a cucumber), rod
     #                                        pieces cut by a leaf join, a flat blade is a leaf
+    fruit_ball_check: bool = False         # ... and one that is neither a rod nor a ball (the green search's
+    #                                        "crossed blades" test on a least-squares sphere) is a leaf
     green_fruit_min_inliers: int = 150
     green_fruit_min_curvature: float = 0.06  # plane-fit RMS of sphere inliers / radius; a flat patch ≈ 0
     green_fruit_min_plane_rms_m: float = 0.003  # ... and in metres (a flat blade: the depth noise, ~2 mm)
@@ -237,11 +246,16 @@ class ColourSegmenter:
                     labels[members] = Label.LEAF    # a classifier's FRUIT that is a flat blade: a leaf
                     continue
                 whole = _vertical_cylinder(p, np.ones(len(members), bool), origin, c) if shape_checks else None
+                # Neither a rod nor a ball as a whole: leaves the classifier took for fruit, perhaps round a
+                # fruit; only what the green search's own tests find in it is fruit, the rest leaf.
+                unsure = whole is None and shape_checks and c.fruit_ball_check and _crossed_blades(p, c)
                 if whole is not None:     # an elongated fruit (cucumber): one instance, not a chain of balls
                     found = [(SphereFit(p.mean(axis=0), 0.0, whole), whole)]
                 else:
-                    found = list(self._fruit_in_cluster(p, origin, rng, certain))
-                if certain:
+                    found = list(self._fruit_in_cluster(p, origin, rng, certain and not unsure))
+                if unsure:
+                    labels[members] = Label.LEAF
+                elif certain:
                     # Warm points are fruit whatever the fits say: unclaimed ones join the nearest sphere.
                     if not found:
                         found = [(SphereFit(p.mean(axis=0), 0.0, np.ones(len(members), bool)),
@@ -540,6 +554,44 @@ def _is_round(inliers: np.ndarray, sph: SphereFit, origin: np.ndarray, c: Colour
     if residual > c.green_fruit_max_residual_m or plane_rms < c.green_fruit_min_plane_to_sphere * residual:
         return False
     return bool(behind and plane_rms >= max(c.green_fruit_min_curvature * sph.radius, c.green_fruit_min_plane_rms_m))
+
+
+#: ``_crossed_blades``: a cluster whose principal spread is this many times its second has a principal axis
+#: worth the name (ASSUMPTION: a leaf blade is 1.5–2.2 times longer than wide, a cucumber piece cut by a
+#: 6 cm leaf about 2.5, a sweet pepper up to 1.7; the leaves taken for fruit lay tilted, a cucumber upright).
+UPRIGHT_MIN_ELONGATION = 1.5
+#: ... and this spread across it (m) is thicker than a stem (ASSUMPTION: stems here are at most 14 mm thick,
+#: so their visible half spreads at most 5 mm; measured 2.5–5.6 mm on stem pieces the network called fruit,
+#: 7–9.5 mm on cucumbers, seeds 1357, 2468, 6868 and 9292).
+UPRIGHT_MIN_SPREAD_M = 0.006
+
+
+def _crossed_blades(points: np.ndarray, c: ColourSegmenterConfig) -> bool:
+    """Points no ball fits (``_is_round``'s first test, on their least-squares sphere): RMS off the sphere
+    above ``green_fruit_max_residual_m`` and the plane fit not ``green_fruit_min_plane_to_sphere`` times
+    worse. An upright cluster thicker than a stem (principal axis within ``ROD_MIN_AXIS_Z`` of vertical,
+    ``UPRIGHT_MIN_ELONGATION`` times longer than wide, ``UPRIGHT_MIN_SPREAD_M`` across) is left alone: a
+    cucumber, whole or in pieces, is no ball either.
+
+    Chosen on the network's RGB-D frames of sweet pepper seeds 3737, 4545 and 5858 (24 frames): the 7 leaf
+    clusters it called fruit lay 4.2–9.9 mm off their sphere with plane / sphere 0.2–1.1, round and tilted;
+    its 68 fruit 0.8–3.8 mm off, with 1.8 or more. The upright exemption was added on cucumber seeds 1357
+    and 2468, where whole cucumbers failed the ball test and the green search did not always find them
+    again (see ``fruit_ball_check`` on which clouds it runs)."""
+    if len(points) < 4:
+        return False
+    centred = points - points.mean(axis=0)
+    evals, evecs = np.linalg.eigh(np.cov(centred.T, bias=True))
+    across = np.sqrt(max(evals[1], 0.0))
+    if abs(evecs[2, 2]) >= ROD_MIN_AXIS_Z and across >= UPRIGHT_MIN_SPREAD_M and \
+            np.sqrt(max(evals[2], 0.0)) >= UPRIGHT_MIN_ELONGATION * across:
+        return False
+    ok, centre, radius = sphere_lsq(np.ascontiguousarray(points, np.float64), np.ones(len(points), np.bool_))
+    if not ok:
+        return True
+    residual = float(np.sqrt(np.mean((np.linalg.norm(points - centre, axis=1) - radius) ** 2)))
+    plane_rms = float(np.sqrt(max(evals[0], 0.0)))
+    return residual > c.green_fruit_max_residual_m and plane_rms < c.green_fruit_min_plane_to_sphere * residual
 
 
 def _merge_pieces(spheres: list[SphereFit], fraction: float) -> list[int]:

@@ -220,7 +220,7 @@ def solve_small(a, b):
 
 
 @numba.njit(cache=True)
-def _sphere_lsq(points, mask):
+def sphere_lsq(points, mask):
     """Algebraic least-squares sphere of the masked points, |p|² = 2 c·p + k, r² = k + |c|², by the 4×4
     normal equations on points centred at their mean: (ok, centre, radius)."""
     count = 0
@@ -310,7 +310,7 @@ def _ransac_sphere_kernel(points, sub, seeds, keys, r_min, r_max, tol, neighbour
     for _ in range(2):
         if _sphere_inliers(points, c, r, tol, inliers) < 8:
             return False, c, r, inliers
-        ok, c2, r2 = _sphere_lsq(points, inliers)
+        ok, c2, r2 = sphere_lsq(points, inliers)
         if not ok or not r_min <= r2 <= r_max:
             break
         c, r = c2, r2

@@ -54,7 +54,7 @@ MODEL_FORMAT_MAJOR = 1
 
 #: The colour segmenter's geometric steps as the learned one uses them: the network has already told leaves
 #: from fruit, so leaf points inside a fruit's ball stay leaves; its FRUIT clusters get the shape checks.
-LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks": True}
+LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks": True, "fruit_ball_check": True}
 LEARNED_GROUPING = ColourSegmenterConfig(**LEARNED_GROUPING_CHANGES)
 
 
@@ -97,9 +97,11 @@ class LearnedSegmenterConfig:
 
     @classmethod
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
-        # No green-fruit search on stereo: its noisy leaves pass for balls more often than not. Every point
-        # scored (network_stride 1): stereo has no frame-time target, so its labels stay exactly as they were.
-        return cls(grouping=replace(ColourSegmenterConfig.for_stereo(), **LEARNED_GROUPING_CHANGES,
+        # No green-fruit search on stereo: its noisy leaves pass for balls more often than not; nor the ball
+        # check, whose millimetre residuals stereo's depth noise swamps. Every point scored (network_stride 1):
+        # stereo has no frame-time target, so its labels stay exactly as they were.
+        return cls(grouping=replace(ColourSegmenterConfig.for_stereo(),
+                                    **{**LEARNED_GROUPING_CHANGES, "fruit_ball_check": False},
                                     green_fruit_search=False), stereo=True,
                    **{"network_stride": 1, **overrides})
 

@@ -1,4 +1,6 @@
 """Segmentation pieces on synthetic clouds with known truth: colour classes, shape fits, instances."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -316,6 +318,26 @@ def test_two_small_round_fruit_one_above_the_other_stay_two_fruit(rng):
     ids_l, ids_u = out.instances[sl], out.instances[su]
     assert (ids_l == ids_l[0]).mean() > 0.95 and (ids_u == ids_u[0]).mean() > 0.95
     assert ids_l[0] >= 0 and ids_u[0] >= 0 and ids_l[0] != ids_u[0]
+
+
+def test_a_classifiers_fruit_that_is_neither_ball_nor_rod_is_a_leaf(rng):
+    """Two crossed blades the network called fruit fit no ball, are not elongated upright, and the green
+    search finds none in them: leaves. A green ball and a piece of a cucumber stay fruit."""
+    from harvest.perception.learned_segmenter import LEARNED_GROUPING
+
+    crossed = np.concatenate([_disc(rng, np.array([0.3, 0.6, 0.9]), [0.3, -1.0, 0.4], 0.04, n=800),
+                              _disc(rng, np.array([0.3, 0.61, 0.9]), [-0.5, -1.0, -0.3], 0.04, n=800)])
+    ball = _cap(rng, np.array([0.0, 0.6, 0.9]), 0.04)
+    piece = _rod(rng, -0.3, 0.6, z=(0.82, 0.97), n=1200)                 # 15 cm of a 2 cm-radius cucumber
+    parts = [(crossed, GREEN_FRUIT_RGB), (ball, GREEN_FRUIT_RGB), (piece, GREEN_FRUIT_RGB)]
+    cloud = _cloud(parts)
+    labels = np.full(len(cloud), int(Label.FRUIT), np.uint8)
+    sc, sb, sp = _spans(parts)
+    out = ColourSegmenter(LEARNED_GROUPING).group(cloud, labels)
+    assert (out.labels[sc] == Label.LEAF).mean() > 0.95
+    assert (out.labels[sb] == Label.FRUIT).mean() > 0.95 and (out.labels[sp] == Label.FRUIT).mean() > 0.95
+    off = ColourSegmenter(replace(LEARNED_GROUPING, fruit_ball_check=False)).group(cloud, labels)
+    assert (off.labels[sc] == Label.FRUIT).mean() > 0.95                 # what the check changes
 
 
 def test_the_rod_check_wants_a_vertical_curved_surface(rng):
