@@ -685,6 +685,7 @@ def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, min_p
     n = start.shape[0] - 1
     xy = np.full((n, 2), np.nan)
     half = np.full(n, np.nan)
+    aspect = np.full(n, np.nan)
     z = np.full((n, 2), np.nan)
     for f in range(n):
         idx = members[start[f]:start[f + 1]]
@@ -703,6 +704,7 @@ def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, min_p
         for k in range(m):
             dist[k] = np.sqrt((pts[idx[k], 0] - xy[f, 0]) ** 2 + (pts[idx[k], 1] - xy[f, 1]) ** 2)
         half[f] = _quantile(dist, half_quantile)
+        aspect[f] = (z[f, 1] - z[f, 0]) / (2.0 * max(half[f], 1e-9))     # the piece's own height / width
     same = np.zeros((n, n), np.bool_)
     for a in range(n):
         for b in range(a + 1, n):
@@ -712,8 +714,8 @@ def _rod_pairs(pts, members, start, max_half, max_xy, max_gap, min_aspect, min_p
                 continue
             gap = max(z[a, 0], z[b, 0]) - min(z[a, 1], z[b, 1])
             height = max(z[a, 1], z[b, 1]) - min(z[a, 0], z[b, 0])
-            own = max((z[a, 1] - z[a, 0]) / (2.0 * max(half[a], 1e-9)), (z[b, 1] - z[b, 0]) / (2.0 * max(half[b], 1e-9)))
-            if gap <= max_gap and height >= min_aspect * 2.0 * max(half[a], half[b]) and own >= min_piece_aspect:
+            if gap <= max_gap and height >= min_aspect * 2.0 * max(half[a], half[b]) \
+                    and max(aspect[a], aspect[b]) >= min_piece_aspect:
                 same[a, b] = same[b, a] = True
     return same
 
