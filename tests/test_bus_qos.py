@@ -159,13 +159,18 @@ def test_every_topic_has_a_size_cap_on_both_ends(buses):
     server.subscribe(key, got.append)
     raw = zenoh.open(zenoh_config(listen=[], connect=[endpoint]))   # a foreign publisher, no cap of its own
     try:
-        time.sleep(0.3)
         big = codec_for(ControllerCancel).encode(cancel)
-        raw.put(key, big, encoding=encoding_for(codec_for(ControllerCancel).schema_name))
-        deadline = time.monotonic() + 5
+        # A put made before the server's subscription has reached the new peer goes nowhere (seen on a
+        # loaded fresh clone with one put after 0.3 s), so put again until one arrives.
+        deadline = time.monotonic() + 10
         while server.drop_count("oversize") < 1 and time.monotonic() < deadline:
-            time.sleep(0.02)
+            raw.put(key, big, encoding=encoding_for(codec_for(ControllerCancel).schema_name))
+            wait = time.monotonic() + 0.5
+            while server.drop_count("oversize") < 1 and time.monotonic() < wait:
+                time.sleep(0.02)
+        time.sleep(0.3)                          # any put still in flight is counted too
     finally:
         raw.close()
-    assert server.drop_count("oversize") == 1 and got == []
-    assert server.drops()["oversize"] == {key: 1}
+    n = server.drop_count("oversize")
+    assert n >= 1 and got == []                  # every oversize payload dropped, none delivered
+    assert server.drops()["oversize"] == {key: n}
