@@ -123,10 +123,12 @@ def registered_types() -> tuple[type, ...]:
     return tuple(_BY_TYPE)
 
 
-def message_diff(a: Any, b: Any, path: str = "") -> str | None:
+def message_diff(a: Any, b: Any, path: str = "", *, rtol: float = 0.0) -> str | None:
     """None if ``a`` and ``b`` are equal field by field (arrays: same dtype, shape and values), else where not.
 
-    Dataclass ``==`` cannot compare ndarray fields, so replay checks and tests use this.
+    Dataclass ``==`` cannot compare ndarray fields, so replay checks and tests use this. ``rtol``: floats may
+    differ by this much relative to the larger magnitude in their array (or of the two scalars), and by
+    at least 4 units in the last place of their type; 0 = exactly equal.
     """
     where = path or type(a).__name__
     if type(a) is not type(b):
@@ -136,12 +138,14 @@ def message_diff(a: Any, b: Any, path: str = "") -> str | None:
             return f"{where}: dtype {a.dtype} != {b.dtype}"
         if a.shape != b.shape:
             return f"{where}: shape {a.shape} != {b.shape}"
+        if a.dtype.kind in "fc" and rtol and not np.array_equal(a, b, equal_nan=True):
+            return None if _within(a, b, rtol) else f"{where}: values differ"
         if not np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"):
             return f"{where}: values differ"
         return None
     if dataclasses.is_dataclass(a):
         for f in dataclasses.fields(a):
-            diff = message_diff(getattr(a, f.name), getattr(b, f.name), _join(path, f.name))
+            diff = message_diff(getattr(a, f.name), getattr(b, f.name), _join(path, f.name), rtol=rtol)
             if diff:
                 return diff
         return None
@@ -149,11 +153,34 @@ def message_diff(a: Any, b: Any, path: str = "") -> str | None:
         if len(a) != len(b):
             return f"{where}: length {len(a)} != {len(b)}"
         for i, (x, y) in enumerate(zip(a, b)):
-            diff = message_diff(x, y, f"{path}[{i}]")
+            diff = message_diff(x, y, f"{path}[{i}]", rtol=rtol)
             if diff:
                 return diff
         return None
+    if isinstance(a, float) and rtol and a != b:
+        return None if _within(np.array([a]), np.array([b]), rtol) else f"{where}: {a!r} != {b!r}"
     return None if a == b else f"{where}: {a!r} != {b!r}"
+
+
+#: The least tolerance ``message_diff`` gives a float type asked for one: this many of its units in the last place.
+MIN_TOLERANCE_ULPS = 4
+
+
+def _within(a: np.ndarray, b: np.ndarray, rtol: float) -> bool:
+    """Every pair within ``rtol`` of the largest magnitude in either array (at least ``MIN_TOLERANCE_ULPS`` of
+    the type's epsilon); NaN only with NaN."""
+    if a.dtype.kind == "c":
+        return _within(a.real, b.real, rtol) and _within(a.imag, b.imag, rtol)
+    nan_a, nan_b = np.isnan(a), np.isnan(b)
+    if not np.array_equal(nan_a, nan_b):
+        return False
+    eps = float(np.finfo(a.dtype if a.dtype.kind == "f" else np.float64).eps)
+    a, b = a[~nan_a].astype(np.float64), b[~nan_b].astype(np.float64)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return bool(np.array_equal(a, b))
+    scale = max(float(np.max(np.abs(a), initial=0.0)), float(np.max(np.abs(b), initial=0.0)))
+    tolerance = max(rtol, MIN_TOLERANCE_ULPS * eps)
+    return bool(np.all(np.abs(a - b) <= tolerance * scale))
 
 
 MESSAGE_TYPES: tuple[type, ...] = (

@@ -7,6 +7,13 @@ from typing import Any
 from harvest.bridge.codec import message_diff
 from harvest.core.header import Header
 
+#: How far apart two runs' floats may be, relative to the largest magnitude in their array, and still count
+#: as the same result. A rebuilt environment or another CPU rounds some operations differently in the last
+#: bits (seen here after a numpy/OpenBLAS upgrade: a fitted stem's end point moved by 1e-16 m, a fruit's
+#: width by 1e-15 m, 75 units in its last place); that is not a different result. A nanometre per metre is
+#: far below anything a decision turns on, and a different decision changes counts, shapes or far more.
+REPLAY_FLOAT_RTOL = 1e-9
+
 #: Fields that hold wall-clock measurements, not stage results (a planner's time varies run to run).
 TIMING_FIELDS = frozenset({"planning_time_s", "solve_time_s", "smoothing_time_s", "check_time_s"})
 
@@ -24,5 +31,6 @@ def without_times(msg: Any) -> Any:
 
 
 def stage_diff(expected: Any, actual: Any) -> str | None:
-    """None when the two messages are equal apart from stamps and timings, else the first differing field."""
-    return message_diff(without_times(expected), without_times(actual))
+    """None when the two messages are equal apart from stamps and timings (floats to ``REPLAY_FLOAT_RTOL``),
+    else the first differing field."""
+    return message_diff(without_times(expected), without_times(actual), rtol=REPLAY_FLOAT_RTOL)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from harvest.bridge import keys
 from harvest.bridge.codec import message_diff
-from harvest.recordings.compare import without_times
+from harvest.recordings.compare import REPLAY_FLOAT_RTOL, without_times
 from harvest.recordings.reader import read_messages
 
 REFERENCE_DIR = Path(__file__).resolve().parents[1] / "recordings" / "reference"
@@ -25,7 +25,8 @@ def stage_messages(path) -> dict[str, list]:
 
 
 def first_difference(expected_path, actual_path, *, final_map_only: bool = False) -> str | None:
-    """None when every stage output of the two sessions is equal, else where they first differ.
+    """None when every stage output of the two sessions is equal (floats to ``REPLAY_FLOAT_RTOL``), else where
+    they first differ.
 
     ``final_map_only``: compare only the last obstacle maps of ``actual_path``, as many as the expected
     session has (a mapping node publishes a map after every cloud, the in-process scan one at the end;
@@ -37,7 +38,7 @@ def first_difference(expected_path, actual_path, *, final_map_only: bool = False
         if len(a[topic]) != len(b[topic]):
             return f"{topic}: {len(a[topic])} messages != {len(b[topic])}"
         for i, (x, y) in enumerate(zip(a[topic], b[topic])):
-            diff = message_diff(x, y)
+            diff = message_diff(x, y, rtol=REPLAY_FLOAT_RTOL)
             if diff:
                 return f"{topic}[{i}]: {diff}"
     return None

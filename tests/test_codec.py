@@ -247,3 +247,21 @@ def test_a_payload_of_an_older_minor_version_decodes_with_the_appended_fields_de
     message.ClearField("cells")
     message.schema_minor = 0
     assert len(m.decode(message.SerializeToString()).cells) == 0
+
+
+def test_message_diff_allows_last_bit_rounding_only_when_asked_and_only_that_much():
+    cloud = labelled_cloud(np.random.default_rng(3))
+    points = cloud.points.copy()
+    points[5, 1] = np.nextafter(points[5, 1], np.float32(np.inf))          # one unit in the last place (float32)
+    nudged = dataclasses.replace(cloud, points=points)
+    assert message_diff(cloud, nudged) == "points: values differ"          # exact by default
+    assert message_diff(cloud, nudged, rtol=1e-9) is None
+    points = cloud.points.copy()
+    points[5, 1] += np.float32(1e-4)                                          # a tenth of a millimetre
+    assert message_diff(cloud, dataclasses.replace(cloud, points=points), rtol=1e-9) == "points: values differ"
+    # Scalars in nested messages too, and NaN only matches NaN.
+    header = Header(5, "world")
+    assert message_diff(ControllerCancel(header, "g", "a"), ControllerCancel(header, "g", "b"), rtol=1e-9) is not None
+    assert message_diff(1.0, float(np.nextafter(1.0, 2.0)), rtol=1e-9) is None
+    assert message_diff(1.0, 1.0 + 1e-8, rtol=1e-9) == "float: 1.0 != 1.00000001"
+    assert message_diff(np.array([np.nan, 1.0]), np.array([1.0, np.nan]), rtol=1e-9) == "ndarray: values differ"

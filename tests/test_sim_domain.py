@@ -35,8 +35,10 @@ def _sha(a) -> str:
 PIN_ROW = {"stems": "2587884ee062ce8183b355f1289f428f650894fe0cacae66341dbf2c58737a8a",
            "fruit": "1fae18a482be363aa550d0219ba003d4b9c18db42d6a6386553400f797a50011",
            "leaf_centres": "235a92a5bbf1a49302d64d5d0b544b9521e24ca3b993acf440e348a96b7ef020",
-           "leaf_normals": "c61954bb168c87bd1fd21820e9cc130ce17bc1dd6528b45e0cdc4ba92f71e94b",
            "scene_colour": "aa6e5bd88f013e49fa766610adb8dfb16bc155f242c69abff05994ada615a2ac"}
+# The leaf normals by a checksum (Σ value × its 1-based place), not a hash: they are divided by their norm,
+# whose last bit a numpy upgrade changed (2.4, 2026-12-25) while every draw and every render stayed the same.
+PIN_LEAF_NORMALS_CHECKSUM = 497.9027736992485
 PIN_RGBD = {"colour_sum": 25616619.0, "depth_sum": 28510.982378423214,
             "colour": "2eb03a48ff261dcc4ebbd1e0228e01634d1b2e7d425bbb496ff88fca65b37b6a",
             "depth": "b45fb21daacea0a48fb3ac39dc737534c95eead8fb4f8148a9d8c5dbf033b149",
@@ -74,7 +76,9 @@ def test_default_row_is_bit_identical(default_row):
     assert _sha(np.concatenate([s.points for s in row.stems])) == PIN_ROW["stems"]
     assert _sha(np.array([f.centre for f in row.fruit])) == PIN_ROW["fruit"]
     assert _sha(np.array([leaf.centre for leaf in row.leaves])) == PIN_ROW["leaf_centres"]
-    assert _sha(np.array([leaf.normal for leaf in row.leaves])) == PIN_ROW["leaf_normals"]
+    normals = np.array([leaf.normal for leaf in row.leaves])
+    places = np.arange(1, normals.size + 1, dtype=np.float64).reshape(normals.shape)
+    assert float((normals * places).sum()) == pytest.approx(PIN_LEAF_NORMALS_CHECKSUM, rel=1e-12, abs=0)
     assert _sha(scene.geometry_colour) == PIN_ROW["scene_colour"]
     assert row.fruit_ripeness == () and len(row.background) == 0 and row.n_occluding_leaves == 0
     assert not scene.geometry_background.any()
