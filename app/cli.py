@@ -88,6 +88,7 @@ def cmd_controllers(args: argparse.Namespace) -> int:
         stop.wait()
         for node in nodes:
             node.close()
+    args.closed_for_exit = True   # every node closed: main may end the process at once (see exit_now)
     return 0
 
 
@@ -334,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
     from harvest.recordings.replay import ReplayRefused
 
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
     except (FileNotFoundError, ConfigError, InvalidMessage, CodecError, ReplayError, ReplayRefused, TransportError,
             PipelineError, TrajectoryError, ModelError) as exc:
         # Expected failures get one clear line; anything else is a bug and keeps its traceback.
@@ -345,6 +346,25 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 1
+    if argv is None and getattr(args, "closed_for_exit", False):
+        exit_now(code)
+    return code
+
+
+def exit_now(code: int) -> None:
+    """End a serving process that has closed its nodes at once, without the interpreter's teardown.
+
+    Why: a Zenoh or onnxruntime thread still alive in native code when Python finalises can be unwound by
+    the interpreter's thread exit, and the process then aborts (seen once: an arm node exited -6, "FATAL:
+    exception not rethrown", after its orderly stop). Only after the serving command returned, and only as
+    the process entry point (``main()`` without argv): an in-process caller keeps its interpreter."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -92,6 +92,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     with zenoh.open(conf) as session:
         print(json.dumps({"router": str(session.info.zid())}), flush=True)
         stop.wait()
+    args.closed_for_exit = True   # the session is closed: main may end the process at once (cli.exit_now)
     return 0
 
 

@@ -52,6 +52,7 @@ def _serve(args: argparse.Namespace) -> int:
         stop.wait()
         for node in nodes:
             node.close()
+    args.closed_for_exit = True   # every node closed: main may end the process at once (cli.exit_now)
     for node in ending:
         if node.finished.is_set():
             print(json.dumps({"node": args.node, "finished": True, "frames": node.frames_published,
