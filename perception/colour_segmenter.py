@@ -90,6 +90,14 @@ class ColourSegmenterConfig:
     fruit_merge_fraction: float = 0.6      # pieces whose sphere centres are within this × radius merge
     fruit_fragment_points: int = 300       # a fruit instance smaller than this is a fragment (edge, occluder) ...
     fruit_fragment_reach_m: float = 0.03   # ... and joins a larger fruit whose ball it is this close to
+    fragment_curvature_check: bool = False  # a fragment that joined no fruit must be curved as a fruit's surface
+    #                                         is (``_curved_like_fruit``), else it is a leaf; RGB-D only
+    fragment_max_concave_per_m: float = 5.0  # ... convex towards the sensor: its other curvature at most this
+    #                                          concave. ASSUMPTION: about twice the standard error of a 150–300
+    #                                          point fragment's curvature at the RGB-D noise (1–3.5 /m measured)
+    fragment_straight_min_z: float = 0.78  # ... or straight along a near-vertical line (a cucumber, a pepper's
+    #                                        side). ASSUMPTION: the middle of the gap seen on the RGB-D fragments
+    #                                        of seeds 2468, 4545, 4680, 5858: fruit 0.85–1.0, false 0.03–0.71
     stem_cluster_eps_m: float = 0.02
     stem_min_points: int = 40
     stem_inlier_m: float = 0.014           # distance of stem surface points from the fitted axis line
@@ -291,8 +299,11 @@ class ColourSegmenter:
                                      c.fruit_fragment_reach_m)
         if c.fruit_shape_checks:
             fruit_id = _merge_rod_pieces(pts, pieces, fruit_id, c)
+        if c.fragment_curvature_check:
+            fruit_id = _drop_flat_fragments(pts, pieces, fruit_id, labels, origin, c)
         for piece, fid in zip(pieces, fruit_id):
-            instances[piece] = fid
+            if fid >= 0:
+                instances[piece] = fid
         return labels, instances
 
     def _fruit_in_cluster(self, points: np.ndarray, origin: np.ndarray, rng: np.random.Generator,
@@ -631,6 +642,52 @@ def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[S
             ids[ids == ids[k]] = ids[big[j]]
     order = {v: i for i, v in enumerate(dict.fromkeys(ids.tolist()))}
     return [order[v] for v in ids.tolist()]
+
+
+def _drop_flat_fragments(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[int], labels: np.ndarray,
+                         origin: np.ndarray, c: ColourSegmenterConfig) -> list[int]:
+    """Fruit instances still smaller than ``fruit_fragment_points`` (they joined no larger fruit) that are not
+    curved like a fruit (``_curved_like_fruit``) become leaf: their pieces' labels LEAF, their id -1; the
+    other ids are renumbered densely in order. On the RGB-D frames of four tuning seeds the five such false
+    fruit were leaf edges and curls of 160–270 points, flat, saddle-shaped or bent one way only."""
+    ids = np.asarray(fruit_id, np.int64)
+    if not len(ids):
+        return fruit_id
+    out = ids.copy()
+    for fid in np.unique(ids):
+        members = np.concatenate([pieces[k] for k in np.flatnonzero(ids == fid)])
+        if len(members) < c.fruit_fragment_points and not _curved_like_fruit(pts[members], origin, c):
+            labels[members] = Label.LEAF
+            out[ids == fid] = -1
+    order = {v: i for i, v in enumerate(dict.fromkeys(int(v) for v in out if v >= 0))}
+    return [order[int(v)] if v >= 0 else -1 for v in out]
+
+
+def _curved_like_fruit(points: np.ndarray, origin: np.ndarray, c: ColourSegmenterConfig) -> bool:
+    """The surface as a quadric over its principal plane, height towards the sensor: a fruit's visible part is
+    convex towards the sensor, in its most curved direction at least as a ball of the largest fruit radius
+    (``fruit_radius_range_m``), and either as curved in the other (a ball's cap) or straight along a
+    near-vertical line (``fragment_straight_min_z``: a cucumber, a pepper's side), never more than
+    ``fragment_max_concave_per_m`` concave. A leaf's edge is flat, a saddle or bent one way only."""
+    if len(points) < 6:
+        return False
+    centroid = points.mean(axis=0)
+    q = points - centroid
+    _, axes = np.linalg.eigh(q.T @ q)                   # ascending spread: normal, across, along
+    normal, across, along = axes[:, 0], axes[:, 1], axes[:, 2]
+    if normal @ (origin - centroid) < 0:
+        normal = -normal
+    x, y, h = q @ along, q @ across, q @ normal
+    design = np.column_stack([x * x, x * y, y * y, x, y, np.ones_like(x)])
+    a, b, cc = np.linalg.lstsq(design, h, rcond=None)[0][:3]
+    curvature, directions = np.linalg.eigh(np.array([[2.0 * a, b], [b, 2.0 * cc]]))   # most convex first
+    least_curved = 1.0 / c.fruit_radius_range_m[1]
+    if curvature[0] > -least_curved or curvature[1] > c.fragment_max_concave_per_m:
+        return False
+    if curvature[1] <= -least_curved:
+        return True
+    straight = along * directions[0, 1] + across * directions[1, 1]
+    return bool(abs(straight[2]) >= c.fragment_straight_min_z)
 
 
 def _flat_blade(points: np.ndarray, c: ColourSegmenterConfig) -> bool:

@@ -11,8 +11,8 @@ After the network: scores are averaged with their fine voxel's mean (speckle), F
 ``min_fruit_points`` take their next-best class, points beyond the workspace gate are OTHER. Then the
 geometric steps (``ColourSegmenter.group``): stem axes, wires on them, fruit balls; LEAF clusters the
 network thinks could hold fruit are still searched for a ball or a vertical rod (a green fruit wholly
-taken for a leaf), a FRUIT cluster shaped as a vertical rod is one cucumber, and rod pieces cut apart by
-a leaf are joined. Leaf points are not absorbed into fruit balls (the network has told them apart).
+taken for a leaf), a FRUIT cluster shaped as a vertical rod is one cucumber, rod pieces cut apart by
+a leaf are joined, and on RGB-D a small fruit instance not curved as a fruit is a leaf's edge. Leaf points are not absorbed into fruit balls (the network has told them apart).
 
 Issue 14's 50 ms RGB-D frame on one core. Every step but one gives the same numbers as before, faster
 (features, scores, smoothing and clusters bit for bit; see the functions). The one DEPARTURE, a
@@ -54,7 +54,8 @@ MODEL_FORMAT_MAJOR = 1
 
 #: The colour segmenter's geometric steps as the learned one uses them: the network has already told leaves
 #: from fruit, so leaf points inside a fruit's ball stay leaves; its FRUIT clusters get the shape checks.
-LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks": True, "fruit_ball_check": True}
+LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks": True, "fruit_ball_check": True,
+                            "fragment_curvature_check": True}
 LEARNED_GROUPING = ColourSegmenterConfig(**LEARNED_GROUPING_CHANGES)
 
 
@@ -98,10 +99,12 @@ class LearnedSegmenterConfig:
     @classmethod
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
         # No green-fruit search on stereo: its noisy leaves pass for balls more often than not; nor the ball
-        # check, whose millimetre residuals stereo's depth noise swamps. Every point scored (network_stride 1):
+        # check or the fragment curvature check, whose millimetre residuals and curvatures stereo's depth noise
+        # swamps. Every point scored (network_stride 1):
         # stereo has no frame-time target, so its labels stay exactly as they were.
         return cls(grouping=replace(ColourSegmenterConfig.for_stereo(),
-                                    **{**LEARNED_GROUPING_CHANGES, "fruit_ball_check": False},
+                                    **{**LEARNED_GROUPING_CHANGES, "fruit_ball_check": False,
+                                       "fragment_curvature_check": False},
                                     green_fruit_search=False), stereo=True,
                    **{"network_stride": 1, **overrides})
 

@@ -340,6 +340,49 @@ def test_a_classifiers_fruit_that_is_neither_ball_nor_rod_is_a_leaf(rng):
     assert (off.labels[sc] == Label.FRUIT).mean() > 0.95                 # what the check changes
 
 
+def _patch(rng, surface, n=220, noise=0.0015):
+    """``n`` points of ``surface(u, v)`` over u in ±1, v in ±1, with depth noise along y (the view)."""
+    u, v = rng.uniform(-1.0, 1.0, (2, n))
+    p = surface(u, v)
+    p[:, 1] += rng.normal(0.0, noise, n)
+    return p
+
+
+def test_a_small_fruit_instance_must_be_curved_like_a_fruit(rng):
+    """Fragments of ~200 points that joined no fruit (seen on RGB-D as leaf edges and curls the network called
+    fruit): a ball's cap and a cucumber's sliver stay fruit; a flat strip and a strip bent about a horizontal
+    line become leaf, and only with the check on."""
+    from harvest.perception.learned_segmenter import LEARNED_GROUPING
+
+    def on_ball(cx, r=0.03):        # 2.4 by 1.6 cm of a 3 cm-radius ball facing the sensor
+        return lambda u, v: np.column_stack([cx + 0.012 * u, 0.6 - np.sqrt(r * r - (0.012 * u) ** 2
+                                                                              - (0.008 * v) ** 2), 0.9 + 0.008 * v])
+
+    def on_rod(cx, r=0.02):         # 3 cm across, 6 cm up a vertical 2 cm-radius cylinder
+        return lambda u, v: np.column_stack([cx + 0.015 * u, 0.6 - np.sqrt(r * r - (0.015 * u) ** 2), 0.9 + 0.03 * v])
+
+    def flat(cx):                   # a leaf's edge: 4 cm by 1.5 cm, flat
+        return lambda u, v: np.column_stack([cx + 0.02 * u, 0.6 + 0.2 * 0.02 * u, 0.9 + 0.0075 * v])
+
+    def curl(cx, r=0.03):           # 4 by 1.6 cm of a leaf curled about a horizontal line: bent one way only
+        return lambda u, v: np.column_stack([cx + 0.02 * u, 0.6 - np.sqrt(r * r - (0.008 * v) ** 2), 0.9 + 0.008 * v])
+
+    parts = [(_patch(rng, on_ball(-0.45)), RED_RGB), (_patch(rng, on_rod(-0.15)), GREEN_FRUIT_RGB),
+             (_patch(rng, flat(0.15)), GREEN_FRUIT_RGB), (_patch(rng, curl(0.45)), GREEN_FRUIT_RGB)]
+    cloud = _cloud(parts)
+    labels = np.full(len(cloud), int(Label.FRUIT), np.uint8)
+    ball, rod, edge, curled = _spans(parts)
+    # The ball check off: these leaves fail its sphere test too (the real ones fitted 12–17 mm balls).
+    base = replace(LEARNED_GROUPING, fruit_ball_check=False)
+    off = ColourSegmenter(replace(base, fragment_curvature_check=False)).group(cloud, labels)
+    assert all((off.labels[s] == Label.FRUIT).mean() == 1.0 for s in (ball, rod, edge, curled))
+    out = ColourSegmenter(base).group(cloud, labels)
+    assert (out.labels[ball] == Label.FRUIT).mean() > 0.95 and (out.labels[rod] == Label.FRUIT).mean() > 0.95
+    assert np.all(out.labels[edge] == Label.LEAF) and np.all(out.labels[curled] == Label.LEAF)
+    assert np.all(out.instances[edge] == -1) and np.all(out.instances[curled] == -1)
+    assert sorted(set(out.instances[ball]) | set(out.instances[rod])) == [0, 1]    # ids stay dense
+
+
 def test_the_rod_check_wants_a_vertical_curved_surface(rng):
     from harvest.perception.colour_segmenter import ColourSegmenterConfig, _vertical_cylinder
 
