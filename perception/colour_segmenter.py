@@ -109,13 +109,25 @@ class ColourSegmenterConfig:
     stem_depth_slack_m: float = 0.05       # stem-coloured points this far off the axis along the view ray
     #                                        (depth error, e.g. stereo at a thin stem) still count as stem
     wire_to_stem_max_m: float = 0.03
+    wire_lateral_max_m: float = 0.0        # ... and at most this far from the axis across the view; 0 = any.
+    #                                        Stereo: see ``STEREO_WIRE_LATERAL_MAX_M``
     max_range_m: float = 1.5    # workspace gate: see ``beyond_range``
     seed: int = 0
 
     @classmethod
     def for_stereo(cls, **overrides) -> "ColourSegmenterConfig":
-        """Stereo depth is noisier than RGB-D (σ_z = z²σ_d/(f b) ≈ 3–7 mm at 0.9 m): looser sphere residual."""
-        return replace(cls(green_fruit_max_residual_m=0.006, fruit_sphere_tolerance_m=0.01), **overrides)
+        """Stereo depth is noisier than RGB-D (σ_z = z²σ_d/(f b) ≈ 3–7 mm at 0.9 m): looser sphere residual.
+        Block matching lends a stem's depth to the background beside it, which grey pipes and floor then
+        pass for wire: a wire point must hug its stem across the view."""
+        return replace(cls(green_fruit_max_residual_m=0.006, fruit_sphere_tolerance_m=0.01,
+                           wire_lateral_max_m=STEREO_WIRE_LATERAL_MAX_M), **overrides)
+
+
+#: A support wire is twisted round its stem (Bac 2015 §2.2.2), so across the view it lies within the stem's
+#: radius (5–7.5 mm: stems 10–15 mm thick) and the wire's own thickness (3 mm) of the stem's axis, plus one
+#: stereo pixel (2 mm at 1 m). ASSUMPTION, from those sizes; block matching's halo reaches 2–10 mm past a
+#: stem's edge (background labelled wire: 1–5 px from the crop, seed 4545).
+STEREO_WIRE_LATERAL_MAX_M = 0.012
 
 
 class ColourSegmenter:
@@ -226,6 +238,11 @@ class ColourSegmenter:
                 dist = np.stack([a.distance(pts[wire_idx]) for a in axes], axis=1)
                 nearest = np.argmin(dist, axis=1)
                 near = dist[np.arange(len(wire_idx)), nearest] <= c.wire_to_stem_max_m
+                if c.wire_lateral_max_m > 0:
+                    for k, axis in enumerate(axes):
+                        on = np.flatnonzero(near & (nearest == k))
+                        near[on] = _near_axis_laterally(pts[wire_idx[on]], axis, origin, c.wire_lateral_max_m,
+                                                        c.wire_to_stem_max_m)
                 instances[wire_idx[near]] = nearest[near].astype(np.int32)
                 labels[wire_idx[~near]] = Label.OTHER
             else:

@@ -135,6 +135,27 @@ def test_stems_get_an_instance_each_and_wire_joins_its_stem(rng):
     assert np.all(out.labels[ps] == Label.OTHER)
 
 
+def test_on_stereo_a_wire_point_must_hug_its_stem_across_the_view(rng):
+    """Grey background that block matching gave a stem's depth sits beside the stem, 12–20 mm from its axis
+    across the view: wire on RGB-D rules, OTHER on stereo's; the helix round the stem stays wire on both."""
+    from harvest.perception.colour_segmenter import ColourSegmenterConfig
+
+    stem = _stem(rng, 0.0, 0.6)
+    z = rng.uniform(0.5, 1.3, 800)
+    ang = np.pi + np.pi * ((z * 4.0) % 1.0)                          # a helix round the stem, front half
+    wire = np.column_stack([0.0075 * np.cos(ang), 0.6 + 0.0075 * np.sin(ang) - 0.002, z])
+    zh = rng.uniform(0.5, 1.3, 400)
+    halo = np.column_stack([rng.choice([-1.0, 1.0], 400) * rng.uniform(0.013, 0.02, 400), np.full(400, 0.594), zh])
+    parts = [(stem, STEM_RGB), (wire, WIRE_RGB), (halo, WIRE_RGB)]
+    cloud = _cloud(parts)
+    _, pw, ph = _spans(parts)
+    rgbd = ColourSegmenter().segment(cloud)
+    assert (rgbd.labels[pw] == Label.WIRE).mean() > 0.95 and (rgbd.labels[ph] == Label.WIRE).mean() > 0.95
+    stereo = ColourSegmenter(ColourSegmenterConfig.for_stereo()).segment(cloud)
+    assert (stereo.labels[pw] == Label.WIRE).mean() > 0.95
+    assert np.all(stereo.labels[ph] == Label.OTHER) and np.all(stereo.instances[ph] == -1)
+
+
 def test_a_leaf_patch_of_stem_colour_is_not_a_stem(rng):
     """A short, flat blade that happens to be yellow-green: too short to be a stem, so LEAF."""
     parts = [(_disc(rng, np.array([0.0, 0.6, 0.9]), [0.0, -1.0, 0.2], 0.04), STEM_RGB)]
