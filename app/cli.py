@@ -320,6 +320,7 @@ def attach_negative_values(argv: list[str], value_options: set[str]) -> list[str
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    as_entry = argv is None          # the process's entry point (console script, python -m), not a caller
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(attach_negative_values(argv, _value_options(parser)))
     level = logging.WARNING - 10 * min(args.verbose, 2)
@@ -346,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 1
-    if argv is None and getattr(args, "closed_for_exit", False):
+    if as_entry and getattr(args, "closed_for_exit", False):
         exit_now(code)
     return code
 

@@ -2,8 +2,9 @@
 
 Every stage is deterministic given the session's configuration (the ``harvest.config`` metadata record) and
 seed (each fruit's goal and plan draw from their own streams, :func:`harvest.app.pipeline.stage_rng`), so
-the comparison is exact, header stamps and planning times aside, and floats to a nanometre per metre (a
-rebuilt environment or another CPU may round differently; :mod:`harvest.recordings.compare`):
+the comparison is exact, header stamps and planning times aside, and floats to a nanometre per metre of
+their array's largest magnitude (float32: half a micrometre; a rebuilt environment or another CPU may round
+differently; :mod:`harvest.recordings.compare`):
 
 - perception: each RGB-D frame → the labelled cloud recorded after it;
 - mapping: the clouds recorded since the last map, fused into the map so far → the next map; a map with no

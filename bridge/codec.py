@@ -126,9 +126,10 @@ def registered_types() -> tuple[type, ...]:
 def message_diff(a: Any, b: Any, path: str = "", *, rtol: float = 0.0) -> str | None:
     """None if ``a`` and ``b`` are equal field by field (arrays: same dtype, shape and values), else where not.
 
-    Dataclass ``==`` cannot compare ndarray fields, so replay checks and tests use this. ``rtol``: floats may
-    differ by this much relative to the larger magnitude in their array (or of the two scalars), and by
-    at least 4 units in the last place of their type; 0 = exactly equal.
+    Dataclass ``==`` cannot compare ndarray fields, so replay checks and tests use this. ``rtol``: finite
+    floats may differ by ``rtol`` times the largest magnitude in their array (or of the two scalars), or by
+    ``MIN_TOLERANCE_ULPS`` units in the last place of their type if that is more (float32: about 5e-7 of
+    that magnitude); 0 = exactly equal.
     """
     where = path or type(a).__name__
     if type(a) is not type(b):
@@ -157,7 +158,8 @@ def message_diff(a: Any, b: Any, path: str = "", *, rtol: float = 0.0) -> str | 
             if diff:
                 return diff
         return None
-    if isinstance(a, float) and rtol and a != b:
+    if isinstance(a, (float, np.floating)) and rtol and a != b and np.isfinite(a) and np.isfinite(b):
+        # (a NaN or an infinity is compared exactly, as without rtol)
         return None if _within(np.array([a]), np.array([b]), rtol) else f"{where}: {a!r} != {b!r}"
     return None if a == b else f"{where}: {a!r} != {b!r}"
 
@@ -174,7 +176,7 @@ def _within(a: np.ndarray, b: np.ndarray, rtol: float) -> bool:
     nan_a, nan_b = np.isnan(a), np.isnan(b)
     if not np.array_equal(nan_a, nan_b):
         return False
-    eps = float(np.finfo(a.dtype if a.dtype.kind == "f" else np.float64).eps)
+    eps = float(np.finfo(a.dtype).eps)
     a, b = a[~nan_a].astype(np.float64), b[~nan_b].astype(np.float64)
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         return bool(np.array_equal(a, b))

@@ -124,9 +124,9 @@ class ColourSegmenterConfig:
 
 
 #: A support wire is twisted round its stem (Bac 2015 §2.2.2), so across the view it lies within the stem's
-#: radius (5–7.5 mm: stems 10–15 mm thick) and the wire's own thickness (3 mm) of the stem's axis, plus one
-#: stereo pixel (2 mm at 1 m). ASSUMPTION, from those sizes; block matching's halo reaches 2–10 mm past a
-#: stem's edge (background labelled wire: 1–5 px from the crop, seed 4545).
+#: radius (5–7 mm: the simulated stems are 10–14 mm thick) and the wire's own thickness (3 mm) of the stem's
+#: axis, plus one stereo pixel (2 mm at 1 m). ASSUMPTION, from those sizes; block matching's halo reaches
+#: 2–10 mm past a stem's edge (background labelled wire: 1–5 px from the crop, seed 4545).
 STEREO_WIRE_LATERAL_MAX_M = 0.012
 
 
@@ -242,7 +242,7 @@ class ColourSegmenter:
                     for k, axis in enumerate(axes):
                         on = np.flatnonzero(near & (nearest == k))
                         near[on] = _near_axis_laterally(pts[wire_idx[on]], axis, origin, c.wire_lateral_max_m,
-                                                        c.wire_to_stem_max_m)
+                                                        np.inf)   # (along the view: the 3-D test above)
                 instances[wire_idx[near]] = nearest[near].astype(np.int32)
                 labels[wire_idx[~near]] = Label.OTHER
             else:
@@ -680,13 +680,17 @@ def _drop_flat_fragments(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: li
     return [order[int(v)] if v >= 0 else -1 for v in out]
 
 
+#: The quadric's coefficients (x², xy, y², x, y, 1): fewer points cannot fit it.
+QUADRIC_TERMS = 6
+
+
 def _curved_like_fruit(points: np.ndarray, origin: np.ndarray, c: ColourSegmenterConfig) -> bool:
     """The surface as a quadric over its principal plane, height towards the sensor: a fruit's visible part is
     convex towards the sensor, in its most curved direction at least as a ball of the largest fruit radius
     (``fruit_radius_range_m``), and either as curved in the other (a ball's cap) or straight along a
     near-vertical line (``fragment_straight_min_z``: a cucumber, a pepper's side), never more than
     ``fragment_max_concave_per_m`` concave. A leaf's edge is flat, a saddle or bent one way only."""
-    if len(points) < 6:
+    if len(points) < QUADRIC_TERMS:
         return False
     centroid = points.mean(axis=0)
     q = points - centroid

@@ -12,7 +12,8 @@ After the network: scores are averaged with their fine voxel's mean (speckle), F
 geometric steps (``ColourSegmenter.group``): stem axes, wires on them, fruit balls; LEAF clusters the
 network thinks could hold fruit are still searched for a ball or a vertical rod (a green fruit wholly
 taken for a leaf), a FRUIT cluster shaped as a vertical rod is one cucumber, rod pieces cut apart by
-a leaf are joined, and on RGB-D a small fruit instance not curved as a fruit is a leaf's edge. Leaf points are not absorbed into fruit balls (the network has told them apart).
+a leaf are joined, and on RGB-D a small fruit instance not curved as a fruit is a leaf's edge.
+Leaf points are not absorbed into fruit balls (the network has told them apart).
 
 Issue 14's 50 ms RGB-D frame on one core. Every step but one gives the same numbers as before, faster
 (features, scores, smoothing and clusters bit for bit; see the functions). The one DEPARTURE, a

@@ -12,6 +12,7 @@ from harvest.core.header import Header
 #: bits (seen here after a numpy/OpenBLAS upgrade: a fitted stem's end point moved by 1e-16 m, a fruit's
 #: width by 1e-15 m, 75 units in its last place); that is not a different result. A nanometre per metre is
 #: far below anything a decision turns on, and a different decision changes counts, shapes or far more.
+#: float32 fields get at least 4 units in their last place (``message_diff``): about 0.5 µm per metre.
 REPLAY_FLOAT_RTOL = 1e-9
 
 #: Fields that hold wall-clock measurements, not stage results (a planner's time varies run to run).

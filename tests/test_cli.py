@@ -84,3 +84,34 @@ def test_replay_publishes_the_reference_session_onto_zenoh_without_its_control_m
         assert main(["replay", "--publish", "--include-control", "--rate", "max", "--connect", endpoint,
                      str(DEMO_REFERENCE)]) == 1
         assert "controllers are up" in capsys.readouterr().err
+
+
+def test_a_serving_command_ends_the_process_at_once_only_as_its_entry_point(monkeypatch):
+    """After a serving command has closed its nodes, ``main()`` ends the process with ``exit_now`` (no
+    interpreter teardown with native threads alive) when it is the entry point, never for a caller."""
+    import argparse
+    import sys
+
+    from harvest.app import cli
+
+    def serve(args):
+        args.closed_for_exit = True
+        return 0
+
+    def parser():
+        p = argparse.ArgumentParser()
+        p.add_argument("-v", "--verbose", action="count", default=0)
+        sub = p.add_subparsers(dest="command", required=True)
+        sub.add_parser("serve").set_defaults(func=serve)
+        sub.add_parser("once").set_defaults(func=lambda args: 0)
+        return p
+
+    exits = []
+    monkeypatch.setattr(cli, "build_parser", parser)
+    monkeypatch.setattr(cli, "exit_now", exits.append)
+    assert cli.main(["serve"]) == 0 and exits == []          # called with argv: a caller keeps its process
+    monkeypatch.setattr(sys, "argv", ["harvest", "once"])
+    assert cli.main() == 0 and exits == []                   # the entry point, but nothing was served
+    monkeypatch.setattr(sys, "argv", ["harvest", "serve"])
+    cli.main()
+    assert exits == [0]

@@ -259,9 +259,19 @@ def test_message_diff_allows_last_bit_rounding_only_when_asked_and_only_that_muc
     points = cloud.points.copy()
     points[5, 1] += np.float32(1e-4)                                          # a tenth of a millimetre
     assert message_diff(cloud, dataclasses.replace(cloud, points=points), rtol=1e-9) == "points: values differ"
-    # Scalars in nested messages too, and NaN only matches NaN.
+    # Float fields of nested messages and list items too; strings stay exact.
+    frame = rgbd_frame(np.random.default_rng(4))
+    nudged = dataclasses.replace(frame, camera=dataclasses.replace(frame.camera, fx=float(np.nextafter(frame.camera.fx, 1e9))))
+    assert message_diff(frame, nudged) == "camera.fx: " + f"{frame.camera.fx!r} != {nudged.camera.fx!r}"
+    assert message_diff(frame, nudged, rtol=1e-9) is None
+    assert message_diff([1.0, 2.0], [1.0, 2.0 + 1e-8], rtol=1e-9) == "[1]: 2.0 != 2.00000001"
+    assert message_diff([1.0, 2.0], [1.0, float(np.nextafter(2.0, 3.0))], rtol=1e-9) is None
     header = Header(5, "world")
     assert message_diff(ControllerCancel(header, "g", "a"), ControllerCancel(header, "g", "b"), rtol=1e-9) is not None
-    assert message_diff(1.0, float(np.nextafter(1.0, 2.0)), rtol=1e-9) is None
-    assert message_diff(1.0, 1.0 + 1e-8, rtol=1e-9) == "float: 1.0 != 1.00000001"
+    # NaN and infinities as without rtol: scalars exactly (NaN is never equal), arrays NaN with NaN only.
+    for x, y in ((float("nan"), float("nan")), (float("inf"), 1e308), (np.float32(np.nan), np.float32(np.nan))):
+        assert message_diff(x, y) is not None and message_diff(x, y, rtol=1e-9) is not None
+    assert message_diff(float("inf"), float("inf"), rtol=1e-9) is None
+    assert message_diff(np.float32(1.0), np.float32(np.nextafter(np.float32(1.0), np.float32(2.0))), rtol=1e-9) is None
+    assert message_diff(np.array([np.nan, 1.0]), np.array([np.nan, 1.0]), rtol=1e-9) is None
     assert message_diff(np.array([np.nan, 1.0]), np.array([1.0, np.nan]), rtol=1e-9) == "ndarray: values differ"

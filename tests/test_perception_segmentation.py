@@ -135,8 +135,17 @@ def test_stems_get_an_instance_each_and_wire_joins_its_stem(rng):
     assert np.all(out.labels[ps] == Label.OTHER)
 
 
+def test_the_learned_segmenters_checks_are_on_where_they_were_measured():
+    """The fragment curvature check on RGB-D only, the wire's lateral limit on stereo only."""
+    from harvest.perception.learned_segmenter import LearnedSegmenterConfig
+
+    rgbd, stereo = LearnedSegmenterConfig().grouping, LearnedSegmenterConfig.for_stereo().grouping
+    assert rgbd.fragment_curvature_check and not stereo.fragment_curvature_check
+    assert rgbd.wire_lateral_max_m == 0 and stereo.wire_lateral_max_m == pytest.approx(0.012)
+
+
 def test_on_stereo_a_wire_point_must_hug_its_stem_across_the_view(rng):
-    """Grey background that block matching gave a stem's depth sits beside the stem, 12–20 mm from its axis
+    """Grey background that block matching gave a stem's depth sits beside the stem, 13–20 mm from its axis
     across the view: wire on RGB-D rules, OTHER on stereo's; the helix round the stem stays wire on both."""
     from harvest.perception.colour_segmenter import ColourSegmenterConfig
 
@@ -388,15 +397,17 @@ def test_a_small_fruit_instance_must_be_curved_like_a_fruit(rng):
     def curl(cx, r=0.03):           # 4 by 1.6 cm of a leaf curled about a horizontal line: bent one way only
         return lambda u, v: np.column_stack([cx + 0.02 * u, 0.6 - np.sqrt(r * r - (0.008 * v) ** 2), 0.9 + 0.008 * v])
 
-    parts = [(_patch(rng, on_ball(-0.45)), RED_RGB), (_patch(rng, on_rod(-0.15)), GREEN_FRUIT_RGB),
-             (_patch(rng, flat(0.15)), GREEN_FRUIT_RGB), (_patch(rng, curl(0.45)), GREEN_FRUIT_RGB)]
+    # The flat edge first: its id (0 before the check) is dropped, so the ids after it must move down.
+    parts = [(_patch(rng, flat(-0.45)), GREEN_FRUIT_RGB), (_patch(rng, on_ball(-0.15)), RED_RGB),
+             (_patch(rng, on_rod(0.15)), GREEN_FRUIT_RGB), (_patch(rng, curl(0.45)), GREEN_FRUIT_RGB)]
     cloud = _cloud(parts)
     labels = np.full(len(cloud), int(Label.FRUIT), np.uint8)
-    ball, rod, edge, curled = _spans(parts)
+    edge, ball, rod, curled = _spans(parts)
     # The ball check off: these leaves fail its sphere test too (the real ones fitted 12–17 mm balls).
     base = replace(LEARNED_GROUPING, fruit_ball_check=False)
     off = ColourSegmenter(replace(base, fragment_curvature_check=False)).group(cloud, labels)
     assert all((off.labels[s] == Label.FRUIT).mean() == 1.0 for s in (ball, rod, edge, curled))
+    assert off.instances[edge][0] == 0 and off.instances[ball][0] == 1
     out = ColourSegmenter(base).group(cloud, labels)
     assert (out.labels[ball] == Label.FRUIT).mean() > 0.95 and (out.labels[rod] == Label.FRUIT).mean() > 0.95
     assert np.all(out.labels[edge] == Label.LEAF) and np.all(out.labels[curled] == Label.LEAF)
