@@ -633,8 +633,14 @@ def _merge_pieces(spheres: list[SphereFit], fraction: float) -> list[int]:
     gap = np.linalg.norm(centre[:, None, :] - centre[None, :, :], axis=2)
     same = (gap <= fraction * np.minimum(radius[:, None], radius[None, :])) & (radius[:, None] > 0) & (radius[None, :] > 0)
     _, labels = connected_components(csr_matrix(same), directed=False)
-    order = {v: k for k, v in enumerate(dict.fromkeys(labels.tolist()))}
-    return [order[v] for v in labels.tolist()]
+    return _dense_ids(labels)
+
+
+def _dense_ids(ids) -> list[int]:
+    """Instance ids renumbered 0, 1, … in order of first appearance; a negative id (no instance) stays -1."""
+    values = [int(v) for v in np.asarray(ids).tolist()]
+    order = {v: i for i, v in enumerate(dict.fromkeys(v for v in values if v >= 0))}
+    return [order[v] if v >= 0 else -1 for v in values]
 
 
 def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[SphereFit], fruit_id: list[int],
@@ -657,8 +663,7 @@ def _absorb_fragments(pts: np.ndarray, pieces: list[np.ndarray], spheres: list[S
         j = int(np.argmin(gaps))
         if gaps[j] <= reach:
             ids[ids == ids[k]] = ids[big[j]]
-    order = {v: i for i, v in enumerate(dict.fromkeys(ids.tolist()))}
-    return [order[v] for v in ids.tolist()]
+    return _dense_ids(ids)
 
 
 def _drop_flat_fragments(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[int], labels: np.ndarray,
@@ -676,8 +681,7 @@ def _drop_flat_fragments(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: li
         if len(members) < c.fruit_fragment_points and not _curved_like_fruit(pts[members], origin, c):
             labels[members] = Label.LEAF
             out[ids == fid] = -1
-    order = {v: i for i, v in enumerate(dict.fromkeys(int(v) for v in out if v >= 0))}
-    return [order[int(v)] if v >= 0 else -1 for v in out]
+    return _dense_ids(out)
 
 
 #: The quadric's coefficients (x², xy, y², x, y, 1): fewer points cannot fit it.
@@ -746,8 +750,7 @@ def _merge_rod_pieces(pts: np.ndarray, pieces: list[np.ndarray], fruit_id: list[
         return fruit_id
     _, group = connected_components(csr_matrix(same), directed=False)
     merged = group[ids]
-    order = {v: i for i, v in enumerate(dict.fromkeys(merged.tolist()))}
-    return [order[v] for v in merged.tolist()]
+    return _dense_ids(merged)
 
 
 #: ``_merge_rod_pieces``: an instance's horizontal half-width is this quantile of its points' distances from
