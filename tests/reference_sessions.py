@@ -4,8 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harvest.bridge import keys
-from harvest.bridge.codec import message_diff
-from harvest.recordings.compare import REPLAY_FLOAT_RTOL, without_times
+from harvest.recordings.compare import stage_diff, without_times
 from harvest.recordings.reader import read_messages
 
 REFERENCE_DIR = Path(__file__).resolve().parents[1] / "recordings" / "reference"
@@ -25,7 +24,7 @@ def stage_messages(path) -> dict[str, list]:
 
 
 def first_difference(expected_path, actual_path, *, final_map_only: bool = False) -> str | None:
-    """None when every stage output of the two sessions is equal (floats to ``REPLAY_FLOAT_RTOL``), else where
+    """None when every stage output of the two sessions is equal as replay compares (``stage_diff``), else where
     they first differ.
 
     ``final_map_only``: compare only the last obstacle maps of ``actual_path``, as many as the expected
@@ -38,7 +37,7 @@ def first_difference(expected_path, actual_path, *, final_map_only: bool = False
         if len(a[topic]) != len(b[topic]):
             return f"{topic}: {len(a[topic])} messages != {len(b[topic])}"
         for i, (x, y) in enumerate(zip(a[topic], b[topic])):
-            diff = message_diff(x, y, rtol=REPLAY_FLOAT_RTOL)
+            diff = stage_diff(x, y)
             if diff:
                 return f"{topic}[{i}]: {diff}"
     return None
