@@ -70,14 +70,16 @@ def _frames(cfg: TrainConfig, progress=None):
             for sensor in cfg.sensors:
                 cloud, truth = clouds[sensor]
                 near = ~beyond_range(cloud, ColourSegmenterConfig().max_range_m)
+                # Features pooled over what the segmenter pools over at run time: every point within range.
+                feats = point_features(cloud.points[near], cloud.colours[near], cloud.sensor_origin,
+                                       PointFeatureConfig(), stereo=sensor == "stereo", pixels=cloud.pixels[near])
+                labels = truth[near]
                 if sensor == "stereo":
                     # Background pixels that stereo matched to the crop's depth (the halo block matching
                     # leaves round foreground edges) look like the background but sit in the crop: no
                     # label is right for them, so they do not teach the network anything.
-                    near &= truth != Label.OTHER
-                labels = truth[near]
-                feats = point_features(cloud.points[near], cloud.colours[near], cloud.sensor_origin,
-                                       PointFeatureConfig(), stereo=sensor == "stereo")
+                    keep = labels != Label.OTHER
+                    feats, labels = feats[keep], labels[keep]
                 pick = _balanced(labels, cfg.max_per_class, rng)
                 yield feats[pick], labels[pick]
             done += 1

@@ -201,7 +201,7 @@ class ColourSegmenter:
         instances = np.full(len(cloud), -1, np.int32)
         instances[work] = sub_instances
         return LabelledCloud(cloud.header, cloud.points, cloud.colours, labels, instances, cloud.sensor_origin,
-                             cloud.free_beam_ends)
+                             cloud.free_beam_ends, cloud.pixels)
 
     def _group(self, pts: np.ndarray, labels: np.ndarray, fruit_hint: np.ndarray | None,
                fruit_clusters: np.ndarray | None, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

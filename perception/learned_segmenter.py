@@ -1,5 +1,6 @@
-"""Learned segmenter: a small neural network labels each point from its colour and local shape, then the
-colour segmenter's geometric steps give stems, wires and fruit their instances.
+"""Learned segmenter: a small neural network labels each point from its colour, its local shape and its
+neighbourhood in the image, then the colour segmenter's geometric steps give stems, wires and fruit their
+instances.
 
 The network (``point_features`` in, one of FRUIT/STEM/WIRE/LEAF/OTHER out) is trained by `harvest
 train segmenter` on randomised renders with their truth labels (``harvest.experiments.train_segmenter``)
@@ -42,7 +43,7 @@ import numpy as np
 from harvest.perception.clustering import voxel_dbscan
 from harvest.perception.colour_segmenter import ColourSegmenter, ColourSegmenterConfig, within_range
 from harvest.perception.point_features import PointFeatureConfig, feature_names, feature_tables
-from harvest.perception.types import Label, LabelledCloud
+from harvest.perception.types import InvalidMessage, Label, LabelledCloud
 
 log = logging.getLogger(__name__)
 
@@ -144,7 +145,15 @@ class LearnedSegmenter:
         near, pts, colours = within_range(cloud, c.grouping.max_range_m)     # pts float64
         if not len(near):
             return labels, hint, np.zeros(0, np.int32)
-        tables = feature_tables(pts, colours, cloud.sensor_origin, self.features, c.stereo)
+        pixels = None
+        if self.features.image_windows_cells:
+            if not cloud.has_pixels:
+                raise InvalidMessage("LabelledCloud", "pixels", f"{len(cloud.pixels)} rows for {len(cloud)} points: "
+                                     f"the learned segmenter's model pools colour over each point's image "
+                                     f"neighbourhood, so the cloud must come from an image (rgbd_to_cloud, "
+                                     f"stereo_to_cloud); the colour segmenter needs no pixels")
+            pixels = cloud.pixels[near]
+        tables = feature_tables(pts, colours, cloud.sensor_origin, self.features, c.stereo, pixels)
         voxel, counts = tables.fine, tables.fine_counts
         scores = self._strided_scores(tables) if c.network_stride > 1 else self._scores_of(tables.rows())
         if c.smoothing > 0:
@@ -513,8 +522,9 @@ def warm_up() -> float:
     points = np.concatenate(parts).astype(np.float32)
     labels = np.concatenate(labels)
     colours = rng.integers(0, 256, (len(points), 3), dtype=np.uint8)
+    pixels = rng.integers(0, 640, (len(points), 2)).astype(np.uint16)     # any pixels: the kernels compile
     cloud = LabelledCloud(Header(0, "world"), points, colours, labels, np.full(len(points), -1, np.int32),
-                          pose[:3, 3].copy())
+                          pose[:3, 3].copy(), pixels=pixels)
     for config in (LearnedSegmenterConfig(), LearnedSegmenterConfig.for_stereo()):
         segmenter = LearnedSegmenter(config)
         segmenter.segment(cloud)

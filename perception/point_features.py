@@ -17,6 +17,9 @@ what separates green fruit from leaves when colour cannot. Binning is one hashed
 sort, no neighbour search) and the sums per voxel one compiled pass (numba): a cucumber frame's 65k near
 points cost about 6 ms, a third of it LAPACK's 3×3 eigen solver; the rows of any subset of the points are
 then assembled on demand (issue 14: the learned segmenter scores only some of them).
+
+Image: the same colour columns pooled over the point's neighbourhood in its image, and the texture there
+(``image_features``), which stereo's depth errors do not mix as they mix the voxels.
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ import numba
 import numpy as np
 
 from harvest.perception.clustering import packed_voxel_keys, voxel_index
+from harvest.perception.image_features import image_column_names, image_tables
 
 #: Column names of ``point_features``' output, in order (the model file records them and is refused
 #: when they differ). Colour columns: each channel over the frame's median of that channel, hue (unit
@@ -42,30 +46,47 @@ def feature_names(config: "PointFeatureConfig") -> tuple[str, ...]:
     for scale in ("fine", "coarse"):
         names += [f"{scale}_{n}" for n in COLOUR_FEATURES]
         names += [f"{scale}_{n}" for n in SHAPE_FEATURES]
+    names += image_column_names(config.image_windows_cells, config.image_cell_px, COLOUR_FEATURES)
     return tuple(names)
 
 
 @dataclass(frozen=True, slots=True)
 class PointFeatureConfig:
-    """Voxel scales of the shape features (m). ASSUMPTION, chosen for the crops here: the fine cell
-    spans a stem's width (12 mm), the coarse one a pepper's radius (35–50 mm)."""
+    """Voxel scales of the shape features (m) and the image windows of ``image_features``. ASSUMPTION,
+    chosen for the crops here: the fine cell spans a stem's width (12 mm), the coarse one a pepper's radius
+    (35–50 mm); at the camera's 0.6–1.05 m and 460 px focal length the 9-px image window spans 1.2–2 cm
+    (the fine voxel) and the 33-px one 4–7.5 cm (a fruit)."""
 
     fine_cell_m: float = 0.015
     coarse_cell_m: float = 0.04
     min_voxel_points: int = 3       # fewer points give no covariance: shape features 0
+    image_cell_px: int = 3          # image neighbourhoods are pooled over square cells this many pixels wide
+    image_windows_cells: tuple[int, ...] = (3, 11)   # odd window sides in cells; () = no image columns (a
+    #                                                  model trained on them needs each point's pixel)
 
     def __post_init__(self):
         for name in ("fine_cell_m", "coarse_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PointFeatureConfig.{name}: must be > 0 m, got {getattr(self, name)}")
+        cell = self.image_cell_px
+        if isinstance(cell, bool) or not isinstance(cell, (int, np.integer)) or cell < 1:
+            raise ValueError(f"PointFeatureConfig.image_cell_px: must be an integer >= 1, got {cell!r}")
+        windows = self.image_windows_cells
+        if isinstance(windows, (str, bytes)) or not all(
+                isinstance(k, (int, np.integer)) and not isinstance(k, bool) and k >= 1 and k % 2 == 1
+                for k in windows):
+            raise ValueError(f"PointFeatureConfig.image_windows_cells: must be odd integers >= 1, got {windows!r}")
+        object.__setattr__(self, "image_windows_cells", tuple(int(k) for k in windows))   # a card's JSON list
 
 
 def point_features(points: np.ndarray, colours: np.ndarray, origin: np.ndarray,
-                   config: PointFeatureConfig = PointFeatureConfig(), stereo: bool = False) -> np.ndarray:
+                   config: PointFeatureConfig = PointFeatureConfig(), stereo: bool = False,
+                   pixels: np.ndarray | None = None) -> np.ndarray:
     """(N, F) float32 features of ``feature_names(config)`` for points (N, 3) with colours (N, 3) uint8 RGB
-    seen from ``origin`` (3,); ``stereo`` says which sensor made them (stereo depth is noisier and has
-    halos at depth edges, so the shape columns mean less: the network learns how much less)."""
-    return feature_tables(points, colours, origin, config, stereo).rows()
+    seen from ``origin`` (3,) at ``pixels`` (N, 2) (u, v), which the image columns need; ``stereo`` says
+    which sensor made them (stereo depth is noisier and has halos at depth edges, so the shape columns mean
+    less: the network learns how much less)."""
+    return feature_tables(points, colours, origin, config, stereo, pixels).rows()
 
 
 class FeatureTables:
@@ -79,7 +100,7 @@ class FeatureTables:
     """
 
     def __init__(self, points: np.ndarray, colours: np.ndarray, origin: np.ndarray, config: PointFeatureConfig,
-                 stereo: bool):
+                 stereo: bool, pixels: np.ndarray | None = None):
         self.n_columns = len(feature_names(config))
         self.points = np.ascontiguousarray(points, np.float64)
         self.colours = np.ascontiguousarray(colours, np.uint8)
@@ -88,9 +109,18 @@ class FeatureTables:
         #: per scale: (voxel per point (N,), voxel table (M, 14) float32, voxel normal (M, 3), shape valid (M,))
         self.scales = []
         self.fine, self.fine_counts = np.zeros(0, np.int64), np.zeros(0, np.float64)
+        #: each point's image cell (N,) and each cell's image columns (M, C) float32 (C = 0: none)
+        self.image_cell, self.image_table = np.zeros(0, np.int64), np.zeros((0, 0), np.float32)
+        if config.image_windows_cells and (pixels is None or len(pixels) != len(self.points)):
+            raise ValueError(f"the image feature columns need each point's pixel: got "
+                             f"{'none' if pixels is None else len(pixels)} for {len(self.points)} points")
         if not len(self.points):
             return
         self.median = _channel_medians(self.colours)
+        if config.image_windows_cells:
+            self.image_cell, self.image_table = image_tables(
+                np.asarray(pixels), self.colours, self.median, config.image_cell_px, config.image_windows_cells,
+                _colour_features)
         for cell in (config.fine_cell_m, config.coarse_cell_m):
             inverse, counts = _voxels(self.points, cell)
             sums, products, colour_sums = _voxel_moments(self.points, cell, inverse, len(counts), self.colours)
@@ -108,13 +138,16 @@ class FeatureTables:
         out = np.empty((len(index), self.n_columns), np.float32)
         if not len(index) or not self.scales:
             return out
-        assert 1 + len(COLOUR_FEATURES) + sum(t.shape[1] for _, t, _, _ in self.scales) == self.n_columns
+        image = self.image_table.shape[1]
+        assert 1 + len(COLOUR_FEATURES) + sum(t.shape[1] for _, t, _, _ in self.scales) + image == self.n_columns
         hsv = cv2.cvtColor(self.colours[index].reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
         (inv1, table1, normal1, ok1), (inv2, table2, normal2, ok2) = self.scales
         _assemble_rows(out, index, self.points, self.origin, np.float32(1.0 if self.stereo else 0.0), self.colours,
                        hsv, _colour_lut(self.median), inv1, table1, normal1, ok1, inv2, table2, normal2, ok2,
                        1 + len(COLOUR_FEATURES), len(COLOUR_FEATURES) + SHAPE_FEATURES.index("normal_view"),
                        MIN_VIEW_NORM_M)
+        if image:
+            out[:, self.n_columns - image:] = self.image_table[self.image_cell[index]]
         return out
 
 
@@ -175,9 +208,10 @@ def _assemble_rows(out, index, points, origin, stereo, colours, hsv, lut, inv1, 
 
 
 def feature_tables(points: np.ndarray, colours: np.ndarray, origin: np.ndarray,
-                   config: PointFeatureConfig = PointFeatureConfig(), stereo: bool = False) -> FeatureTables:
-    """The ``FeatureTables`` of points (N, 3) with colours (N, 3) uint8 seen from ``origin``."""
-    return FeatureTables(points, colours, origin, config, stereo)
+                   config: PointFeatureConfig = PointFeatureConfig(), stereo: bool = False,
+                   pixels: np.ndarray | None = None) -> FeatureTables:
+    """The ``FeatureTables`` of points (N, 3) with colours (N, 3) uint8 seen from ``origin`` at ``pixels``."""
+    return FeatureTables(points, colours, origin, config, stereo, pixels)
 
 
 def _channel_medians(colours: np.ndarray) -> np.ndarray:

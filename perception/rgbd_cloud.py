@@ -85,8 +85,20 @@ def rgbd_to_sensor_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudCo
     n = len(points)
     cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, colours,
                           np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
-                          cam.world_T_camera[:3, 3].copy(), free_beam_ends(frame, config))
+                          cam.world_T_camera[:3, 3].copy(), free_beam_ends(frame, config),
+                          pixel_coordinates(pixel_index, cam.width))
     return SensorCloud(cloud, pixel_index)
+
+
+def pixel_coordinates(pixel_index: np.ndarray, width: int) -> np.ndarray:
+    """(K, 2) uint16 column and row of the row-major pixels ``pixel_index`` of an image ``width`` wide
+    (``LabelledCloud.pixels``)."""
+    if width > np.iinfo(np.uint16).max + 1:
+        raise ValueError(f"image {width} pixels wide: LabelledCloud.pixels holds at most 65536 columns")
+    v, u = np.divmod(np.asarray(pixel_index, np.int64), width)
+    if len(v) and v.max() > np.iinfo(np.uint16).max:
+        raise ValueError(f"pixel row {int(v.max())}: LabelledCloud.pixels holds at most 65536 rows")
+    return np.stack([u, v], axis=1).astype(np.uint16)
 
 
 def back_project(frame: RgbdFrame, pixel_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

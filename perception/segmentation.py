@@ -53,4 +53,5 @@ class PixelMaskSegmenter:
         soft = (labels == Label.LEAF) | (labels == Label.OTHER)
         instances[soft] = -1
         c = sensor.cloud
-        return LabelledCloud(c.header, c.points, c.colours, labels, instances, c.sensor_origin, c.free_beam_ends)
+        return LabelledCloud(c.header, c.points, c.colours, labels, instances, c.sensor_origin, c.free_beam_ends,
+                             c.pixels)

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from harvest.core.header import Header, InvalidMessage
-from harvest.perception.rgbd_cloud import empty_cloud
+from harvest.perception.rgbd_cloud import empty_cloud, pixel_coordinates
 from harvest.perception.types import Label, LabelledCloud, SensorCloud, StereoFrame
 
 log = logging.getLogger(__name__)
@@ -177,7 +177,7 @@ class StereoCloud:
         n = len(points)
         cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, np.ascontiguousarray(colours),
                               np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
-                              np.asarray(origin, np.float64).copy())
+                              np.asarray(origin, np.float64).copy(), pixels=pixel_coordinates(pixel_index, w))
         return SensorCloud(cloud, pixel_index)
 
 

@@ -116,9 +116,13 @@ class LabelledCloud:
     ``free_beam_ends``: where beams that returned nothing stop being trusted as free (the sensor saw
     nothing nearer, see ``RgbdCloudConfig.no_return_free_m``); mapping clears space from the origin to
     each and marks nothing occupied. Empty when the sensor path gives none (schema 1.1).
+
+    ``pixels``: each point's pixel (column u, row v) in the image it came from (the left image for stereo),
+    for features over its image neighbourhood, which depth errors do not mix (the learned segmenter's); empty
+    when not known, for a cloud not made from an image or recorded before schema 1.2.
     """
 
-    SCHEMA_VERSION = (1, 1)
+    SCHEMA_VERSION = (1, 2)
 
     header: Header
     points: np.ndarray         # (N, 3) float32 m
@@ -127,6 +131,7 @@ class LabelledCloud:
     instances: np.ndarray      # (N,) int32, -1 = no instance
     sensor_origin: np.ndarray  # (3,) float64 m, in header.frame_id
     free_beam_ends: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # (K, 3) float32 m
+    pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.uint16))  # (N, 2) uint16 u, v, or (0, 2)
 
     def __post_init__(self):
         check_type(self, "header", Header)
@@ -137,6 +142,10 @@ class LabelledCloud:
         check_array(self, "sensor_origin", np.float64, (3,))
         check_array(self, "free_beam_ends", np.float32, (None, 3))
         check_same_length(self, "points", "colours", "labels", "instances")
+        pixels = check_array(self, "pixels", np.uint16, (None, 2))
+        if len(pixels) and len(pixels) != len(self.points):
+            raise InvalidMessage("LabelledCloud", "pixels", f"{len(pixels)} rows for {len(self.points)} points "
+                                 f"(one per point, or none when not known)")
         if labels.size and labels.max() > max(Label):
             raise InvalidMessage("LabelledCloud", "labels", f"value {int(labels.max())} is not a Label")
         if instances.size and instances.min() < -1:
@@ -148,7 +157,13 @@ class LabelledCloud:
     def select(self, mask: np.ndarray) -> "LabelledCloud":
         """The sub-cloud where ``mask`` holds."""
         return LabelledCloud(self.header, self.points[mask], self.colours[mask], self.labels[mask],
-                             self.instances[mask], self.sensor_origin, self.free_beam_ends)
+                             self.instances[mask], self.sensor_origin, self.free_beam_ends,
+                             self.pixels[mask] if len(self.pixels) else self.pixels)
+
+    @property
+    def has_pixels(self) -> bool:
+        """Whether each point's pixel is known (``pixels`` has a row per point; a cloud of 0 points has)."""
+        return len(self.pixels) == len(self.points)
 
 
 @dataclass(frozen=True, slots=True)

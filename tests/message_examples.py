@@ -80,7 +80,8 @@ def labelled_cloud(rng: np.random.Generator, n: int = 50) -> LabelledCloud:
                          rng.integers(0, 256, size=(n, 3), dtype=np.uint8),
                          rng.integers(0, max(Label) + 1, size=n, dtype=np.uint8),
                          rng.integers(-1, 5, size=n, dtype=np.int32), np.array([0.1, -0.2, 1.3]),
-                         rng.normal(size=(n // 5, 3)).astype(np.float32))
+                         rng.normal(size=(n // 5, 3)).astype(np.float32),
+                         rng.integers(0, 640, size=(n, 2)).astype(np.uint16))
 
 
 def fruit(rng: np.random.Generator, instance: int = 7) -> FruitPrimitive:

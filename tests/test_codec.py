@@ -231,16 +231,19 @@ def _with_object_points(cloud):
 
 
 def test_a_payload_of_an_older_minor_version_decodes_with_the_appended_fields_defaults():
-    """LabelledCloud 1.1 appended ``free_beam_ends`` and ObstacleMap 1.1 ``cells``: a 1.0 payload, which
-    has neither, still decodes, with their defaults (empty)."""
+    """LabelledCloud 1.1 appended ``free_beam_ends`` and 1.2 ``pixels``, ObstacleMap 1.1 ``cells``: a 1.0
+    payload, which has none of them, still decodes, with their defaults (empty)."""
     from harvest.mapping.types import ObstacleMap
     cloud = example(LabelledCloud)
+    assert cloud.has_pixels
     c = codec.codec_for(LabelledCloud)
     message = c.message_class.FromString(c.encode(cloud))
     message.ClearField("free_beam_ends")
+    message.ClearField("pixels")
     message.schema_minor = 0
     old = c.decode(message.SerializeToString())
     assert old.free_beam_ends.shape == (0, 3) and np.array_equal(old.points, cloud.points)
+    assert old.pixels.shape == (0, 2) and old.pixels.dtype == np.uint16 and not old.has_pixels
     omap = example(ObstacleMap)
     m = codec.codec_for(ObstacleMap)
     message = m.message_class.FromString(m.encode(omap))

@@ -73,11 +73,11 @@ def test_an_empty_cloud_gives_an_empty_cloud():
 
 def test_point_features_are_invariant_to_exposure_and_white_balance_in_their_colour_ratios():
     cloud, _ = _render(seed=779, domain="default")["rgbd"]
-    f0 = point_features(cloud.points, cloud.colours, cloud.sensor_origin)
+    f0 = point_features(cloud.points, cloud.colours, cloud.sensor_origin, pixels=cloud.pixels)
     scaled = np.clip(cloud.colours.astype(float) * np.array([0.7, 0.8, 0.75]), 0, 255).round().astype(np.uint8)
-    f1 = point_features(cloud.points, scaled, cloud.sensor_origin)
+    f1 = point_features(cloud.points, scaled, cloud.sensor_origin, pixels=cloud.pixels)
     names = feature_names(PointFeatureConfig())
-    for name in ("r", "g", "b", "fine_r", "coarse_g"):
+    for name in ("r", "g", "b", "fine_r", "coarse_g", "image9_r", "image33_g"):
         k = names.index(name)
         bright = cloud.colours.min(axis=1) > 40       # away from quantisation at the dark end
         assert np.median(np.abs(f0[bright, k] - f1[bright, k])) < 0.05
@@ -146,8 +146,9 @@ def _tomato_frame():
     return _render("tomato", seed=783)["rgbd"]     # a small frame with fruit, stems, wires and leaves
 
 
-def _plain_point_features(points, colours, origin, config=PointFeatureConfig()):
-    """The features by their definition (numpy only, as ``point_features`` computed them before issue 14)."""
+def _plain_point_features(points, colours, origin, pixels, config=PointFeatureConfig()):
+    """The features by their definition (numpy only, as ``point_features`` computed them before issue 14's
+    frame time; the image columns by brute-force sums over each point's window of pixel cells)."""
     import cv2
 
     from harvest.perception.clustering import voxel_keys
@@ -189,6 +190,23 @@ def _plain_point_features(points, colours, origin, config=PointFeatureConfig()):
         shape[:, 5] = np.where(ok[inverse], np.abs(np.sum(evecs[:, :, 0][inverse] * view, axis=1)), 0.0)
         mean_rgb = np.stack([np.bincount(inverse, weights=rgb[:, j]) for j in range(3)], axis=1) / counts[:, None]
         columns += [colour(mean_rgb.astype(np.float32), median)[inverse], shape.astype(np.float32)]
+    cell = config.image_cell_px
+    cu, cv = pixels[:, 0].astype(np.int64) // cell, pixels[:, 1].astype(np.int64) // cell
+    s = colours.astype(np.int64).sum(axis=1)
+    values = np.column_stack([colours.astype(np.int64), np.ones(len(s), np.int64), s, s * s])
+    for w, k in enumerate(config.image_windows_cells):
+        h = k // 2
+        sums = np.zeros((len(pts), 6), np.int64)
+        for i in range(len(pts)):
+            inside = (np.abs(cu - cu[i]) <= h) & (np.abs(cv - cv[i]) <= h)
+            sums[i] = values[inside].sum(axis=0)
+        count = sums[:, 3].astype(np.float64)
+        columns += [colour((sums[:, :3] / count[:, None]).astype(np.float32), median),
+                    (count / float(k * cell) ** 2)[:, None].astype(np.float32)]
+        if w == 0:
+            spread = np.sqrt((sums[:, 3] * sums[:, 5] - sums[:, 4] ** 2).astype(np.float64))
+            first = (spread / (sums[:, 4] + 12.0 * sums[:, 3]))[:, None].astype(np.float32)
+    columns.append(first)
     return np.concatenate(columns, axis=1).astype(np.float32)
 
 
@@ -198,10 +216,16 @@ def test_point_features_are_bit_for_bit_their_plain_definition_and_rows_of_a_sub
     cloud, _ = _tomato_frame()
     near = np.linalg.norm(cloud.points - cloud.sensor_origin, axis=1) <= 1.5
     args = (cloud.points[near], cloud.colours[near], cloud.sensor_origin)
-    x = point_features(*args)
-    assert x.dtype == np.float32 and np.array_equal(x, _plain_point_features(*args))
+    x = point_features(*args, pixels=cloud.pixels[near])
+    assert x.shape[1] == len(feature_names(PointFeatureConfig())) == 53
+    # The brute-force image sums are slow: a slice of the frame (its own cloud) is compared whole.
+    part = slice(0, 4000)
+    sub = (cloud.points[near][part], cloud.colours[near][part], cloud.sensor_origin)
+    assert np.array_equal(point_features(*sub, pixels=cloud.pixels[near][part]),
+                          _plain_point_features(*sub, cloud.pixels[near][part]))
     some = np.random.default_rng(0).choice(len(x), 500, replace=False)
-    assert np.array_equal(feature_tables(*args).rows(some), x[some])
+    assert x.dtype == np.float32 and np.array_equal(feature_tables(*args, pixels=cloud.pixels[near]).rows(some),
+                                                    x[some])
 
 
 def test_the_input_scaler_run_in_numpy_gives_the_whole_models_very_scores():
@@ -210,7 +234,7 @@ def test_the_input_scaler_run_in_numpy_gives_the_whole_models_very_scores():
     seg = LearnedSegmenter()
     assert seg._scaler is not None              # the shipped model starts with skl2onnx's Scaler
     cloud, _ = _tomato_frame()
-    x = point_features(cloud.points[:3000], cloud.colours[:3000], cloud.sensor_origin)
+    x = point_features(cloud.points[:3000], cloud.colours[:3000], cloud.sensor_origin, pixels=cloud.pixels[:3000])
     whole = _session(DEFAULT_MODEL, 1).run(["probabilities"], {"features": x})[0]
     assert np.array_equal(seg._scores_of(x.copy()), whole.astype(np.float64))
     assert _split_input_scaler(b"not a model", "features", "probabilities") is None
@@ -268,3 +292,62 @@ def test_warm_up_compiles_every_kernel_a_frame_needs():
     LearnedSegmenter().segment(clouds["rgbd"][0])
     LearnedSegmenter(LearnedSegmenterConfig.for_stereo()).segment(clouds["stereo"][0])
     assert compiled() == before          # nothing left to compile for a real frame of either sensor
+
+
+# --- issue 14's stereo fruit: colour and texture over each point's image neighbourhood
+
+def test_image_columns_pool_over_the_pixels_round_a_point_whatever_depth_it_was_given():
+    """A smooth red patch beside a striped green one, the red patch's points given three depths (stereo's
+    scattered depth): its points' image columns are alike, the stripes have the contrast, and a point at a
+    hole's edge sees fewer of its window's pixels filled."""
+    u, v = np.meshgrid(np.arange(60), np.arange(30))
+    u, v = u.reshape(-1), v.reshape(-1)
+    keep = ~((u >= 40) & (v < 15))                       # a hole in the top of the green patch
+    u, v = u[keep], v[keep]
+    red = u < 30
+    colours = np.where(red[:, None], [200, 30, 30], np.where((u % 4 < 2)[:, None], [40, 160, 40], [20, 90, 20]))
+    colours = colours.astype(np.uint8)
+    depth = np.where(red, 0.8 + 0.05 * (u % 3), 0.8)    # three depths 5 cm apart across the red patch
+    points = np.column_stack([u * 0.002, depth, v * 0.002]).astype(np.float32)
+    pixels = np.column_stack([u, v]).astype(np.uint16)
+    names = feature_names(PointFeatureConfig())
+    x = point_features(points, colours, np.zeros(3), pixels=pixels)
+    col = {n: x[:, names.index(n)] for n in ("image9_r", "image9_contrast", "image9_fill", "fine_r")}
+    inner_red = red & (u >= 5) & (u < 25)
+    assert np.ptp(col["image9_r"][inner_red]) == 0.0          # the same pixels round them, whatever the depth
+    stripes = ~red & (u >= 35) & (v >= 20)
+    assert col["image9_contrast"][stripes].min() > 5 * col["image9_contrast"][inner_red].max()
+    edge = ~red & (v == 16) & (u >= 45) & (u < 55)           # just below the hole
+    assert np.all(col["image9_fill"][edge] < 1.0) and np.all(col["image9_fill"][inner_red & (v > 10) & (v < 20)] == 1.0)
+
+
+def test_a_cloud_without_pixels_is_refused_by_the_learned_segmenter_by_name_and_kept_by_the_colour_one():
+    from harvest.core.header import InvalidMessage
+    from harvest.perception.colour_segmenter import ColourSegmenter
+
+    cloud, _ = _tomato_frame()
+    assert cloud.has_pixels
+    bare = LabelledCloud(cloud.header, cloud.points, cloud.colours, cloud.labels, cloud.instances,
+                         cloud.sensor_origin, cloud.free_beam_ends)
+    assert not bare.has_pixels
+    with pytest.raises(InvalidMessage, match="LabelledCloud.pixels: 0 rows for .* image neighbourhood"):
+        LearnedSegmenter().segment(bare)
+    assert len(ColourSegmenter().segment(bare)) == len(bare)
+    out = LearnedSegmenter().segment(cloud)
+    assert np.array_equal(out.pixels, cloud.pixels)            # the segmenter keeps the points' pixels
+    assert np.array_equal(cloud.select(cloud.labels == 0).pixels, cloud.pixels[cloud.labels == 0])
+    with pytest.raises(InvalidMessage, match="LabelledCloud.pixels: 3 rows for"):
+        LabelledCloud(cloud.header, cloud.points, cloud.colours, cloud.labels, cloud.instances,
+                      cloud.sensor_origin, cloud.free_beam_ends, cloud.pixels[:3])
+    with pytest.raises(ValueError, match="need each point's pixel"):
+        point_features(cloud.points, cloud.colours, cloud.sensor_origin)
+
+
+def test_image_windows_must_be_odd_whole_cells():
+    assert PointFeatureConfig(image_windows_cells=[3, 5]).image_windows_cells == (3, 5)    # a card's JSON list
+    for bad in ((4,), (0,), (True,), "3"):
+        with pytest.raises(ValueError, match="image_windows_cells"):
+            PointFeatureConfig(image_windows_cells=bad)
+    with pytest.raises(ValueError, match="image_cell_px"):
+        PointFeatureConfig(image_cell_px=0)
+    assert "image9_r" not in feature_names(PointFeatureConfig(image_windows_cells=()))
