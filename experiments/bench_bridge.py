@@ -86,7 +86,8 @@ def cloud(rng: np.random.Generator):
     n = CLOUD_POINTS
     return LabelledCloud(Header(time.time_ns(), "world"), rng.uniform(-1, 1, (n, 3)).astype(np.float32),
                          rng.integers(0, 255, (n, 3), dtype=np.uint8), rng.integers(0, 5, n, dtype=np.uint8),
-                         rng.integers(-1, 10, n).astype(np.int32), np.zeros(3))
+                         rng.integers(-1, 10, n).astype(np.int32), np.zeros(3),
+                         pixels=rng.integers(0, 480, (n, 2)).astype(np.uint16))   # as a camera's cloud carries
 
 
 def goal(rng: np.random.Generator):

@@ -3,7 +3,7 @@
 ``point_features`` pools points by 3-D voxel. A stereo point given a wrong depth (block matching's halo at
 a depth edge, a leaf matched at a fruit's depth, a fruit's surface scattered by depth noise) pools with the
 wrong neighbours there. Pooled over the image instead, a point's neighbours are the pixels round it
-whatever depth they were given (issue 14: stereo fruit IoU 0.61–0.89 on per-point and voxel features).
+whatever depth they were given (issue 14: stereo fruit IoU was 0.57–0.90 on per-point and voxel features).
 
 The image is binned into square cells of ``image_cell_px`` pixels (hashed as the voxels are: one pass, no
 sort). For each window of ``image_windows_cells`` cells centred on a point's cell, the sums of the colours
@@ -11,12 +11,14 @@ of the cloud's points in it give three kinds of column:
 
 - the mean colour, as ``point_features``' colour columns: over the frame's channel medians, hue, saturation
   and value;
-- the share of the window's pixels that have a point: holes, and the edges of what is in range;
+- the share of the window's pixels that have an in-range point: holes, and the edges of what is in range.
+  The window counts its full area even where it runs past the image's edge, so the share falls towards the
+  border too (training sees the same);
 - for the first window only, the brightness contrast, the standard deviation over the mean of r + g + b. A
   leaf's veins and its shading have more of it than a fruit's smooth skin.
 
-The sums are integers (a summed-area table over the cells, exact), so the rows of any subset of the points
-are the whole cloud's, bit for bit.
+The sums are integers from one summed-area table over the cells, so they are exactly the brute-force sums
+over each window (the tests compare), whatever the order of the points.
 """
 from __future__ import annotations
 
@@ -24,6 +26,10 @@ import numba
 import numpy as np
 
 from harvest.perception.clustering import voxel_index
+
+#: The widest and tallest span of pixels a cloud may cover (the cell table is sized by it): a 4K image's
+#: 3840 columns, with room; a corrupt pixel coordinate of 65535 would otherwise ask for gigabytes.
+MAX_IMAGE_SPAN_PX = 4096
 
 #: Added to the window's mean of r + g + b before the contrast divides by it: a black window (exposure 0.3×
 #: in shade) has no texture to measure, and sensor noise alone (σ 12 per channel) would read as contrast.
@@ -48,6 +54,12 @@ def image_tables(pixels: np.ndarray, colours: np.ndarray, median: np.ndarray, ce
     median)`` makes the colour columns."""
     cu = pixels[:, 0].astype(np.int64) // cell_px
     cv = pixels[:, 1].astype(np.int64) // cell_px
+    # The table spans only the cells the points cover (windows past it would hold no points anyway).
+    cu -= cu.min()
+    cv -= cv.min()
+    span = max(int(cu.max()), int(cv.max())) * cell_px
+    if span >= MAX_IMAGE_SPAN_PX:
+        raise ValueError(f"pixels span {span} px or more, over the {MAX_IMAGE_SPAN_PX} px an image may have")
     width = int(cu.max()) + 1
     inverse, first, _ = voxel_index(cv * width + cu)
     halves = np.asarray([k // 2 for k in windows_cells], np.int64)

@@ -25,7 +25,8 @@ voxel's few scored points may miss), is scored in full, so class boundaries keep
 half the points are scored. Measured on 36 frames of the tuning seeds: 99.98–99.995 % of the labels are
 those of scoring every point (0.003–0.02 % of the points change to or from a hard class); on the bench's
 report seeds the RGB-D IoUs move by −0.001..+0.021 and fruit precision by one false positive either way
-(the green-fruit search's RANSAC is sensitive to a few changed points). ``network_stride=1`` scores every
+(the green-fruit search's RANSAC is sensitive to a few changed points). With the model retrained on the
+image columns, on 24 frames of seeds 5555 and 7070: 99.94–100 % (0–0.05 % to or from a hard class). ``network_stride=1`` scores every
 point and reproduces the former labels bit for bit; stereo keeps it (no frame-time target there).
 
 Deterministic: onnxruntime's CPU kernels on one thread, then the colour segmenter's seeded RANSAC.

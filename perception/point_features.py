@@ -35,7 +35,8 @@ from harvest.perception.image_features import image_column_names, image_tables
 #: Column names of ``point_features``' output, in order (the model file records them and is refused
 #: when they differ). Colour columns: each channel over the frame's median of that channel, hue (unit
 #: vector), saturation and value; the same of the mean colour of the point's fine and coarse voxel (the
-#: mean of 20–200 points: sensor noise averaged out, which matters at low exposure).
+#: mean of 20–200 points: sensor noise averaged out, which matters at low exposure); then the image columns
+#: of ``image_features.image_column_names``.
 COLOUR_FEATURES = ("r", "g", "b", "hue_cos", "hue_sin", "sat", "val")
 SHAPE_FEATURES = ("linearity", "planarity", "scattering", "axis_vertical", "normal_vertical", "normal_view",
                   "log_count")
@@ -91,8 +92,9 @@ def point_features(points: np.ndarray, colours: np.ndarray, origin: np.ndarray,
 
 class FeatureTables:
     """What the features of a cloud's points are made of: per voxel of each scale its colour and shape
-    columns, per point its voxels; ``rows`` assembles the features of any subset of the points, each row
-    the same numbers as in the whole cloud's (a classifier need not pay per point for points it skips).
+    columns, per image cell its image columns, per point its voxels and its cell; ``rows`` assembles the
+    features of any subset of the points, each row the same numbers as in the whole cloud's (a classifier
+    need not pay per point for points it skips).
 
     Per-point colour columns by lookup tables over the 256 values of each channel (the same float32
     operations as on each point, done once per value); voxels by one pass with a hash table of their keys

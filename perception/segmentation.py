@@ -1,7 +1,9 @@
 """The segmenter interface: a cloud with every label OTHER in, the same points labelled out.
 
 Contract of ``Segmenter.segment(cloud) -> LabelledCloud`` (what the pipeline, mapping and the bench rely on):
-- the same points, colours, order, header and ``sensor_origin``; only ``labels`` and ``instances`` change;
+- the same points, colours, order, header, ``sensor_origin``, ``free_beam_ends`` and ``pixels``; only ``labels``
+  and ``instances`` change (a segmenter may need ``pixels``, as the learned one does, and refuse a cloud
+  without them with ``InvalidMessage``);
 - ``labels`` are ``Label`` values: FRUIT, STEM, WIRE (hard obstacles), LEAF (soft), OTHER;
 - ``instances``: one id ≥ 0 per fruit among FRUIT points and one per stem among STEM points; WIRE
   points carry the id of the stem they twist round (or -1); LEAF and OTHER points -1;

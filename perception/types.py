@@ -117,7 +117,8 @@ class LabelledCloud:
     nothing nearer, see ``RgbdCloudConfig.no_return_free_m``); mapping clears space from the origin to
     each and marks nothing occupied. Empty when the sensor path gives none (schema 1.1).
 
-    ``pixels``: each point's pixel (column u, row v) in the image it came from (the left image for stereo),
+    ``pixels``: each point's pixel (column u, row v) in the image it came from (the rectified left image for
+    stereo),
     for features over its image neighbourhood, which depth errors do not mix (the learned segmenter's); empty
     when not known, for a cloud not made from an image or recorded before schema 1.2.
     """

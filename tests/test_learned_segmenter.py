@@ -274,6 +274,7 @@ def test_warm_up_compiles_every_kernel_a_frame_needs():
         clustering,
         colour_segmenter,
         geometry_fits,
+        image_features,
         learned_segmenter,
         point_features,
         rgbd_cloud,
@@ -281,8 +282,8 @@ def test_warm_up_compiles_every_kernel_a_frame_needs():
 
     def compiled():
         return {(module.__name__, name): len(obj.signatures)
-                for module in (clustering, colour_segmenter, geometry_fits, learned_segmenter, point_features,
-                               rgbd_cloud)
+                for module in (clustering, colour_segmenter, geometry_fits, image_features, learned_segmenter,
+                               point_features, rgbd_cloud)
                 for name, obj in vars(module).items()
                 if isinstance(obj, numba.core.registry.CPUDispatcher) and obj.__module__ == module.__name__}
 
@@ -305,7 +306,8 @@ def test_image_columns_pool_over_the_pixels_round_a_point_whatever_depth_it_was_
     keep = ~((u >= 40) & (v < 15))                       # a hole in the top of the green patch
     u, v = u[keep], v[keep]
     red = u < 30
-    colours = np.where(red[:, None], [200, 30, 30], np.where((u % 4 < 2)[:, None], [40, 160, 40], [20, 90, 20]))
+    colours = np.where(red[:, None], np.where((u % 3 == 0)[:, None], [196, 30, 30], [200, 30, 30]),   # faint grain, alike in every cell
+                       np.where((u % 4 < 2)[:, None], [40, 160, 40], [20, 90, 20]))
     colours = colours.astype(np.uint8)
     depth = np.where(red, 0.8 + 0.05 * (u % 3), 0.8)    # three depths 5 cm apart across the red patch
     points = np.column_stack([u * 0.002, depth, v * 0.002]).astype(np.float32)
@@ -314,8 +316,14 @@ def test_image_columns_pool_over_the_pixels_round_a_point_whatever_depth_it_was_
     x = point_features(points, colours, np.zeros(3), pixels=pixels)
     col = {n: x[:, names.index(n)] for n in ("image9_r", "image9_contrast", "image9_fill", "fine_r")}
     inner_red = red & (u >= 5) & (u < 25)
-    assert np.ptp(col["image9_r"][inner_red]) == 0.0          # the same pixels round them, whatever the depth
+    assert np.ptp(col["image9_r"][inner_red]) == 0.0          # the same pixels round them, whatever the depth,
+    assert np.ptp(col["fine_r"][inner_red]) > 0.01            # while their voxels pool each depth's points apart
+    flat = point_features(np.column_stack([u * 0.002, np.full(len(u), 0.8), v * 0.002]).astype(np.float32),
+                          colours, np.zeros(3), pixels=pixels)
+    image = [names.index(n) for n in names if n.startswith("image")]
+    assert np.array_equal(flat[:, image], x[:, image])       # the image columns do not see depth at all
     stripes = ~red & (u >= 35) & (v >= 20)
+    assert col["image9_contrast"][inner_red].min() > 0
     assert col["image9_contrast"][stripes].min() > 5 * col["image9_contrast"][inner_red].max()
     edge = ~red & (v == 16) & (u >= 45) & (u < 55)           # just below the hole
     assert np.all(col["image9_fill"][edge] < 1.0) and np.all(col["image9_fill"][inner_red & (v > 10) & (v < 20)] == 1.0)
@@ -335,12 +343,17 @@ def test_a_cloud_without_pixels_is_refused_by_the_learned_segmenter_by_name_and_
     assert len(ColourSegmenter().segment(bare)) == len(bare)
     out = LearnedSegmenter().segment(cloud)
     assert np.array_equal(out.pixels, cloud.pixels)            # the segmenter keeps the points' pixels
-    assert np.array_equal(cloud.select(cloud.labels == 0).pixels, cloud.pixels[cloud.labels == 0])
+    some = np.random.default_rng(1).random(len(cloud)) < 0.3
+    assert np.array_equal(cloud.select(some).pixels, cloud.pixels[some]) and 0 < some.sum() < len(cloud)
     with pytest.raises(InvalidMessage, match="LabelledCloud.pixels: 3 rows for"):
         LabelledCloud(cloud.header, cloud.points, cloud.colours, cloud.labels, cloud.instances,
                       cloud.sensor_origin, cloud.free_beam_ends, cloud.pixels[:3])
     with pytest.raises(ValueError, match="need each point's pixel"):
         point_features(cloud.points, cloud.colours, cloud.sensor_origin)
+    corrupt = cloud.pixels.copy()
+    corrupt[0] = 65535                                          # a corrupt coordinate: no gigabyte table
+    with pytest.raises(ValueError, match="pixels span"):
+        point_features(cloud.points, cloud.colours, cloud.sensor_origin, pixels=corrupt)
 
 
 def test_image_windows_must_be_odd_whole_cells():
