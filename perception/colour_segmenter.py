@@ -67,7 +67,9 @@ class ColourSegmenterConfig:
     #                                        an occluder); off when a classifier has already told them apart
     green_fruit_search: bool = True        # LEAF clusters are searched for balls and rods (green fruit)
     fruit_shape_checks: bool = False       # FRUIT clusters from a classifier: a rod is one fruit (a cucumber), rod
-    #                                        pieces cut by a leaf join, a flat blade is a leaf
+    #                                        pieces cut by a leaf join, a flat blade is a leaf ...
+    flat_blade_check: bool = True          # ... (that last with this too: off for stereo, whose block matching
+    #                                        flattens a small fruit below the plane test's RMS)
     fruit_ball_check: bool = False         # ... and one that is neither a rod nor a ball (the green search's
     #                                        "crossed blades" test on a least-squares sphere) is a leaf
     green_fruit_min_inliers: int = 150
@@ -267,7 +269,7 @@ class ColourSegmenter:
                     continue
                 p = pts[members]
                 shape_checks = certain and c.fruit_shape_checks
-                if shape_checks and _flat_blade(p, c):
+                if shape_checks and c.flat_blade_check and _flat_blade(p, c):
                     labels[members] = Label.LEAF    # a classifier's FRUIT that is a flat blade: a leaf
                     continue
                 whole = _vertical_cylinder(p, np.ones(len(members), bool), origin, c) if shape_checks else None

@@ -103,11 +103,14 @@ class LearnedSegmenterConfig:
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
         # No green-fruit search on stereo: its noisy leaves pass for balls more often than not; nor the ball
         # check or the fragment curvature check, whose millimetre residuals and curvatures stereo's depth noise
-        # swamps. Every point scored (network_stride 1):
+        # swamps. Nor the flat-blade test: block matching smooths a 3–4 cm fruit's disparity over its window,
+        # so whole fruit came out flatter (1.5–2.0 mm RMS) than its 2.5 mm, while the false fruit on leaves lay
+        # 2.3–8.2 mm off their plane (24 frames of tomato 1212, 7373 and 6464 and cucumber 5656: it fired on 3
+        # true fruit of 328–2293 points and 1 false cluster). Every point scored (network_stride 1):
         # stereo has no frame-time target, so its labels stay exactly as they were.
         return cls(grouping=replace(ColourSegmenterConfig.for_stereo(),
                                     **{**LEARNED_GROUPING_CHANGES, "fruit_ball_check": False,
-                                       "fragment_curvature_check": False},
+                                       "fragment_curvature_check": False, "flat_blade_check": False},
                                     green_fruit_search=False), stereo=True,
                    **{"network_stride": 1, **overrides})
 

@@ -142,6 +142,25 @@ def test_the_learned_segmenters_checks_are_on_where_they_were_measured():
     rgbd, stereo = LearnedSegmenterConfig().grouping, LearnedSegmenterConfig.for_stereo().grouping
     assert rgbd.fragment_curvature_check and not stereo.fragment_curvature_check
     assert rgbd.wire_lateral_max_m == 0 and stereo.wire_lateral_max_m == pytest.approx(0.012)
+    assert rgbd.fruit_shape_checks and stereo.fruit_shape_checks
+    assert rgbd.flat_blade_check and not stereo.flat_blade_check
+
+
+def test_a_flat_fruit_cluster_is_a_leaf_only_where_the_flat_blade_test_is_on(rng):
+    """A classifier's FRUIT cluster 7 cm across lying within 1.5 mm of a plane: a leaf blade where the test
+    is on (RGB-D); stereo's grouping keeps it fruit (block matching flattens a small fruit that much), and
+    turns it to leaf with only the test turned back on."""
+    from harvest.perception.learned_segmenter import LEARNED_GROUPING, LearnedSegmenterConfig
+
+    blade = _disc(rng, np.array([0.0, 0.6, 0.9]), [0.2, -1.0, 0.1], 0.035, n=600, noise=0.0015)
+    cloud = _cloud([(blade, RED_RGB)])
+    labels = np.full(len(cloud), int(Label.FRUIT), np.uint8)
+    stereo = LearnedSegmenterConfig.for_stereo().grouping
+    assert np.all(ColourSegmenter(LEARNED_GROUPING).group(cloud, labels).labels == Label.LEAF)
+    on = ColourSegmenter(replace(stereo, flat_blade_check=True)).group(cloud, labels)
+    off = ColourSegmenter(stereo).group(cloud, labels)
+    assert np.all(on.labels == Label.LEAF) and np.all(on.instances == -1)
+    assert np.all(off.labels == Label.FRUIT) and np.all(off.instances == 0)
 
 
 def test_on_stereo_a_wire_point_must_hug_its_stem_across_the_view(rng):
