@@ -167,8 +167,8 @@ class StereoCloud:
             reason = f"no valid disparity in {valid.size} pixels"
             log.warning("stereo frame %d: %s", frame.header.stamp_ns, reason)
             return SensorCloud(empty_cloud(frame.header.stamp_ns, origin), pixel_index, reason)
-        w = frame.left_camera.width
-        v, u = np.divmod(pixel_index, w)
+        pixels = pixel_coordinates(pixel_index, frame.left_camera.width)
+        u, v = pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64)
         zs = z.reshape(-1)[pixel_index]
         rect_pts = np.stack([(u - rect.cx) * zs / rect.fx, (v - rect.cy) * zs / rect.fy, zs], axis=1)
         world_T_rect = frame.left_camera.world_T_camera[:3, :3] @ rect.left_R_rect
@@ -177,7 +177,7 @@ class StereoCloud:
         n = len(points)
         cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, np.ascontiguousarray(colours),
                               np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
-                              np.asarray(origin, np.float64).copy(), pixels=pixel_coordinates(pixel_index, w))
+                              np.asarray(origin, np.float64).copy(), pixels=pixels)
         return SensorCloud(cloud, pixel_index)
 
 
