@@ -6,9 +6,7 @@ import json
 import logging
 import os
 import re
-import signal
 import sys
-import threading
 
 
 def _add_json(p: argparse.ArgumentParser) -> None:
@@ -53,24 +51,21 @@ def cmd_controllers(args: argparse.Namespace) -> int:
     """Run the simulated robot's controller nodes until SIGINT/SIGTERM."""
     import dataclasses
 
+    from harvest.app.serving import until_signalled
     from harvest.bridge.bus import Bus
     from harvest.bridge.controller_node import ControllerNode
     from harvest.bridge.zenoh_config import zenoh_config_from_args
-    from harvest.sim.robot import SimRobot
-
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
     from harvest.core.config_file import load_config_file
     from harvest.planning.platform import PlatformConfig
-    from harvest.sim.robot import SimRobotConfig
+    from harvest.sim.robot import SimRobot, SimRobotConfig
 
     robot_config = load_config_file(SimRobotConfig, args.robot_config) if args.robot_config else SimRobotConfig()
     if args.platform is not None:
         platform = PlatformConfig.rail_lift() if args.platform == "rail_lift" else PlatformConfig()
         robot_config = dataclasses.replace(robot_config, platform=platform)
     robot = SimRobot.create(robot_config)
-    with Bus.open(zenoh_config_from_args(args)) as bus:
+    # Leaving both blocks closes the nodes and the session, then marks args for cli.exit_now.
+    with until_signalled(args) as stop, Bus.open(zenoh_config_from_args(args)) as bus:
         nodes = [ControllerNode(bus, robot.arm_controller, args.robot),
                  ControllerNode(bus, robot.rail_controller, args.robot)]
         if args.camera:
@@ -88,7 +83,6 @@ def cmd_controllers(args: argparse.Namespace) -> int:
         stop.wait()
         for node in nodes:
             node.close()
-    args.closed_for_exit = True   # every node closed: main may end the process at once (see exit_now)
     return 0
 
 
@@ -139,9 +133,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _publish_session(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
+    from harvest.app.serving import until_signalled
     from harvest.bridge.bus import Bus
     from harvest.bridge.zenoh_config import zenoh_config_from_args
     from harvest.recordings.replay import parse_rate, play_session
@@ -151,18 +143,12 @@ def _publish_session(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"harvest replay: --rate: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        with Bus.open(zenoh_config_from_args(args)) as bus:
-            def progress(n, total):
-                if not args.json and (n % 100 == 0 or n == total):
-                    print(f"\rpublished {n}/{total}", end="", file=sys.stderr, flush=True)
-            sent = play_session(args.file, bus, rate, progress=progress, include_control=args.include_control,
-                                loops=0 if args.loop else 1, stop=stop)
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    with until_signalled() as stop, Bus.open(zenoh_config_from_args(args)) as bus:
+        def progress(n, total):
+            if not args.json and (n % 100 == 0 or n == total):
+                print(f"\rpublished {n}/{total}", end="", file=sys.stderr, flush=True)
+        sent = play_session(args.file, bus, rate, progress=progress, include_control=args.include_control,
+                            loops=0 if args.loop else 1, stop=stop)
     pace = "max" if rate is None else f"{rate:g}x"
     if args.json:
         print(json.dumps({"file": args.file, "published": sent, "rate": pace, "loop": args.loop,

@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
-import threading
 from pathlib import Path
 
 PROFILE_README = """# harvest secure profile
@@ -82,17 +80,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     """A Zenoh router until SIGINT/SIGTERM (its config: --zenoh-config, e.g. the secure profile's)."""
     import zenoh
 
+    from harvest.app.serving import until_signalled
     from harvest.bridge.zenoh_config import zenoh_config_from_args
 
     args.mode = "router"
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
     conf = zenoh_config_from_args(args)
-    with zenoh.open(conf) as session:
+    # Leaving both blocks closes the session, then marks args for cli.exit_now.
+    with until_signalled(args) as stop, zenoh.open(conf) as session:
         print(json.dumps({"router": str(session.info.zid())}), flush=True)
         stop.wait()
-    args.closed_for_exit = True   # the session is closed: main may end the process at once (cli.exit_now)
     return 0
 
 

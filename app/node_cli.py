@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import signal
 import sys
 import threading
 
@@ -37,13 +36,12 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
 
 def _serve(args: argparse.Namespace) -> int:
     """Start a long-running node, print that it is ready, wait for SIGINT/SIGTERM."""
+    from harvest.app.serving import until_signalled
     from harvest.bridge.bus import Bus
     from harvest.bridge.zenoh_config import zenoh_config_from_args
 
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with Bus.open(zenoh_config_from_args(args)) as bus:
+    # Leaving both blocks closes the nodes and the session, then marks args for cli.exit_now.
+    with until_signalled(args) as stop, Bus.open(zenoh_config_from_args(args)) as bus:
         nodes, extra = _start(args, bus)
         ending = [n for n in nodes if hasattr(n, "finished")]   # a node that may stop on its own (a recording)
         for node in ending:
@@ -52,7 +50,6 @@ def _serve(args: argparse.Namespace) -> int:
         stop.wait()
         for node in nodes:
             node.close()
-    args.closed_for_exit = True   # every node closed: main may end the process at once (cli.exit_now)
     for node in ending:
         if node.finished.is_set():
             print(json.dumps({"node": args.node, "finished": True, "frames": node.frames_published,

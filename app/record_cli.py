@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import signal
 import sys
 import threading
 import time
@@ -96,6 +95,7 @@ def _status_line(recorder: Any, raw: RawSampleRecorder) -> str:
 def cmd_record(args: argparse.Namespace) -> int:
     import zenoh
 
+    from harvest.app.serving import until_signalled
     from harvest.bridge.bus import Bus
     from harvest.bridge.recorder_status import RecorderStatusPublisher
     from harvest.bridge.zenoh_config import zenoh_config_from_args
@@ -117,10 +117,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"harvest record: cannot write {args.output}: {exc}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.monotonic()
-    try:
+    with until_signalled() as stop:
         with recorder:
             try:
                 bus = Bus.open(zenoh_config_from_args(args))
@@ -138,9 +136,6 @@ def cmd_record(args: argparse.Namespace) -> int:
                         break
                     print(_status_line(recorder, raw), file=sys.stderr, flush=True)
                 raw.close()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     status = recorder.status()
     skipped = ", ".join(f"{n} {reason}" for reason, n in sorted(raw.skipped.items())) or "none"
     print(f"{args.output}: {status.written} messages on {len(recorder.channels())} channels, "

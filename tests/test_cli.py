@@ -115,3 +115,30 @@ def test_a_serving_command_ends_the_process_at_once_only_as_its_entry_point(monk
     monkeypatch.setattr(sys, "argv", ["harvest", "serve"])
     cli.main()
     assert exits == [0]
+
+
+def test_until_signalled_stops_on_a_real_sigterm_puts_the_handlers_back_and_marks_only_a_clean_end():
+    """The serving commands' wait: SIGTERM (sent to this process) sets the stop event inside the block; the
+    previous handlers are back after it; ``closed_for_exit`` is set when the block ends cleanly, not when it
+    raises."""
+    import argparse
+    import os
+    import signal
+
+    from harvest.app.serving import STOP_SIGNALS, until_signalled
+
+    before = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    args = argparse.Namespace()
+    with until_signalled(args) as stop:
+        assert not stop.is_set()
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.wait(5.0)
+        assert not hasattr(args, "closed_for_exit")          # not before everything in the block is closed
+    assert args.closed_for_exit is True
+    assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
+    failed = argparse.Namespace()
+    with pytest.raises(RuntimeError):
+        with until_signalled(failed):
+            raise RuntimeError("a node failed to start")
+    assert not hasattr(failed, "closed_for_exit")
+    assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
