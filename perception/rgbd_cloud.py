@@ -81,29 +81,31 @@ def rgbd_to_sensor_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudCo
         # No free beams either: a frame without a single return is a blind sensor (a covered lens, a
         # fault), not proof of open space.
         return SensorCloud(empty_cloud(frame.header.stamp_ns, cam.world_T_camera[:3, 3]), pixel_index, reason)
-    points, colours = back_project(frame, pixel_index)
+    points, colours, pixels = back_project(frame, pixel_index)
     n = len(points)
     cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, colours,
                           np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
-                          cam.world_T_camera[:3, 3].copy(), free_beam_ends(frame, config),
-                          pixel_coordinates(pixel_index, cam.width))
+                          cam.world_T_camera[:3, 3].copy(), free_beam_ends(frame, config), pixels)
     return SensorCloud(cloud, pixel_index)
 
 
-def pixel_coordinates(pixel_index: np.ndarray, width: int) -> np.ndarray:
-    """(K, 2) uint16 column and row of the row-major pixels ``pixel_index`` of an image ``width`` wide
+def check_pixel_image(width: int, height: int) -> None:
+    """ValueError unless every pixel of a ``width`` × ``height`` image fits ``LabelledCloud.pixels`` (uint16)."""
+    if max(width, height) > np.iinfo(np.uint16).max + 1:
+        raise ValueError(f"image {width}×{height}: LabelledCloud.pixels holds at most 65536 columns and rows")
+
+
+def pixel_coordinates(pixel_index: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(K, 2) uint16 column and row of the row-major pixels ``pixel_index`` of a ``width`` × ``height`` image
     (``LabelledCloud.pixels``)."""
-    if width > np.iinfo(np.uint16).max + 1:
-        raise ValueError(f"image {width} pixels wide: LabelledCloud.pixels holds at most 65536 columns")
+    check_pixel_image(width, height)
     v, u = np.divmod(np.asarray(pixel_index, np.int64), width)
-    if len(v) and v.max() > np.iinfo(np.uint16).max:
-        raise ValueError(f"pixel row {int(v.max())}: LabelledCloud.pixels holds at most 65536 rows")
     return np.stack([u, v], axis=1).astype(np.uint16)
 
 
-def back_project(frame: RgbdFrame, pixel_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points (K, 3) float32 and colours (K, 3) uint8 of the pixels ``pixel_index`` (row-major) of
-    ``frame``.
+def back_project(frame: RgbdFrame, pixel_index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points (K, 3) float32, colours (K, 3) uint8 and pixels (K, 2) uint16 (``pixel_coordinates``) of
+    the pixels ``pixel_index`` (row-major) of ``frame``, in one pass.
 
     The pinhole back-projection x = (u − cx)·z/fx, y = (v − cy)·z/fy in float64, then ``world_T_camera``,
     rounded to float32: the same points as Open3D's legacy ``PointCloud.create_from_rgbd_image`` (which
@@ -112,6 +114,7 @@ def back_project(frame: RgbdFrame, pixel_index: np.ndarray) -> tuple[np.ndarray,
     difference that survives the rounding to float32 about once in 10⁹ coordinates).
     """
     cam = frame.camera
+    check_pixel_image(cam.width, cam.height)
     return _back_project(frame.depth.reshape(-1), frame.colour.reshape(-1, 3), np.asarray(pixel_index, np.int64),
                          cam.width, float(cam.cx), float(cam.cy), float(cam.fx), float(cam.fy),
                          np.ascontiguousarray(cam.world_T_camera, np.float64))
@@ -124,16 +127,19 @@ def _back_project(depth, colour, pixel_index, width, cx, cy, fx, fy, t):
     n = pixel_index.shape[0]
     points = np.empty((n, 3), np.float32)
     colours = np.empty((n, 3), np.uint8)
+    pixels = np.empty((n, 2), np.uint16)
     for k in range(n):
         i = pixel_index[k]
         v, u = i // width, i % width
+        pixels[k, 0] = u
+        pixels[k, 1] = v
         z = np.float64(depth[i])
         x = (u - cx) * z / fx
         y = (v - cy) * z / fy
         for r in range(3):
             points[k, r] = np.float32(t[r, 0] * x + t[r, 1] * y + t[r, 2] * z + t[r, 3])
             colours[k, r] = colour[i, r]
-    return points, colours
+    return points, colours, pixels
 
 
 def rgbd_to_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudConfig()) -> LabelledCloud:

@@ -167,7 +167,7 @@ class StereoCloud:
             reason = f"no valid disparity in {valid.size} pixels"
             log.warning("stereo frame %d: %s", frame.header.stamp_ns, reason)
             return SensorCloud(empty_cloud(frame.header.stamp_ns, origin), pixel_index, reason)
-        pixels = pixel_coordinates(pixel_index, frame.left_camera.width)
+        pixels = pixel_coordinates(pixel_index, frame.left_camera.width, frame.left_camera.height)
         u, v = pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64)
         zs = z.reshape(-1)[pixel_index]
         rect_pts = np.stack([(u - rect.cx) * zs / rect.fx, (v - rect.cy) * zs / rect.fy, zs], axis=1)

@@ -350,6 +350,9 @@ def test_a_cloud_without_pixels_is_refused_by_the_learned_segmenter_by_name_and_
                       cloud.sensor_origin, cloud.free_beam_ends, cloud.pixels[:3])
     with pytest.raises(ValueError, match="need each point's pixel"):
         point_features(cloud.points, cloud.colours, cloud.sensor_origin)
+    from harvest.perception.rgbd_cloud import pixel_coordinates
+    with pytest.raises(ValueError, match="at most 65536"):
+        pixel_coordinates(np.array([0]), 70000, 10)
     corrupt = cloud.pixels.copy()
     corrupt[0] = 65535                                          # a corrupt coordinate: no gigabyte table
     with pytest.raises(ValueError, match="pixels span"):
