@@ -242,6 +242,7 @@ def run_bench(seed: int = 0, frames: int = 10, preset: str = "sweet_pepper", n_f
 
 def _bench(seed: int, frames: int, setup, segmenter_name: str, progress) -> dict:
     from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.segmentation import segment_sensor_cloud
     from harvest.perception.segmenters import make_segmenter
     from harvest.perception.stereo_cloud import StereoCloud
 
@@ -257,19 +258,19 @@ def _bench(seed: int, frames: int, setup, segmenter_name: str, progress) -> dict
             for name, build, seg, frame in (("rgbd", rgbd_to_sensor_cloud, segmenter, r.frame),
                                             ("stereo", stereo, stereo_segmenter, s.frame)):
                 t0 = time.perf_counter()
-                seg.segment(build(frame).cloud)
+                segment_sensor_cloud(seg, build(frame))
                 tallies[name].warm_up_ms = 1e3 * (time.perf_counter() - t0)
 
         t0 = time.perf_counter()
         sc = rgbd_to_sensor_cloud(r.frame)
-        labelled = segmenter.segment(sc.cloud)
+        labelled = segment_sensor_cloud(segmenter, sc)
         tallies["rgbd"].ms.append(1e3 * (time.perf_counter() - t0))
         _score(tallies["rgbd"], row, labelled, sc.pixel_index, r.true_labels, r.true_instances, full,
                pose[:3, 3], r.true_background)
 
         t0 = time.perf_counter()
         sc = stereo(s.frame)
-        labelled = stereo_segmenter.segment(sc.cloud)
+        labelled = segment_sensor_cloud(stereo_segmenter, sc)
         tallies["stereo"].ms.append(1e3 * (time.perf_counter() - t0))
         _score(tallies["stereo"], row, labelled, sc.pixel_index, s.true_labels, s.true_instances, full,
                pose[:3, 3], s.true_background)

@@ -8,6 +8,9 @@ renderer's truth (boxes OTHER; the background lies beyond the workspace gate and
 behind a standard scaler; the pair is exported to ONNX (skl2onnx) with a JSON card: format version,
 feature columns, classes, this config, held-out accuracy and the training time.
 
+The same frames' stereo left images, with their truth label images, then train the image network
+(``train_image_network``, JAX), written beside the point network as ``<name>_image.onnx`` with its card.
+
 Seeds: frame k of preset p draws from ``default_rng([seed, p, k])``, the network from ``seed``; the
 benches draw rows from ``default_rng([seed, frame])``, so the training rows are never the bench's.
 Reproducible: the same seed and library versions give the same model (one BLAS thread).
@@ -47,10 +50,13 @@ class TrainConfig:
     holdout_fraction: float = 0.1
     domain: str = "randomised"
     sensors: tuple[str, ...] = ("rgbd", "stereo")
+    image_epochs: int = 30             # the image network's (``train_image_network``), on the stereo left images
+    image_width: int = 16
 
 
-def _frames(cfg: TrainConfig, progress=None):
-    """Yield (features (M, F), labels (M,)) per cloud of every training frame."""
+def _frames(cfg: TrainConfig, progress=None, images: list | None = None):
+    """Yield (features (M, F), labels (M,)) per cloud of every training frame; append (stereo left image,
+    its truth label image) of each frame to ``images`` when given."""
     from harvest.experiments.bench_perception import render_frame, sensor_clouds
     from harvest.experiments.perception_setup import perception_setup
     from harvest.perception.colour_segmenter import ColourSegmenterConfig, beyond_range
@@ -66,7 +72,10 @@ def _frames(cfg: TrainConfig, progress=None):
             rng = np.random.default_rng([cfg.seed, p, k])
             # Every other frame with issue 11's clutter, so that boxes and stray wires are seen as OTHER.
             row_config = replace(setup.row, clutter=ClutterConfig()) if k % 2 else setup.row
-            clouds = sensor_clouds(render_frame(row_config, setup, rng, k))
+            rendered = render_frame(row_config, setup, rng, k)
+            clouds = sensor_clouds(rendered)
+            if images is not None:
+                images.append((rendered.stereo.frame.left, rendered.stereo.true_labels))
             for sensor in cfg.sensors:
                 cloud, truth = clouds[sensor]
                 near = ~beyond_range(cloud, ColourSegmenterConfig().max_range_m)
@@ -96,20 +105,25 @@ def _balanced(labels: np.ndarray, cap: int, rng: np.random.Generator) -> np.ndar
     return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
 
 
-def train(cfg: TrainConfig, out: Path, progress=None) -> dict:
-    """Render, train, export ``out`` (.onnx) and its card (.json); returns the card."""
+def train(cfg: TrainConfig, out: Path, progress=None, image_progress=None) -> dict:
+    """Render, train the point network and export ``out`` (.onnx) and its card (.json), then the image network
+    beside it (``image_network.image_model_path``); returns the point network's card, which names the other.
+    ``progress(frame, frames)`` while rendering, ``image_progress(epoch, epochs)`` while training the image
+    network."""
     from skl2onnx import convert_sklearn
     from skl2onnx.common.data_types import FloatTensorType
     from sklearn.neural_network import MLPClassifier
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
+    from harvest.experiments.train_image_network import ImageTrainConfig, train_image_network
+    from harvest.perception.image_network import image_model_path
     from harvest.perception.learned_segmenter import card_path
     from harvest.perception.point_features import PointFeatureConfig, feature_names
 
     t0 = time.perf_counter()
-    xs, ys = [], []
-    for x, y in _frames(cfg, progress):
+    xs, ys, images = [], [], []
+    for x, y in _frames(cfg, progress, images):
         xs.append(x)
         ys.append(y)
     x, y = np.concatenate(xs), np.concatenate(ys)
@@ -142,6 +156,13 @@ def train(cfg: TrainConfig, out: Path, progress=None) -> dict:
                       "heldout_accuracy": float(np.mean(pred == y[held])), "heldout_recall": per_class,
                       "render_s": round(render_s, 1), "fit_s": round(fit_s, 1),
                       "model_bytes": out.stat().st_size}}
+    image_out = image_model_path(out)
+    image_card = train_image_network([im for im, _ in images], [lab for _, lab in images],
+                                     ImageTrainConfig(seed=cfg.seed, width=cfg.image_width, epochs=cfg.image_epochs),
+                                     image_out, image_progress)
+    card["image_network"] = {"model": image_out.name, "model_bytes": image_out.stat().st_size,
+                             "train_s": image_card["train"]["train_s"],
+                             "heldout_cell_iou": image_card["train"]["heldout_cell_iou"]}
     card_path(out).write_text(json.dumps(card, indent=1) + "\n")
     return card
 
@@ -152,14 +173,16 @@ def run(args: argparse.Namespace) -> int:
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     cfg = TrainConfig(**{k: v for k, v in (("seed", args.seed), ("frames_per_preset", args.frames),
-                                           ("epochs", args.epochs)) if v is not None})
-    for name in ("frames_per_preset", "epochs"):
+                                           ("epochs", args.epochs), ("image_epochs", args.image_epochs))
+                         if v is not None})
+    for name, flag in (("frames_per_preset", "frames"), ("epochs", "epochs"), ("image_epochs", "image-epochs")):
         if getattr(cfg, name) < 1:
-            print(f"harvest train segmenter: --{name.split('_')[0]} must be >= 1", file=sys.stderr)
+            print(f"harvest train segmenter: --{flag} must be >= 1", file=sys.stderr)
             return 2
     out = Path(args.out) if args.out else DEFAULT_MODEL
     try:
-        card = train(cfg, out, eta_progress("rendering frame", args.json, " (then fitting)"))
+        card = train(cfg, out, eta_progress("rendering frame", args.json, " (then fitting)"),
+                     eta_progress("image network epoch", args.json))
     except ImportError as exc:
         print(f"harvest train segmenter: {exc.name} is not installed: pip install 'harvest-stack[train]'",
               file=sys.stderr)
@@ -168,8 +191,11 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(card))
     else:
         t = card["train"]
+        im = card["image_network"]
         print(f"wrote {out} ({t['model_bytes'] / 1e3:.0f} kB) and its card: {t['samples']} samples, held-out "
-              f"accuracy {t['heldout_accuracy']:.3f}, {t['render_s'] + t['fit_s']:.0f} s")
+              f"accuracy {t['heldout_accuracy']:.3f}, {t['render_s'] + t['fit_s']:.0f} s; and the image network "
+              f"{out.with_name(im['model'])} ({im['model_bytes'] / 1e3:.0f} kB), held-out fruit cell IoU "
+              f"{im['heldout_cell_iou'].get('1', float('nan')):.3f}, {im['train_s']:.0f} s")
     return 0
 
 
@@ -177,13 +203,16 @@ def register(subparsers) -> None:
     d = TrainConfig()
     p = subparsers.add_parser("segmenter", help="train the learned segmenter on randomised renders",
                               description="Render randomised frames of every crop preset with their truth "
-                                          "labels, train the per-point network and write it as ONNX with its "
-                                          "JSON card. The defaults reproduce the shipped model.")
+                                          "labels, train the per-point network and the image network on the "
+                                          "stereo left images, and write both as ONNX with their JSON cards "
+                                          "(the image network beside the other, as NAME_image.onnx). The "
+                                          "defaults reproduce the shipped models.")
     p.add_argument("--out", metavar="PATH", help="model file to write (default: the shipped perception/models/"
                                                  "segmenter.onnx)")
     p.add_argument("--seed", type=int, help=f"seed of the rows and the network (default {d.seed})")
     p.add_argument("--frames", type=int, help=f"frames per preset (default {d.frames_per_preset})")
-    p.add_argument("--epochs", type=int, help=f"training epochs (default {d.epochs})")
+    p.add_argument("--epochs", type=int, help=f"the point network's training epochs (default {d.epochs})")
+    p.add_argument("--image-epochs", type=int, help=f"the image network's training epochs (default {d.image_epochs})")
     p.add_argument("--json", action="store_true", help="print the model card as JSON")
     p.set_defaults(func=run)
 

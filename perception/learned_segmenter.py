@@ -16,6 +16,12 @@ taken for a leaf), a FRUIT cluster shaped as a vertical rod is one cucumber, rod
 a leaf are joined, and on RGB-D a small fruit instance not curved as a fruit is a leaf's edge.
 Leaf points are not absorbed into fruit balls (the network has told them apart).
 
+On stereo the image network (``perception.image_network``) joins in: its class scores over the left image,
+per 4 px cell, are averaged with the point network's before the smoothing (``image_weight`` for FRUIT, LEAF
+and OTHER, ``image_weight_thin`` for STEM and WIRE). Block matching's depth noise hides a fruit's ball from
+the point features; the picture still shows a shaded disc. ``segment(cloud, image)`` then needs the image the
+cloud's pixels index (``SensorCloud.image``; ``segmentation.segment_sensor_cloud`` passes it).
+
 Issue 14's 50 ms RGB-D frame on one core. Every step but one gives the same numbers as before, faster
 (features, scores, smoothing and clusters bit for bit; see the functions). The one DEPARTURE, a
 principled approximation: the network scores every ``network_stride``-th point of each fine voxel (15 mm,
@@ -62,6 +68,12 @@ LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks":
 LEARNED_GROUPING = ColourSegmenterConfig(**LEARNED_GROUPING_CHANGES)
 
 
+#: The image network's weights on stereo. ASSUMED, chosen on tomato seeds 1212 and 7373 (6 randomised frames
+#: each; weights 0.3–0.8 for FRUIT, LEAF and OTHER, 0.1–0.3 for STEM and WIRE): stereo fruit IoU 0.644 → 0.84
+#: and 0.769 → 0.94; stem and wire IoU kept (at 0.7 for the thin classes too, wire IoU fell 0.77 → 0.48).
+STEREO_IMAGE_WEIGHTS = {"image_weight": 0.7, "image_weight_thin": 0.1}
+
+
 class ModelError(ValueError):
     """A segmenter model that cannot be used: missing, unreadable, or made for other features."""
 
@@ -92,12 +104,21 @@ class LearnedSegmenterConfig:
     thin_classes: tuple[int, ...] = (int(Label.STEM), int(Label.WIRE))   # ... and one where a scored point is
     #                                      of these: a stem is about one fine voxel wide, a wire a few mm, so a
     #                                      voxel's other points may be of another class its few scored ones missed
+    image_weight: float = 0.0            # weight of the image network's scores against the point network's
+    #                                      (``perception.image_network``), for FRUIT, LEAF and OTHER; 0 = off
+    image_weight_thin: float = 0.0       # ... for the ``thin_classes``: the image network scores 4 px cells,
+    #                                      coarse for a wire a few pixels wide
+    image_model_path: str = ""           # "" = the one trained beside the point model (``image_model_path``)
 
     def __post_init__(self):
         stride = self.network_stride
         if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
             raise ValueError(f"LearnedSegmenterConfig.network_stride: must be an integer >= 1, got "
                              f"{self.network_stride!r}")
+        for name in ("image_weight", "image_weight_thin"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise ValueError(f"LearnedSegmenterConfig.{name}: a weight from 0 to 1, got {value!r}")
 
     @classmethod
     def for_stereo(cls, **overrides) -> "LearnedSegmenterConfig":
@@ -108,11 +129,13 @@ class LearnedSegmenterConfig:
         # 2.3–8.2 mm off their plane (24 frames of tomato 1212, 7373 and 6464 and cucumber 5656: it fired on 3
         # true fruit of 328–2293 points and 1 false cluster). Every point scored (network_stride 1):
         # stereo has no frame-time target, so its labels stay exactly as they were.
+        # The image network joins in at STEREO_IMAGE_WEIGHTS: stereo's depth noise hides a fruit's shape from
+        # the point features, the left image does not.
         return cls(grouping=replace(ColourSegmenterConfig.for_stereo(),
                                     **{**LEARNED_GROUPING_CHANGES, "fruit_ball_check": False,
                                        "fragment_curvature_check": False, "flat_blade_check": False},
                                     green_fruit_search=False), stereo=True,
-                   **{"network_stride": 1, **overrides})
+                   **{"network_stride": 1, **STEREO_IMAGE_WEIGHTS, **overrides})
 
 
 class LearnedSegmenter:
@@ -132,25 +155,50 @@ class LearnedSegmenter:
         if self._scaler is not None:
             self._session = _session(self._scaler[0], config.threads, path)
         self._grouping = ColourSegmenter(config.grouping)
+        self._image = None
+        if config.image_weight > 0 or config.image_weight_thin > 0:
+            from harvest.perception.image_network import ImageModelError, ImageNetwork, image_model_path
 
-    def classify(self, cloud: LabelledCloud) -> np.ndarray:
-        """Per-point Label (N uint8): the network's scores, smoothed over each fine voxel, their best class;
-        FRUIT specks too small to be a fruit take their next-best class; points beyond the workspace gate
-        OTHER."""
-        return self._classify(cloud)[0]
+            image_path = Path(config.image_model_path) if config.image_model_path else image_model_path(path)
+            try:
+                self._image = ImageNetwork(image_path, config.threads)
+            except ImageModelError as exc:
+                raise ModelError(str(exc)) from None
+            missing = sorted(set(self.classes.tolist()) - set(self._image.classes.tolist()))
+            if missing:
+                raise ModelError(f"image network {image_path}: scores classes {self._image.classes.tolist()}, not "
+                                 f"the point network's {missing}; train them together")
+            # The image network's score columns in the point network's class order.
+            self._image_columns = np.array([int(np.flatnonzero(self._image.classes == k)[0]) for k in self.classes])
+            thin = np.isin(self.classes, np.asarray(config.thin_classes, np.uint8))
+            self._image_weights = np.where(thin, config.image_weight_thin, config.image_weight)
 
-    def _classify(self, cloud: LabelledCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    @property
+    def needs_image(self) -> bool:
+        """Whether ``segment`` needs the colour image the cloud's pixels index (the image network is on)."""
+        return self._image is not None
+
+    def classify(self, cloud: LabelledCloud, image: np.ndarray | None = None) -> np.ndarray:
+        """Per-point Label (N uint8): the network's scores (joined by the image network's on ``image``, when
+        on), smoothed over each fine voxel, their best class; FRUIT specks too small to be a fruit take their
+        next-best class; points beyond the workspace gate OTHER."""
+        return self._classify(cloud, image)[0]
+
+    def _classify(self, cloud: LabelledCloud, image: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """``classify``, the points whose fruit score is at least ``fruit_hint_score`` (N bool), and the
         cluster id of each FRUIT point in index order (what the grouping's FRUIT clustering would find
         again: the specks are gone, whole clusters of the same DBSCAN), or None if that does not hold."""
         c = self.config
+        if self._image is not None:
+            image = self._check_image(cloud, image)
         labels = np.full(len(cloud), int(Label.OTHER), np.uint8)
         hint = np.zeros(len(cloud), bool)
         near, pts, colours = within_range(cloud, c.grouping.max_range_m)     # pts float64
         if not len(near):
             return labels, hint, np.zeros(0, np.int32)
         pixels = None
-        if self.features.image_windows_cells:
+        if self.features.image_windows_cells or self._image is not None:
             if not cloud.has_pixels:
                 raise InvalidMessage("LabelledCloud", "pixels", f"{len(cloud.pixels)} rows for {len(cloud)} points: "
                                      f"the learned segmenter's model pools colour over each point's image "
@@ -160,6 +208,11 @@ class LearnedSegmenter:
         tables = feature_tables(pts, colours, cloud.sensor_origin, self.features, c.stereo, pixels)
         voxel, counts = tables.fine, tables.fine_counts
         scores = self._strided_scores(tables) if c.network_stride > 1 else self._scores_of(tables.rows())
+        if self._image is not None:
+            # Before the smoothing, so that the voxel means average the joined scores.
+            w = self._image_weights
+            image_scores = self._image.at_pixels(self._image.scores(image), pixels)[:, self._image_columns]
+            scores = (1.0 - w) * scores + w * image_scores
         if c.smoothing > 0:
             scores = _smooth_scores(scores, voxel, counts, float(c.smoothing))
         best = self.classes[_argmax_rows(scores)]
@@ -215,8 +268,25 @@ class LearnedSegmenter:
             np.multiply(x, scale, out=x)
         return np.asarray(self._session.run(self._scores, {self._input: x})[0], np.float64)
 
-    def segment(self, cloud: LabelledCloud) -> LabelledCloud:
-        labels, hint, clusters = self._classify(cloud)
+    def _check_image(self, cloud: LabelledCloud, image) -> np.ndarray:
+        if image is None:
+            raise InvalidMessage("LearnedSegmenter", "image", "this segmenter's image network needs the colour "
+                                 "image the cloud's pixels index (SensorCloud.image; the rectified left image "
+                                 "for stereo); image_weight 0 runs without it")
+        if not (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3):
+            raise InvalidMessage("LearnedSegmenter", "image", f"must be an (H, W, 3) uint8 RGB image, got "
+                                 f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}")
+        if len(cloud) and cloud.has_pixels:
+            top = cloud.pixels.max(axis=0)
+            if top[0] >= image.shape[1] or top[1] >= image.shape[0]:
+                raise InvalidMessage("LearnedSegmenter", "image", f"{image.shape[1]}x{image.shape[0]} px, but the "
+                                     f"cloud's pixels reach column {int(top[0])}, row {int(top[1])}")
+        return image
+
+    def segment(self, cloud: LabelledCloud, image: np.ndarray | None = None) -> LabelledCloud:
+        """Labels and instances (the ``Segmenter`` contract); ``image``: the colour image the cloud's pixels
+        index, needed when the image network is on (``needs_image``), else unused."""
+        labels, hint, clusters = self._classify(cloud, image)
         return self._grouping.group(cloud, labels, fruit_hint=hint, fruit_clusters=clusters)
 
 
@@ -529,9 +599,10 @@ def warm_up() -> float:
     pixels = rng.integers(0, 640, (len(points), 2)).astype(np.uint16)     # any pixels: the kernels compile
     cloud = LabelledCloud(Header(0, "world"), points, colours, labels, np.full(len(points), -1, np.int32),
                           pose[:3, 3].copy(), pixels=pixels)
+    image = rng.integers(0, 256, (640, 640, 3), dtype=np.uint8)          # the image the pixels index
     for config in (LearnedSegmenterConfig(), LearnedSegmenterConfig.for_stereo()):
         segmenter = LearnedSegmenter(config)
-        segmenter.segment(cloud)
+        segmenter.segment(cloud, image=image)
         segmenter._grouping.group(cloud, labels, fruit_hint=labels == Label.LEAF)
     voxel_dbscan(points.astype(np.float64), 0.012, 10)
     beyond_range(cloud, 1.0)

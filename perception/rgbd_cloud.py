@@ -80,13 +80,14 @@ def rgbd_to_sensor_cloud(frame: RgbdFrame, config: RgbdCloudConfig = RgbdCloudCo
         log.warning("RGB-D frame %d: %s", frame.header.stamp_ns, reason)
         # No free beams either: a frame without a single return is a blind sensor (a covered lens, a
         # fault), not proof of open space.
-        return SensorCloud(empty_cloud(frame.header.stamp_ns, cam.world_T_camera[:3, 3]), pixel_index, reason)
+        return SensorCloud(empty_cloud(frame.header.stamp_ns, cam.world_T_camera[:3, 3]), pixel_index, reason,
+                           image=frame.colour)
     points, colours, pixels = back_project(frame, pixel_index)
     n = len(points)
     cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, colours,
                           np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
                           cam.world_T_camera[:3, 3].copy(), free_beam_ends(frame, config), pixels)
-    return SensorCloud(cloud, pixel_index)
+    return SensorCloud(cloud, pixel_index, image=frame.colour)
 
 
 def check_pixel_image(width: int, height: int) -> None:

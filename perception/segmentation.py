@@ -57,3 +57,11 @@ class PixelMaskSegmenter:
         c = sensor.cloud
         return LabelledCloud(c.header, c.points, c.colours, labels, instances, c.sensor_origin, c.free_beam_ends,
                              c.pixels)
+
+
+def segment_sensor_cloud(segmenter: Segmenter, sensor: SensorCloud) -> LabelledCloud:
+    """``segmenter.segment`` of a sensor path's cloud, with its colour image for a segmenter that looks at the
+    picture too (``needs_image``: the learned one with its image network on)."""
+    if getattr(segmenter, "needs_image", False):
+        return segmenter.segment(sensor.cloud, image=sensor.image)
+    return segmenter.segment(sensor.cloud)

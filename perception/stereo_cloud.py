@@ -166,7 +166,7 @@ class StereoCloud:
         if len(pixel_index) == 0:
             reason = f"no valid disparity in {valid.size} pixels"
             log.warning("stereo frame %d: %s", frame.header.stamp_ns, reason)
-            return SensorCloud(empty_cloud(frame.header.stamp_ns, origin), pixel_index, reason)
+            return SensorCloud(empty_cloud(frame.header.stamp_ns, origin), pixel_index, reason, image=left)
         pixels = pixel_coordinates(pixel_index, frame.left_camera.width, frame.left_camera.height)
         u, v = pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64)
         zs = z.reshape(-1)[pixel_index]
@@ -178,7 +178,7 @@ class StereoCloud:
         cloud = LabelledCloud(Header(frame.header.stamp_ns, "world"), points, np.ascontiguousarray(colours),
                               np.full(n, int(Label.OTHER), np.uint8), np.full(n, -1, np.int32),
                               np.asarray(origin, np.float64).copy(), pixels=pixels)
-        return SensorCloud(cloud, pixel_index)
+        return SensorCloud(cloud, pixel_index, image=left)
 
 
 def stereo_to_sensor_cloud(frame: StereoFrame, config: StereoCloudConfig = StereoCloudConfig()) -> SensorCloud:

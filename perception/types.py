@@ -173,12 +173,15 @@ class SensorCloud:
 
     ``pixel_index`` is the flat row-major index (v·W + u) into the colour image (the left image for
     stereo) of each point, ascending; ``reason`` is "" for a normal frame and says why otherwise (an
-    empty cloud is a valid result, e.g. "no valid depth in 307200 pixels").
+    empty cloud is a valid result, e.g. "no valid depth in 307200 pixels"). ``image``: that colour image
+    (the rectified left image for stereo), for a segmenter that looks at the picture too
+    (``LearnedSegmenter.segment(cloud, image)``), or None.
     """
 
     cloud: LabelledCloud
     pixel_index: np.ndarray   # (N,) int64
     reason: str = ""
+    image: np.ndarray | None = None    # (H, W, 3) uint8 RGB
 
     def __post_init__(self):
         check_type(self, "cloud", LabelledCloud)
@@ -186,6 +189,11 @@ class SensorCloud:
         if idx.size > 1 and np.any(np.diff(idx) <= 0):
             raise InvalidMessage("SensorCloud", "pixel_index", "must be strictly ascending (row-major order)")
         check_type(self, "reason", str)
+        if self.image is not None:
+            img = check_array(self, "image", np.uint8, (None, None, 3))
+            if idx.size and idx[-1] >= img.shape[0] * img.shape[1]:
+                raise InvalidMessage("SensorCloud", "image", f"{img.shape[1]}x{img.shape[0]} px has no pixel "
+                                     f"{int(idx[-1])}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -115,17 +115,29 @@ def test_segmenters_are_chosen_by_name():
 
 
 def test_train_segmenter_writes_a_loadable_model_and_the_same_seed_gives_the_same_model(tmp_path, capsys):
+    import subprocess
+    import sys
+
     out = []
     for k in range(2):
         path = tmp_path / f"m{k}" / "seg.onnx"
-        assert main(["train", "segmenter", "--frames", "1", "--epochs", "3", "--out", str(path), "--json"]) == 0
-        card = json.loads(capsys.readouterr().out)
+        # In a child process: JAX starts threads that a later test's fork (with a preexec_fn) must not inherit.
+        run = subprocess.run([sys.executable, "-m", "harvest.app.cli", "train", "segmenter", "--frames", "1",
+                              "--epochs", "3", "--image-epochs", "2", "--out", str(path), "--json"],
+                             capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr
+        card = json.loads(run.stdout)
         assert card["train"]["frames_per_preset"] == 1 and card["train"]["samples"] > 1000
-        out.append(path.read_bytes())
-    assert out[0] == out[1]
+        assert card["image_network"]["model"] == "seg_image.onnx"
+        out.append((path.read_bytes(), path.with_name("seg_image.onnx").read_bytes()))
+    assert out[0] == out[1]                  # both networks, byte for byte
     seg = LearnedSegmenter(LearnedSegmenterConfig(model_path=str(tmp_path / "m0" / "seg.onnx")))
     cloud, _ = _render(seed=780)["rgbd"]
     assert len(seg.segment(cloud)) == len(cloud)
+    from harvest.perception.image_network import load_image_card
+    assert load_image_card(tmp_path / "m0" / "seg_image.onnx")["train"]["images"] == 3     # one per preset
+    stereo = LearnedSegmenter(LearnedSegmenterConfig.for_stereo(model_path=str(tmp_path / "m0" / "seg.onnx")))
+    assert stereo.needs_image
     assert main(["train", "segmenter", "--frames", "0"]) == 2
     assert "--frames must be >= 1" in capsys.readouterr().err
 
@@ -289,9 +301,16 @@ def test_warm_up_compiles_every_kernel_a_frame_needs():
 
     assert learned_segmenter.warm_up() > 0
     before = compiled()
-    clouds = _render("cucumber", seed=784)
-    LearnedSegmenter().segment(clouds["rgbd"][0])
-    LearnedSegmenter(LearnedSegmenterConfig.for_stereo()).segment(clouds["stereo"][0])
+    from harvest.experiments.bench_perception import render_frame
+    from harvest.experiments.perception_setup import perception_setup
+    from harvest.perception.rgbd_cloud import rgbd_to_sensor_cloud
+    from harvest.perception.segmentation import segment_sensor_cloud
+    from harvest.perception.stereo_cloud import StereoCloud
+
+    setup = perception_setup("cucumber", "randomised", n_fruit=6)
+    rendered = render_frame(setup.row, setup, np.random.default_rng([784, 0]), 1)
+    LearnedSegmenter().segment(rgbd_to_sensor_cloud(rendered.rgbd.frame).cloud)
+    segment_sensor_cloud(LearnedSegmenter(LearnedSegmenterConfig.for_stereo()), StereoCloud()(rendered.stereo.frame))
     assert compiled() == before          # nothing left to compile for a real frame of either sensor
 
 
