@@ -12,6 +12,7 @@ the same inputs, so the same seed and library versions give the same model (the 
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -143,8 +144,6 @@ def train_image_network(images: list[np.ndarray], labels: list[np.ndarray], cfg:
     card = {"format_version": CARD_FORMAT, "model": out.name, "classes": list(range(CLASSES)), "input": INPUT_SPEC,
             "train": {**asdict(cfg), "images": len(images), "heldout_images": int(len(held)),
                       "heldout_cell_iou": iou, "train_s": round(fit_s, 1)}}
-    import json
-
     out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     return card
 

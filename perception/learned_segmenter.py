@@ -68,9 +68,10 @@ LEARNED_GROUPING_CHANGES = {"absorb_leaf_in_fruit": False, "fruit_shape_checks":
 LEARNED_GROUPING = ColourSegmenterConfig(**LEARNED_GROUPING_CHANGES)
 
 
-#: The image network's weights on stereo. ASSUMED, chosen on tomato seeds 1212 and 7373 (6 randomised frames
-#: each; weights 0.3–0.8 for FRUIT, LEAF and OTHER, 0.1–0.3 for STEM and WIRE): stereo fruit IoU 0.644 → 0.84
-#: and 0.769 → 0.94; stem and wire IoU kept (at 0.7 for the thin classes too, wire IoU fell 0.77 → 0.48).
+#: The image network's weights on stereo. ASSUMED, chosen on tomato seeds 1212, 7373 and 6464 (6 randomised
+#: frames each; weights 0.3–0.8 for FRUIT, LEAF and OTHER, 0.1–0.3 for STEM and WIRE): stereo fruit IoU
+#: 0.644 → 0.84, 0.769 → 0.95 and 0.756 → 0.73; stem and wire IoU kept (at 0.7 for the thin classes too, wire
+#: IoU fell 0.77 → 0.48). On seeds never used before see the README (Perception in a greenhouse).
 STEREO_IMAGE_WEIGHTS = {"image_weight": 0.7, "image_weight_thin": 0.1}
 
 
