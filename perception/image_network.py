@@ -14,10 +14,11 @@ CPU-sized fully convolutional net in its place.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
+
+from harvest.perception.learned_segmenter import ModelError, _session, read_card
 
 #: Input cells are this many pixels square (the net's first layer runs at half the image's resolution).
 INPUT_CELL_PX = 2
@@ -38,7 +39,7 @@ INPUT_SPEC = {"channels": 3, "input_cell_px": INPUT_CELL_PX, "output_cell_px": O
               "normalisation": "channel over lit mean - 1", "lit_grey": LIT_GREY}
 
 
-class ImageModelError(ValueError):
+class ImageModelError(ModelError):
     """An image network that cannot be used: missing, unreadable, or made for another input."""
 
 
@@ -72,18 +73,7 @@ def image_input(image: np.ndarray) -> np.ndarray:
 
 def load_image_card(model_path: Path) -> dict:
     """The image network's card, checked: format major version, input, classes."""
-    model_path = Path(model_path)
-    card_file = model_path.with_suffix(".json")
-    if not model_path.is_file():
-        raise ImageModelError(f"image network {model_path} not found (make one with `harvest train segmenter`)")
-    try:
-        card = json.loads(card_file.read_text())
-    except (OSError, ValueError) as exc:
-        raise ImageModelError(f"image network card {card_file}: cannot read it ({exc})") from None
-    version = str(card.get("format_version", ""))
-    if version.split(".")[0] != CARD_FORMAT.split(".")[0]:
-        raise ImageModelError(f"image network card {card_file}: format version {version or 'missing'}, this "
-                              f"code reads {CARD_FORMAT.split('.')[0]}.x")
+    card, card_file = read_card(model_path, "image network", int(CARD_FORMAT.split(".")[0]), ImageModelError)
     if card.get("input") != INPUT_SPEC:
         raise ImageModelError(f"image network card {card_file}: made for input {card.get('input')}, this code "
                               f"draws {INPUT_SPEC}; retrain with `harvest train segmenter`")
@@ -96,8 +86,6 @@ class ImageNetwork:
     """The image network's class scores over an image, and at the pixels of a cloud's points."""
 
     def __init__(self, model_path: Path, threads: int = 1):
-        from harvest.perception.learned_segmenter import _session
-
         self.card = load_image_card(model_path)
         self.classes = np.asarray(self.card["classes"], np.uint8)
         self._session = _session(Path(model_path), threads)

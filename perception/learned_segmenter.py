@@ -158,13 +158,10 @@ class LearnedSegmenter:
         self._grouping = ColourSegmenter(config.grouping)
         self._image = None
         if config.image_weight > 0 or config.image_weight_thin > 0:
-            from harvest.perception.image_network import ImageModelError, ImageNetwork, image_model_path
+            from harvest.perception.image_network import ImageNetwork, image_model_path
 
             image_path = Path(config.image_model_path) if config.image_model_path else image_model_path(path)
-            try:
-                self._image = ImageNetwork(image_path, config.threads)
-            except ImageModelError as exc:
-                raise ModelError(str(exc)) from None
+            self._image = ImageNetwork(image_path, config.threads)      # ImageModelError is a ModelError
             missing = sorted(set(self.classes.tolist()) - set(self._image.classes.tolist()))
             if missing:
                 raise ModelError(f"image network {image_path}: scores classes {self._image.classes.tolist()}, not "
@@ -370,21 +367,26 @@ def _stride_sample(voxel, m, stride):
     return scored, source
 
 
-def load_card(model_path: Path) -> dict:
-    """The model's JSON card, checked against this code: format major version and feature columns."""
+def read_card(model_path: Path, what: str, major: int, error: type[ModelError] = ModelError) -> tuple[dict, Path]:
+    """(the JSON card beside ``model_path``, its path), checked to exist, to parse and to be of format ``major``.x;
+    ``error`` (a ModelError) names ``what`` the model is otherwise."""
     model_path = Path(model_path)
     if not model_path.is_file():
-        raise ModelError(f"segmenter model {model_path} not found (make one with `harvest train segmenter`)")
+        raise error(f"{what} {model_path} not found (make one with `harvest train segmenter`)")
     card_file = card_path(model_path)
     try:
         card = json.loads(card_file.read_text())
     except (OSError, ValueError) as exc:
-        raise ModelError(f"segmenter model card {card_file}: cannot read it ({exc})") from None
-    version = str(card.get("format_version", ""))
-    major = version.split(".")[0]
-    if major != str(MODEL_FORMAT_MAJOR):
-        raise ModelError(f"segmenter model card {card_file}: format version {version or 'missing'}, this code "
-                         f"reads {MODEL_FORMAT_MAJOR}.x")
+        raise error(f"{what} card {card_file}: cannot read it ({exc})") from None
+    version = str(card.get("format_version", "")) if isinstance(card, dict) else ""
+    if version.split(".")[0] != str(major):
+        raise error(f"{what} card {card_file}: format version {version or 'missing'}, this code reads {major}.x")
+    return card, card_file
+
+
+def load_card(model_path: Path) -> dict:
+    """The model's JSON card, checked against this code: format major version and feature columns."""
+    card, card_file = read_card(model_path, "segmenter model", MODEL_FORMAT_MAJOR)
     try:
         config = PointFeatureConfig(**card["features"]["config"])
         names = tuple(card["features"]["names"])
